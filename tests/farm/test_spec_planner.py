@@ -1,0 +1,87 @@
+"""Job specs are refused before anything is queued; the planner tiles frames exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from worker.planner import auto_window_size, frame_chunks, plan_job, recut, window_grid
+from worker.spec import JobSpec
+
+ORBIT = {"version": 1, "fps": 24, "frames": [0, 11],
+         "keys": [{"time": 0.0, "position": [0, 1, 5], "look_at": [0, 0, 0]},
+                  {"time": 1.0, "position": [5, 1, 0], "look_at": [0, 0, 0]}]}
+
+
+def errors_of(**fields) -> str:
+    with pytest.raises(ValidationError) as info:
+        JobSpec(**{"scene": "office:1", "frames": (0, 3), **fields})
+    return str(info.value)
+
+
+def test_invalid_specs_are_refused_with_reasons():
+    assert "32x32" in errors_of(window=16) and "Figure 10" in errors_of(window=16)
+    assert "reversed" in errors_of(frames=(5, 2))
+    assert "greater than or equal to 1" in errors_of(width=0)
+    assert "algorithm" in errors_of(algorithm="raytrace")
+    assert "samples" in errors_of(samples=3)
+    assert "priority" in errors_of(priority="urgent")
+    assert "camera" in errors_of(camera={"version": 1, "keys": []})
+    with pytest.raises(ValidationError, match="frames"):
+        JobSpec(scene="office:1")  # no camera path and no frames: nothing says what to render
+
+
+def test_frames_come_from_the_camera_path_when_not_given():
+    spec = JobSpec(scene="office:1", camera=ORBIT)
+    assert spec.frame_list() == list(range(12))
+    assert JobSpec.model_validate(spec.to_json()) == spec  # JSON-safe round trip
+
+
+def test_grid_has_partial_edge_windows_and_tiles_the_frame():
+    windows = window_grid(100, 70, 32)
+    assert [(w.w, w.h) for w in windows[:4]] == [(32, 32), (32, 32), (32, 32), (4, 32)]
+    assert windows[-1].h == 6
+    cover = np.zeros((70, 100), dtype=int)
+    for w in windows:
+        cover[w.y:w.y + w.h, w.x:w.x + w.w] += 1
+    assert (cover == 1).all()
+
+
+def test_apron_grows_render_rect_inside_the_frame():
+    windows = window_grid(64, 64, 32)
+    assert windows[0].render_rect(64, 64, 1) == (0, 0, 33, 33)
+    assert windows[3].render_rect(64, 64, 1) == (31, 31, 33, 33)
+    spec = JobSpec(scene="office:1", frames=(0, 0), filter="cosine-hump", width=64, height=64, window=32)
+    assert plan_job(spec).apron == 1
+
+
+def test_auto_window_keeps_every_worker_busy_and_never_goes_under_32():
+    assert auto_window_size(512, 512, chunks=8, workers=2) == 512  # 8 chunks already give 8 tasks
+    assert auto_window_size(512, 512, chunks=6, workers=2) == 256
+    assert auto_window_size(512, 512, chunks=1, workers=2) == 176  # 3x3 windows: 176, 176, 160
+    assert auto_window_size(512, 512, chunks=1, workers=8) == 96  # 6x6 windows
+    assert auto_window_size(64, 64, chunks=1, workers=100) == 32
+    plan = plan_job(JobSpec(scene="office:1", frames=(0, 47), chunk=8), workers=2)
+    assert len(plan.tasks) >= 8 and min(w.w for w in plan.windows) >= 32
+
+
+def test_tasks_cover_every_window_of_every_frame_once():
+    plan = plan_job(JobSpec(scene="office:1", frames=(3, 12), width=96, height=64, window=32, chunk=4))
+    assert frame_chunks(list(range(3, 13)), 4) == [(3, 4, 5, 6), (7, 8, 9, 10), (11, 12)]
+    pairs = [(t.window, f) for t in plan.tasks for f in t.frames]
+    assert sorted(pairs) == sorted((w.index, f) for w in plan.windows for f in range(3, 13))
+    assert len(set(t.id for t in plan.tasks)) == len(plan.tasks)
+
+
+def test_recut_splits_expensive_windows_but_keeps_32():
+    windows = window_grid(128, 128, 64)
+    cut = recut(windows, {0: 100.0, 1: 1.0, 2: 1.0, 3: 1.0})
+    assert len(cut) == 7  # window 0 became four 32x32 windows
+    assert min(min(w.w, w.h) for w in cut) == 32
+    cover = np.zeros((128, 128), dtype=int)
+    for w in cut:
+        cover[w.y:w.y + w.h, w.x:w.x + w.w] += 1
+    assert (cover == 1).all()
+    small = window_grid(96, 32, 32)
+    assert recut(small, {0: 100.0, 1: 1.0, 2: 1.0}) == small  # nothing can split below 32

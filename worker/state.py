@@ -1,0 +1,439 @@
+"""The farm's own record of every job and task, in Redis: the source of truth, not RQ's job status.
+
+Every change is a compare-and-set (WATCH / MULTI on the task's key), fenced by a *token*: each time
+a task is put on a queue it gets a fresh token, which is also the RQ job id. Only the RQ job
+holding the task's current token may claim it, so stale copies (a job RQ re-runs after it was
+reaped, a duplicate left in a queue after pause and resume) do nothing.
+
+Keys, under `hiviz:`:
+  job:<id>                 hash: spec, plan, state, reason, times, counts
+  job:<id>:task:<tid>      hash: kind, state, token, worker, attempts, reason, times
+  job:<id>:failures:<tid>  list of JSON failures {worker, reason, at, lost}
+  job:<id>:running         set of task ids running now (what the reaper scans)
+  job:<id>:frame:<f>       set of window keys stored for frame f
+  job:<id>:assembled       set of frames assembled
+  job:<id>:worker-fails    hash worker -> failures on this job
+  job:<id>:events          stream of events for followers (window, frame, job, task)
+  jobs                     sorted set of job ids by creation time
+  active                   set of jobs not finished, failed or cancelled
+  worker:<name>            heartbeat, expires unless refreshed: {host, pid, job, task, since}
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import uuid
+from collections.abc import Iterable
+from typing import Any
+
+import redis
+
+from worker.planner import Plan
+
+PREFIX = "hiviz"
+TERMINAL = frozenset({"finished", "failed", "cancelled"})
+EVENTS_MAXLEN = 20_000
+
+# Task states: waiting (assembly whose inputs are not all there), pending (ready, not queued:
+# paused or retried), queued, running, done, failed, cancelled.
+
+
+def new_token(job_id: str, task_id: str) -> str:
+    return f"hiviz.{job_id}.{task_id}.{uuid.uuid4().hex[:8]}"
+
+
+def assemble_task_id(frame: int) -> str:
+    return f"a{frame:06d}"
+
+
+FINISH_TASK = "finish"
+
+
+class FarmState:
+    def __init__(self, client: redis.Redis):
+        # Our own connection with str responses; RQ keeps its bytes connection.
+        source = client.connection_pool
+        kwargs = {**source.connection_kwargs, "decode_responses": True}
+        self.r = redis.Redis(connection_pool=redis.ConnectionPool(
+            connection_class=source.connection_class, **kwargs))
+
+    @staticmethod
+    def from_url(url: str) -> "FarmState":
+        return FarmState(redis.Redis.from_url(url))
+
+    # -- keys ------------------------------------------------------------------------------
+    @staticmethod
+    def job_key(job_id: str) -> str:
+        return f"{PREFIX}:job:{job_id}"
+
+    def task_key(self, job_id: str, task_id: str) -> str:
+        return f"{self.job_key(job_id)}:task:{task_id}"
+
+    def _k(self, job_id: str, suffix: str) -> str:
+        return f"{self.job_key(job_id)}:{suffix}"
+
+    # -- jobs ------------------------------------------------------------------------------
+    def create_job(self, job_id: str, spec: dict, plan: Plan, storage_url: str, queue: str,
+                   tenant: str = "", tasks_done: Iterable[str] = (),
+                   frames_stored: dict[int, set[str]] | None = None,
+                   frames_assembled: Iterable[int] = (), state: str = "queued") -> None:
+        """Record a new job and all its tasks (`tasks_done` etc. when rebuilding from storage)."""
+        done = set(tasks_done)
+        stored = frames_stored or {}
+        assembled = set(frames_assembled)
+        now = time.time()
+        p = self.r.pipeline(transaction=True)
+        p.hset(self.job_key(job_id), mapping={
+            "id": job_id, "spec": json.dumps(spec), "plan": json.dumps(plan.to_json()),
+            "state": state, "reason": "", "storage_url": storage_url, "queue": queue,
+            "tenant": tenant, "created_at": now, "started_at": "", "finished_at": "",
+            "frames": len(plan.frames), "windows_per_frame": len(plan.windows),
+            "tasks": len(plan.tasks)})
+        for t in plan.tasks:
+            p.hset(self.task_key(job_id, t.id), mapping=_task_fields(
+                "render", "done" if t.id in done else "pending"))
+        for f in plan.frames:
+            if f in assembled:
+                state_f = "done"
+            else:
+                state_f = "pending" if len(stored.get(f, ())) == len(plan.windows) else "waiting"
+            p.hset(self.task_key(job_id, assemble_task_id(f)), mapping=_task_fields("assemble", state_f))
+            if stored.get(f):
+                p.sadd(self._k(job_id, f"frame:{f}"), *stored[f])
+        if assembled:
+            p.sadd(self._k(job_id, "assembled"), *assembled)
+        p.hset(self.task_key(job_id, FINISH_TASK), mapping=_task_fields(
+            "finish", "pending" if len(assembled) == len(plan.frames) else "waiting"))
+        p.zadd(f"{PREFIX}:jobs", {job_id: now})
+        p.sadd(f"{PREFIX}:active", job_id)
+        p.execute()
+        self.event(job_id, "job", state=state)
+
+    def job(self, job_id: str) -> dict[str, Any] | None:
+        data = self.r.hgetall(self.job_key(job_id))
+        return data or None
+
+    def job_exists(self, job_id: str) -> bool:
+        return bool(self.r.exists(self.job_key(job_id)))
+
+    def job_state(self, job_id: str) -> str | None:
+        return self.r.hget(self.job_key(job_id), "state")
+
+    def plan(self, job_id: str) -> Plan:
+        return Plan.from_json(json.loads(self.r.hget(self.job_key(job_id), "plan")))
+
+    def spec(self, job_id: str) -> dict:
+        return json.loads(self.r.hget(self.job_key(job_id), "spec"))
+
+    def active_jobs(self) -> list[str]:
+        return sorted(self.r.smembers(f"{PREFIX}:active"))
+
+    def list_jobs(self) -> list[str]:
+        return list(self.r.zrange(f"{PREFIX}:jobs", 0, -1))
+
+    def set_job_state(self, job_id: str, new: str, *, expect: Iterable[str] | None = None,
+                      reason: str | None = None) -> bool:
+        """CAS the job's state; terminal states are final unless `expect` names them."""
+        key = self.job_key(job_id)
+        allowed = set(expect) if expect is not None else None
+
+        def tx(pipe: redis.client.Pipeline) -> bool:
+            cur = pipe.hget(key, "state")
+            if cur is None:
+                pipe.multi()
+                return False
+            if (allowed is not None and cur not in allowed) or (allowed is None and cur in TERMINAL):
+                pipe.multi()
+                return False
+            fields: dict[str, Any] = {"state": new}
+            if reason is not None:
+                fields["reason"] = reason
+            now = time.time()
+            if new == "running" and not pipe.hget(key, "started_at"):
+                fields["started_at"] = now
+            if new in TERMINAL:
+                fields["finished_at"] = now
+            pipe.multi()
+            pipe.hset(key, mapping=fields)
+            if new in TERMINAL:
+                pipe.srem(f"{PREFIX}:active", job_id)
+            else:
+                pipe.sadd(f"{PREFIX}:active", job_id)
+            return True
+
+        changed = self.r.transaction(tx, key, value_from_callable=True)
+        if changed:
+            self.event(job_id, "job", state=new, reason=reason or "")
+        return changed
+
+    def delete_job(self, job_id: str) -> None:
+        keys = list(self.r.scan_iter(f"{self.job_key(job_id)}:*", count=1000))
+        p = self.r.pipeline()
+        for i in range(0, len(keys), 500):
+            p.delete(*keys[i:i + 500])
+        p.delete(self.job_key(job_id))
+        p.zrem(f"{PREFIX}:jobs", job_id)
+        p.srem(f"{PREFIX}:active", job_id)
+        p.execute()
+
+    # -- tasks -----------------------------------------------------------------------------
+    def task(self, job_id: str, task_id: str) -> dict[str, str]:
+        return self.r.hgetall(self.task_key(job_id, task_id))
+
+    def tasks(self, job_id: str) -> dict[str, dict[str, str]]:
+        plan = self.plan(job_id)
+        ids = [t.id for t in plan.tasks] + [assemble_task_id(f) for f in plan.frames] + [FINISH_TASK]
+        p = self.r.pipeline(transaction=False)
+        for tid in ids:
+            p.hgetall(self.task_key(job_id, tid))
+        return dict(zip(ids, p.execute()))
+
+    def failures(self, job_id: str, task_id: str) -> list[dict]:
+        return [json.loads(x) for x in self.r.lrange(self._k(job_id, f"failures:{task_id}"), 0, -1)]
+
+    def running(self, job_id: str) -> set[str]:
+        return self.r.smembers(self._k(job_id, "running"))
+
+    def _task_cas(self, job_id: str, task_id: str, decide) -> Any:
+        """Run `decide(task, job_state, pipe) -> (result, fields | None, extra)` atomically."""
+        tkey, jkey = self.task_key(job_id, task_id), self.job_key(job_id)
+
+        def tx(pipe: redis.client.Pipeline):
+            task = pipe.hgetall(tkey)
+            job_state = pipe.hget(jkey, "state")
+            result, fields, extra = decide(task, job_state)
+            pipe.multi()
+            if task and fields:
+                pipe.hset(tkey, mapping=fields)
+            if extra:
+                extra(pipe)
+            return result
+
+        return self.r.transaction(tx, tkey, jkey, value_from_callable=True)
+
+    def mark_queued(self, job_id: str, task_id: str, token: str,
+                    expect: Iterable[str] = ("pending",)) -> bool:
+        """Give the task a fresh token before its RQ job is enqueued under that id."""
+        allowed = set(expect)
+        running_key = self._k(job_id, "running")
+
+        def decide(task, job_state):
+            if not task or task["state"] not in allowed or job_state in TERMINAL:
+                return False, None, None
+            return True, {"state": "queued", "token": token, "queued_at": time.time()}, \
+                lambda p: p.srem(running_key, task_id)
+
+        return self._task_cas(job_id, task_id, decide)
+
+    def claim(self, job_id: str, task_id: str, token: str, worker: str,
+              banned_ok: bool = True) -> str:
+        """A worker takes the task: 'ok', or why not ('stale', 'cancelled', 'paused', 'banned').
+
+        `banned_ok` is False when this worker failed this job too often and another live worker
+        could take the task instead.
+        """
+        running_key = self._k(job_id, "running")
+
+        def decide(task, job_state):
+            if not task or task.get("token") != token or task["state"] != "queued":
+                return "stale", None, None
+            if job_state in TERMINAL:
+                return "cancelled", {"state": "cancelled"}, None
+            if job_state == "paused":
+                return "paused", {"state": "pending", "token": ""}, None
+            if not banned_ok:
+                return "banned", None, None
+            fields = {"state": "running", "worker": worker, "started_at": time.time(),
+                      "attempts": int(task.get("attempts") or 0) + 1}
+            return "ok", fields, lambda p: p.sadd(running_key, task_id)
+
+        verdict = self._task_cas(job_id, task_id, decide)
+        if verdict == "ok":
+            self.set_job_state(job_id, "running", expect=("queued",))
+        return verdict
+
+    def complete(self, job_id: str, task_id: str, token: str) -> bool:
+        running_key = self._k(job_id, "running")
+
+        def decide(task, job_state):
+            if not task or task.get("token") != token or task["state"] != "running":
+                return False, None, None
+            return True, {"state": "done", "ended_at": time.time()}, \
+                lambda p: p.srem(running_key, task_id)
+
+        return self._task_cas(job_id, task_id, decide)
+
+    def release(self, job_id: str, task_id: str, token: str, to_state: str,
+                new_token: str = "") -> bool:
+        """Hand a running task back: to 'queued' under `new_token`, to 'pending' or 'cancelled'."""
+        running_key = self._k(job_id, "running")
+
+        def decide(task, job_state):
+            if not task or task.get("token") != token or task["state"] not in ("running", "queued"):
+                return False, None, None
+            fields = {"state": to_state, "token": new_token, "worker": ""}
+            return True, fields, lambda p: p.srem(running_key, task_id)
+
+        return self._task_cas(job_id, task_id, decide)
+
+    def record_failure(self, job_id: str, task_id: str, token: str, worker: str, reason: str, *,
+                       max_attempts: int, permanent: bool = False, lost: bool = False,
+                       requeue_token: str = "") -> str:
+        """Count a failed attempt and decide: 'retry' (same token, RQ retries it), 'requeued'
+        (under `requeue_token`), 'failed' (the job fails with the reason) or 'stale'.
+
+        A task fails for good when the reason is permanent, attempts are used up, or the same
+        reason was seen on two different workers (the scene, not the host, is broken). A lost
+        worker says nothing about the task, so it only counts towards a looser bound.
+        """
+        fails_key = self._k(job_id, f"failures:{task_id}")
+        running_key = self._k(job_id, "running")
+        wf_key = self._k(job_id, "worker-fails")
+        entry = json.dumps({"worker": worker, "reason": reason, "at": time.time(), "lost": lost})
+        previous = [json.loads(x) for x in self.r.lrange(fails_key, 0, -1)]
+
+        def decide(task, job_state):
+            if not task or task.get("token") != token or task["state"] not in ("running", "queued"):
+                return "stale", None, None
+            real = [f for f in previous if not f["lost"]] + ([] if lost else [{"worker": worker, "reason": reason}])
+            same_reason_workers = {f["worker"] for f in real if f["reason"] == reason}
+            attempts = len(real)
+            give_up = (permanent or attempts >= max_attempts or len(same_reason_workers) >= 2
+                       or len(previous) + 1 >= 3 * max_attempts)
+            if job_state in TERMINAL:
+                give_up = True
+
+            def extra(p):
+                p.rpush(fails_key, entry)
+                p.srem(running_key, task_id)
+                if not lost:
+                    p.hincrby(wf_key, worker, 1)
+
+            if give_up:
+                return "failed", {"state": "failed", "reason": reason, "ended_at": time.time()}, extra
+            if requeue_token:
+                return "requeued", {"state": "queued", "token": requeue_token, "worker": "",
+                                    "reason": reason, "queued_at": time.time()}, extra
+            return "retry", {"state": "queued", "worker": "", "reason": reason}, extra
+
+        verdict = self._task_cas(job_id, task_id, decide)
+        if verdict == "failed":
+            kind = self.r.hget(self.task_key(job_id, task_id), "kind")
+            where = f"{kind} task {task_id}"
+            self.set_job_state(job_id, "failed", reason=f"{where} failed: {reason}")
+        if verdict != "stale":
+            self.event(job_id, "task", task=task_id, outcome=verdict, reason=reason, worker=worker)
+        return verdict
+
+    def worker_failures(self, job_id: str) -> dict[str, int]:
+        return {k: int(v) for k, v in self.r.hgetall(self._k(job_id, "worker-fails")).items()}
+
+    # -- frames ----------------------------------------------------------------------------
+    def window_stored(self, job_id: str, frame: int, window_key: str, record: dict) -> bool:
+        """Note a stored window; True when this call completed the frame (its assembly is due)."""
+        fkey = self._k(job_id, f"frame:{frame}")
+        jkey = self.job_key(job_id)
+        p = self.r.pipeline(transaction=True)
+        p.sadd(fkey, window_key)
+        p.scard(fkey)
+        p.hget(jkey, "windows_per_frame")
+        added, count, total = p.execute()
+        if added:
+            self.event(job_id, "window", frame=frame, window=window_key, worker=record.get("worker", ""),
+                       ms=record.get("render_ms", 0.0))
+        # Several callers may see the frame full; moving the assembly task from waiting to
+        # pending is a CAS, so exactly one of them gets to enqueue it.
+        return int(count) == int(total) and self._assembly_ready(job_id, assemble_task_id(frame))
+
+    def _assembly_ready(self, job_id: str, task_id: str) -> bool:
+        def decide(task, job_state):
+            if not task or task["state"] != "waiting":
+                return False, None, None
+            return True, {"state": "pending"}, None
+
+        return self._task_cas(job_id, task_id, decide)
+
+    def frames_stored(self, job_id: str, frame: int) -> set[str]:
+        return self.r.smembers(self._k(job_id, f"frame:{frame}"))
+
+    def frame_assembled(self, job_id: str, frame: int) -> bool:
+        """Note an assembled frame; True when it was the last one (the finish task is due)."""
+        akey = self._k(job_id, "assembled")
+        p = self.r.pipeline(transaction=True)
+        p.sadd(akey, frame)
+        p.scard(akey)
+        p.hget(self.job_key(job_id), "frames")
+        added, count, total = p.execute()
+        if added:
+            self.event(job_id, "frame", frame=frame)
+        return int(count) == int(total) and self._assembly_ready(job_id, FINISH_TASK)
+
+    def assembled(self, job_id: str) -> set[int]:
+        return {int(f) for f in self.r.smembers(self._k(job_id, "assembled"))}
+
+    def progress(self, job_id: str) -> dict[str, Any]:
+        plan = self.plan(job_id)
+        p = self.r.pipeline(transaction=False)
+        for f in plan.frames:
+            p.scard(self._k(job_id, f"frame:{f}"))
+        counts = p.execute()
+        return {
+            "windows_done": int(sum(counts)),
+            "windows_total": len(plan.windows) * len(plan.frames),
+            "frames": {f: int(c) for f, c in zip(plan.frames, counts)},
+            "frames_assembled": sorted(self.assembled(job_id)),
+        }
+
+    # -- workers ---------------------------------------------------------------------------
+    def heartbeat(self, worker: str, info: dict, ttl: float) -> None:
+        p = self.r.pipeline(transaction=False)
+        p.set(f"{PREFIX}:worker:{worker}", json.dumps({**info, "at": time.time()}), px=int(ttl * 1000))
+        p.zadd(f"{PREFIX}:workers", {worker: time.time()})
+        p.execute()
+
+    def worker_gone(self, worker: str) -> None:
+        p = self.r.pipeline(transaction=False)
+        p.delete(f"{PREFIX}:worker:{worker}")
+        p.zrem(f"{PREFIX}:workers", worker)
+        p.execute()
+
+    def live_workers(self) -> dict[str, dict]:
+        names = self.r.zrange(f"{PREFIX}:workers", 0, -1)
+        if not names:
+            return {}
+        values = self.r.mget([f"{PREFIX}:worker:{n}" for n in names])
+        alive = {n: json.loads(v) for n, v in zip(names, values) if v}
+        dead = [n for n, v in zip(names, values) if not v]
+        # Forget names whose heartbeat ran out long ago; the reaper has had its chance.
+        stale = [n for n in dead if time.time() - (self.r.zscore(f"{PREFIX}:workers", n) or 0) > 3600]
+        if stale:
+            self.r.zrem(f"{PREFIX}:workers", *stale)
+        return alive
+
+    def is_alive(self, worker: str) -> bool:
+        return bool(self.r.exists(f"{PREFIX}:worker:{worker}"))
+
+    # -- events ----------------------------------------------------------------------------
+    def event(self, job_id: str, kind: str, **data: Any) -> None:
+        self.r.xadd(self._k(job_id, "events"), {"type": kind, "data": json.dumps(data)},
+                    maxlen=EVENTS_MAXLEN, approximate=True)
+
+    def events(self, job_id: str, after: str = "0-0", block_ms: int | None = None,
+               count: int = 1000) -> list[tuple[str, str, dict]]:
+        """Events after id `after`: (id, type, data), oldest first."""
+        got = self.r.xread({self._k(job_id, "events"): after}, count=count, block=block_ms)
+        out = []
+        for _stream, entries in got or []:
+            for eid, fields in entries:
+                out.append((eid, fields["type"], json.loads(fields["data"])))
+        return out
+
+    # -- locks -----------------------------------------------------------------------------
+    def try_lock(self, name: str, holder: str, ttl: float) -> bool:
+        return bool(self.r.set(f"{PREFIX}:lock:{name}", holder, nx=True, px=int(ttl * 1000)))
+
+
+def _task_fields(kind: str, state: str) -> dict[str, Any]:
+    return {"kind": kind, "state": state, "token": "", "worker": "", "attempts": 0, "reason": "",
+            "queued_at": "", "started_at": "", "ended_at": ""}

@@ -1,0 +1,235 @@
+"""Where a job's results live, through fsspec (DESIGN.md "Storage").
+
+Layout under one prefix per job (`<storage>/jobs/<id>/`, or the OUT/ folder of a local render):
+
+    job.json  plan.json  windows.json  archive.zip  report.html
+    frames/<frame>.exr  frames/<frame>.png  work/<frame>.png  work/<frame>.exr  stats/<frame>.json
+    timing/<frame>.json          per-window timings of one frame (merged into windows.json)
+    parts/<frame>/<window>.npz   a rendered window, until its frame is assembled
+
+Every write goes to a temporary name first and is then renamed into place, so a reader (or a
+retried task) never sees half a file. Results that are a pure function of the job (window parts,
+frames) are published *write-once*: if the final name exists, the new copy is dropped, so a late
+duplicate of a task never replaces what is there. On a local folder that is `link()` (atomic,
+fails if the name exists); on object stores, where a PUT is atomic anyway, it is an existence check
+followed by a copy.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import tempfile
+import uuid
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import fsspec
+import numpy as np
+from fsspec.implementations.local import LocalFileSystem
+
+FRAME_DIGITS = 4
+
+
+def frame_name(frame: int) -> str:
+    return f"{frame:0{FRAME_DIGITS}d}"
+
+
+class Storage:
+    """A folder in some filesystem: relative paths in, atomic writes out."""
+
+    def __init__(self, url: str, options: dict | None = None):
+        self.url = url
+        self.fs, self.root = fsspec.core.url_to_fs(url, **(options or {}))
+        self.root = self.root.rstrip("/")
+        self.local = isinstance(self.fs, LocalFileSystem)
+        self.options = options or {}
+
+    def child(self, rel: str) -> "Storage":
+        sub = Storage.__new__(Storage)
+        sub.url, sub.fs, sub.local, sub.options = self.url, self.fs, self.local, self.options
+        sub.root = self.path(rel)
+        return sub
+
+    def path(self, rel: str) -> str:
+        return f"{self.root}/{rel}" if rel else self.root
+
+    # -- reading ---------------------------------------------------------------------------
+    def exists(self, rel: str) -> bool:
+        return self.fs.exists(self.path(rel))
+
+    def read_bytes(self, rel: str) -> bytes:
+        return self.fs.cat_file(self.path(rel))
+
+    def read_json(self, rel: str) -> Any:
+        return json.loads(self.read_bytes(rel))
+
+    def list(self, rel: str = "") -> list[str]:
+        """Relative paths of all files under `rel` (recursively), sorted."""
+        base = self.path(rel)
+        if not self.fs.exists(base):
+            return []
+        found = self.fs.find(base)
+        return sorted(p[len(self.root) + 1:] for p in found)
+
+    def listdir(self, rel: str = "") -> list[str]:
+        base = self.path(rel)
+        if not self.fs.exists(base):
+            return []
+        return sorted(p.rstrip("/").rsplit("/", 1)[-1] for p in self.fs.ls(base, detail=False))
+
+    # -- writing ---------------------------------------------------------------------------
+    def write_bytes(self, rel: str, data: bytes, *, once: bool = False) -> bool:
+        """Write `data` at `rel` via a temporary name. With `once`, keep an existing file.
+
+        Returns whether this call's bytes are now at `rel`.
+        """
+        final = self.path(rel)
+        parent = final.rsplit("/", 1)[0]
+        self.fs.makedirs(parent, exist_ok=True)
+        tmp = f"{parent}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[-1]}"
+        self.fs.pipe_file(tmp, data)
+        return self._publish(tmp, final, once)
+
+    def write_json(self, rel: str, obj: Any, *, once: bool = False) -> bool:
+        return self.write_bytes(rel, json.dumps(obj, indent=1, sort_keys=True).encode(), once=once)
+
+    def put_file(self, local_path: str | Path, rel: str, *, once: bool = False) -> bool:
+        final = self.path(rel)
+        parent = final.rsplit("/", 1)[0]
+        self.fs.makedirs(parent, exist_ok=True)
+        tmp = f"{parent}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[-1]}"
+        if self.local:
+            shutil.copyfile(local_path, tmp)
+        else:
+            self.fs.put_file(str(local_path), tmp)
+        return self._publish(tmp, final, once)
+
+    def _publish(self, tmp: str, final: str, once: bool) -> bool:
+        if self.local:
+            if not once:
+                os.replace(tmp, final)
+                return True
+            try:
+                os.link(tmp, final)  # atomic and never clobbers
+                return True
+            except FileExistsError:
+                return False
+            finally:
+                os.unlink(tmp)
+        if once and self.fs.exists(final):
+            self.fs.rm_file(tmp)
+            return False
+        self.fs.mv(tmp, final)  # object stores: server-side copy, then delete
+        return True
+
+    def delete(self, rel: str, recursive: bool = True) -> None:
+        if self.exists(rel):
+            self.fs.rm(self.path(rel), recursive=recursive)
+
+    def get_file(self, rel: str, local_path: str | Path) -> None:
+        self.fs.get_file(self.path(rel), str(local_path))
+
+    @contextmanager
+    def staging_dir(self) -> Iterator[Path]:
+        """A local scratch folder; on a local store it is on the same disk, so renames stay cheap."""
+        if self.local:
+            scratch = Path(self.root) / ".staging"
+            scratch.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(dir=scratch))
+        else:
+            tmp = Path(tempfile.mkdtemp(prefix="hiviz-"))
+        try:
+            yield tmp
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    def publish_tree(self, local_dir: Path, *, once: bool = False) -> list[str]:
+        """Publish every file under a local folder at the same relative paths."""
+        written = []
+        for path in sorted(p for p in local_dir.rglob("*") if p.is_file()):
+            rel = path.relative_to(local_dir).as_posix()
+            final = self.path(rel)
+            self.fs.makedirs(final.rsplit("/", 1)[0], exist_ok=True)
+            if self.local:
+                tmp = path  # already on this disk: rename it in directly
+                if once:
+                    try:
+                        os.link(tmp, final)
+                    except FileExistsError:
+                        continue
+                else:
+                    os.replace(tmp, final)
+            else:
+                self.put_file(path, rel, once=once)
+            written.append(rel)
+        return written
+
+
+class JobStore:
+    """One job's folder, with the names of DESIGN.md's layout."""
+
+    def __init__(self, storage: Storage):
+        self.storage = storage
+
+    @staticmethod
+    def for_job(storage_url: str, job_id: str, options: dict | None = None) -> "JobStore":
+        return JobStore(Storage(storage_url, options).child(f"jobs/{job_id}"))
+
+    @staticmethod
+    def at(url_or_path: str | Path, options: dict | None = None) -> "JobStore":
+        return JobStore(Storage(str(url_or_path), options))
+
+    # -- window parts ----------------------------------------------------------------------
+    @staticmethod
+    def part_name(frame: int, window_key: str) -> str:
+        return f"parts/{frame_name(frame)}/{window_key}.npz"
+
+    def write_part(self, frame: int, window_key: str, arrays: dict[str, np.ndarray],
+                   meta: dict) -> bool:
+        """Store a rendered window once; a duplicate of a result already there is dropped."""
+        buf = io.BytesIO()
+        np.savez(buf, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
+        return self.storage.write_bytes(self.part_name(frame, window_key), buf.getvalue(), once=True)
+
+    def read_part(self, frame: int, window_key: str) -> tuple[dict[str, np.ndarray], dict]:
+        with np.load(io.BytesIO(self.storage.read_bytes(self.part_name(frame, window_key)))) as npz:
+            arrays = {k: npz[k] for k in npz.files if k != "meta"}
+            meta = json.loads(npz["meta"].tobytes())
+        return arrays, meta
+
+    def parts_done(self, frame: int) -> set[str]:
+        return {name[:-4] for name in self.storage.listdir(f"parts/{frame_name(frame)}")
+                if name.endswith(".npz") and not name.startswith(".")}
+
+    def drop_parts(self, frame: int) -> None:
+        self.storage.delete(f"parts/{frame_name(frame)}")
+
+    # -- per-frame results -----------------------------------------------------------------
+    def frame_assembled(self, frame: int) -> bool:
+        return self.storage.exists(f"timing/{frame_name(frame)}.json")
+
+    def write_timing(self, frame: int, records: list[dict]) -> None:
+        # Written last when a frame is assembled: its presence means the frame is complete.
+        self.storage.write_json(f"timing/{frame_name(frame)}.json", records, once=True)
+
+    def read_timing(self, frame: int) -> list[dict]:
+        return self.storage.read_json(f"timing/{frame_name(frame)}.json")
+
+    # -- job files -------------------------------------------------------------------------
+    def write_archive(self) -> None:
+        """`archive.zip` of every result (not parts or scratch), built locally then published."""
+        with self.storage.staging_dir() as tmp:
+            zpath = tmp / "archive.zip"
+            with zipfile.ZipFile(zpath, "w", zipfile.ZIP_DEFLATED) as zf:
+                for rel in self.storage.list():
+                    top = rel.split("/", 1)[0]
+                    if top in ("parts", ".staging") or rel == "archive.zip" or "/.tmp-" in f"/{rel}":
+                        continue
+                    zf.writestr(rel, self.storage.read_bytes(rel))
+            self.storage.put_file(zpath, "archive.zip")
