@@ -1,0 +1,35 @@
+# The README's two commands are `make demo` and `make test`; each sets itself up from a fresh clone.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+BUILD_LOCK := /tmp/hiviz-build.lock
+
+.PHONY: dev build demo test test-fast bench lint clean
+
+$(VENV)/.deps: pyproject.toml
+	python3 -m venv $(VENV)
+	$(PIP) install -q -U pip
+	$(PIP) install -q "scikit-build-core>=0.10" "nanobind>=2.4"
+	touch $@
+
+# Editable install: Python sources come from the work tree; the compiled core is (re)built here,
+# incrementally, in build/<tag>. The lock keeps concurrent builds from sharing the build folder.
+build: $(VENV)/.deps
+	flock $(BUILD_LOCK) $(PIP) install -q --no-build-isolation -e ".[test]"
+
+dev: build
+
+demo: build
+	$(VENV)/bin/hiviz render office:6 --frames 0-23 --size 512x512 --algorithm hzb --window 64 -o out/demo
+
+test: build
+	$(PY) -m pytest -q
+
+bench: build
+	$(PY) bench/run_core.py
+
+lint:
+	$(PY) -m ruff check renderer worker api tests bench
+
+clean:
+	rm -rf build out

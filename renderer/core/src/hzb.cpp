@@ -1,0 +1,139 @@
+// Hierarchical z-buffer visibility (seed, "Hierarchical Z-Buffer Visibility"):
+// - 2.1.2 ProcessOctreeNode: cull the cube if outside the frustum or hidden, tile the node's
+//   primitives, then the children in front-to-back order; over the octree of instances first,
+//   then each visible instance's own octree ("octree of octrees", section 4).
+// - 2.2: cubes and primitives are tested against the z-pyramid before any scan conversion.
+// - 2.3: with the previous frame's visible nodes, pass 1 renders their primitives straight into
+//   the z-buffer, the pyramid is built from it, and pass 2 is the usual traversal, which skips
+//   the primitives pass 1 already drew and records the nodes visible now.
+#include <algorithm>
+#include <chrono>
+#include <vector>
+
+#include "algorithms.h"
+
+namespace hiviz {
+
+namespace {
+
+int near_octant(const OctreeNode& n, const Vec3& eye) {
+    const Vec3 c = n.center();
+    return (eye.x > c.x ? 1 : 0) | (eye.y > c.y ? 2 : 0) | (eye.z > c.z ? 4 : 0);
+}
+
+class HzbTraversal {
+public:
+    HzbTraversal(Pipeline& pipe, const VisibleSet* previous, VisibleSet& visible)
+        : m_pipe(pipe), m_prev(previous), m_visible(visible),
+          m_instance_seen(pipe.scene.n_instances, 0) {}
+
+    // Pass 1 of 2.3: the primitives of last frame's visible nodes, without pyramid tests.
+    void render_previous() {
+        const Scene& scene = m_pipe.scene;
+        uint32_t current = kNone;
+        InstanceView view;
+        for (uint64_t key : m_prev->keys) {
+            const uint32_t inst = uint32_t(key >> 32), node = uint32_t(key);
+            if (inst >= scene.n_instances) continue;
+            if (inst != current) {
+                current = inst;
+                view = m_pipe.instance_view(inst);
+                m_pipe.open_mailbox();
+            }
+            const Octree& tree = view.proto->octree;
+            if (node >= tree.node_count()) continue;
+            ++m_pipe.stats.temporal_nodes_reused;
+            draw_items(view, tree.nodes()[node], false);
+        }
+        m_pipe.rebuild_pyramid();
+    }
+
+    void traverse() {
+        const Octree& tree = m_pipe.scene.instance_octree;
+        if (tree.empty()) return;
+        InstanceView world = m_pipe.world_view();
+        visit_instance_node(tree, 0, world);
+    }
+
+private:
+    void visit_instance_node(const Octree& tree, uint32_t index, const InstanceView& world) {
+        const OctreeNode& n = tree.nodes()[index];
+        if (m_pipe.box_visibility(n.box(), world, true) != Visibility::Visible) return;
+        for (uint32_t k = 0; k < n.item_count; ++k) {
+            const uint32_t inst = tree.items()[n.item_begin + k];
+            if (m_instance_seen[inst]) continue;  // an instance may sit in several nodes
+            m_instance_seen[inst] = 1;
+            visit_instance(inst);
+        }
+        int order[8];
+        front_to_back_octants(near_octant(n, world.eye_local), order);
+        for (int o : order)
+            if (uint32_t c = n.child(o); c != kNone) visit_instance_node(tree, c, world);
+    }
+
+    void visit_instance(uint32_t inst) {
+        InstanceView view = m_pipe.instance_view(inst);
+        const Octree& tree = view.proto->octree;
+        if (tree.empty()) return;
+        ++m_pipe.stats.instances_visited;
+        m_pipe.open_mailbox();
+        if (m_prev) {
+            auto lo = std::lower_bound(m_prev->keys.begin(), m_prev->keys.end(), uint64_t(inst) << 32);
+            auto hi = std::lower_bound(lo, m_prev->keys.end(), uint64_t(inst + 1) << 32);
+            m_prev_lo = lo;
+            m_prev_hi = hi;
+        }
+        visit_node(view, tree, 0);
+    }
+
+    void visit_node(const InstanceView& view, const Octree& tree, uint32_t index) {
+        const OctreeNode& n = tree.nodes()[index];
+        if (m_pipe.box_visibility(n.box(), view, true) != Visibility::Visible) return;
+        if (n.item_count) {
+            const uint64_t key = (uint64_t(view.instance) << 32) | index;
+            m_visible.keys.push_back(key);
+            bool drawn_in_pass1 = m_prev && std::binary_search(m_prev_lo, m_prev_hi, key);
+            if (!drawn_in_pass1) draw_items(view, n, m_pipe.use_pyramid());
+        }
+        int order[8];
+        front_to_back_octants(near_octant(n, view.eye_local), order);
+        for (int o : order)
+            if (uint32_t c = n.child(o); c != kNone) visit_node(view, tree, c);
+    }
+
+    void draw_items(const InstanceView& view, const OctreeNode& n, bool test) {
+        const Prototype& p = *view.proto;
+        const uint32_t* items = p.octree.items() + n.item_begin;
+        for (uint32_t k = 0; k < n.item_count; ++k) {
+            const uint32_t t = items[k];
+            if (!m_pipe.first_visit(t)) continue;
+            const uint32_t* idx = p.indices + 3 * size_t(t);
+            const Vec3 cam[3] = {view.cam_from_local.apply(p.vertex(idx[0])), view.cam_from_local.apply(p.vertex(idx[1])),
+                                 view.cam_from_local.apply(p.vertex(idx[2]))};
+            m_pipe.draw_triangle(view, t, cam, test, true);
+        }
+    }
+
+    Pipeline& m_pipe;
+    const VisibleSet* m_prev;
+    VisibleSet& m_visible;
+    std::vector<uint8_t> m_instance_seen;
+    std::vector<uint64_t>::const_iterator m_prev_lo, m_prev_hi;
+};
+
+}  // namespace
+
+void render_hzb(Pipeline& pipe, const VisibleSet* previous, VisibleSet& visible) {
+    HzbTraversal traversal(pipe, previous, visible);
+    if (previous) {
+        auto t0 = std::chrono::steady_clock::now();
+        traversal.render_previous();
+        pipe.stats.time_pass1_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    }
+    auto t1 = std::chrono::steady_clock::now();
+    traversal.traverse();
+    pipe.stats.time_traverse_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t1).count();
+    std::sort(visible.keys.begin(), visible.keys.end());
+}
+
+}  // namespace hiviz

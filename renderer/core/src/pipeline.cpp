@@ -1,0 +1,366 @@
+// Shared rendering steps: see pipeline.h.
+#include "pipeline.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "util/check.h"
+
+namespace hiviz {
+
+namespace {
+
+// Guard band: primitives are clipped to this many pixels beyond the frame, which keeps
+// fixed-point coordinates (2^19 px * 2^8) and edge-function products (< 2^60) in 64 bits.
+constexpr double kGuardBandPixels = 1 << 18;
+// Relative slack between a bound computed from box corners or vertices and the depth the
+// rasterizer computes for a sample (float rounding along different paths).
+constexpr double kDepthSlack = 1e-5;
+
+struct ClipVertex {
+    double p[3];
+};
+
+bool lex_less(const ClipVertex& a, const ClipVertex& b) {
+    if (a.p[0] != b.p[0]) return a.p[0] < b.p[0];
+    if (a.p[1] != b.p[1]) return a.p[1] < b.p[1];
+    return a.p[2] < b.p[2];
+}
+
+// The point where segment ab meets the plane, computed from the endpoints in a canonical order
+// so that the two triangles sharing an edge get the very same vertex (no cracks after clipping).
+ClipVertex intersect(ClipVertex a, ClipVertex b, const Plane& pl) {
+    if (lex_less(b, a)) std::swap(a, b);
+    double da = pl.eval(a.p[0], a.p[1], a.p[2]), db = pl.eval(b.p[0], b.p[1], b.p[2]);
+    double t = da / (da - db);
+    ClipVertex r;
+    for (int k = 0; k < 3; ++k) r.p[k] = a.p[k] + (b.p[k] - a.p[k]) * t;
+    return r;
+}
+
+}  // namespace
+
+Pipeline::Pipeline(const Scene& scene_, const Camera& camera_, const Window& window, const RenderOptions& options_)
+    : scene(scene_), camera(camera_), options(options_), m_window(window), m_s(options_.samples_per_side),
+      m_pattern(options_.samples_per_side) {
+    m_shift = __builtin_ctz(unsigned(m_s));
+    m_sw = window.w * m_s;
+    m_sh = window.h * m_s;
+    m_gx0 = window.x0 * m_s;
+    m_gy0 = window.y0 * m_s;
+    m_clip = {m_gx0, m_gy0, m_gx0 + m_sw - 1, m_gy0 + m_sh - 1};
+    camera.frustum(window.x0 - 1.0, window.y0 - 1.0, window.x0 + window.w + 1.0, window.y0 + window.h + 1.0,
+                   m_window_planes);
+    Plane guard[6];
+    camera.frustum(-kGuardBandPixels, -kGuardBandPixels, camera.width + kGuardBandPixels,
+                   camera.height + kGuardBandPixels, guard);
+    m_clip_planes[0] = guard[4];  // near
+    for (int i = 0; i < 4; ++i) m_clip_planes[1 + i] = guard[i];
+    m_w_far = float(1.0 / camera.far_plane);
+    m_w_near = float(1.0 / camera.near_plane);
+
+    m_pyramid.reset(m_sw, m_sh, m_w_far);
+    m_inst.assign(size_t(m_sw) * m_sh, kNone);
+    m_prim.assign(size_t(m_sw) * m_sh, kNone);
+    m_work_polygon.assign(size_t(window.w) * window.h, 0.f);
+    m_work_cube.assign(size_t(window.w) * window.h, 0.f);
+    m_mailbox.assign(scene.max_prototype_triangles, 0);
+}
+
+InstanceView Pipeline::instance_view(uint32_t instance) {
+    InstanceView v;
+    v.instance = instance;
+    v.proto = &scene.prototypes[scene.instance_prototype[instance]];
+    AffineD m = camera.view * scene.instance_affine(instance);
+    v.cam_from_local = m.to_float();
+    AffineD inv = m.inverse();
+    v.eye_local = {float(inv.m[3]), float(inv.m[7]), float(inv.m[11])};
+    v.mirrored = m.det() < 0;
+    return v;
+}
+
+InstanceView Pipeline::world_view() {
+    InstanceView v;
+    v.cam_from_local = camera.view.to_float();
+    v.eye_local = {float(camera.position[0]), float(camera.position[1]), float(camera.position[2])};
+    return v;
+}
+
+void Pipeline::project(const double p[3], ScreenVertex& v) const {
+    double rx, ry;
+    camera.project(p[0], p[1], p[2], rx, ry);
+    v.X = int64_t(std::nearbyint(rx * double(kSubpixel)));
+    v.Y = int64_t(std::nearbyint(ry * double(kSubpixel)));
+    v.w = 1.0 / -p[2];
+}
+
+// --- cubes -----------------------------------------------------------------------------------
+
+Visibility Pipeline::box_visibility(const Box3& box, const InstanceView& view, bool occlusion) {
+    ++stats.nodes_visited;
+    Vec3 c[8];
+    for (int i = 0; i < 8; ++i) c[i] = view.cam_from_local.apply(box.corner(i));
+    // Completely outside one plane of the (widened) window frustum: outside.
+    for (const Plane& pl : m_window_planes) {
+        int out = 0;
+        for (int i = 0; i < 8; ++i) out += pl.evalf(c[i]) < 0;
+        if (out == 8) { ++stats.nodes_culled_frustum; return Visibility::OutsideFrustum; }
+    }
+    if (!occlusion) return Visibility::Visible;
+    // The viewpoint inside the cube, or the cube meeting the near plane: visible (seed 2.1.1).
+    for (int i = 0; i < 8; ++i)
+        if (-c[i].z <= camera.near_plane) return Visibility::Visible;
+
+    bool any_face_in_window = false;
+    for (int axis = 0; axis < 3; ++axis) {
+        for (int side = 0; side < 2; ++side) {
+            // Front faces only: the eye on the outer side of the face's plane.
+            bool front = side == 0 ? view.eye_local[axis] < box.lo[axis] : view.eye_local[axis] > box.hi[axis];
+            if (!front) continue;
+            if (!use_pyramid()) {
+                any_face_in_window = true;
+                if (face_tiling_visible(c, axis, side)) return Visibility::Visible;
+                continue;
+            }
+            // The fast test: the face's screen bounding rectangle at its nearest vertex's depth.
+            int64_t minX = INT64_MAX, minY = INT64_MAX, maxX = INT64_MIN, maxY = INT64_MIN;
+            double wmax = 0;
+            for (int i = 0; i < 8; ++i) {
+                if (((i >> axis) & 1) != side) continue;
+                double p[3] = {c[i].x, c[i].y, c[i].z};
+                ScreenVertex sv;
+                project(p, sv);
+                minX = std::min(minX, sv.X); maxX = std::max(maxX, sv.X);
+                minY = std::min(minY, sv.Y); maxY = std::max(maxY, sv.Y);
+                wmax = std::max(wmax, sv.w);
+            }
+            SampleRect r = sample_rect_of(minX, minY, maxX, maxY, m_s);
+            r = intersect({r.x0 - 1, r.y0 - 1, r.x1 + 1, r.y1 + 1}, m_clip);  // a sample of slack
+            if (r.empty()) continue;
+            any_face_in_window = true;
+            float w_nearest = float(wmax * (1 + kDepthSlack));
+            if (m_pyramid.rect_visible(r.x0 - m_gx0, r.y0 - m_gy0, r.x1 - m_gx0, r.y1 - m_gy0, w_nearest,
+                                       stats.pyramid_cells_visited))
+                return Visibility::Visible;
+        }
+    }
+    if (!any_face_in_window) {
+        // Inside the eye's slabs on every axis means the eye is in the box: visible.
+        bool inside = true;
+        for (int a = 0; a < 3; ++a) inside &= view.eye_local[a] >= box.lo[a] && view.eye_local[a] <= box.hi[a];
+        if (inside) return Visibility::Visible;
+        ++stats.nodes_culled_frustum;
+        return Visibility::OutsideFrustum;
+    }
+    ++stats.nodes_culled_occlusion;
+    return Visibility::Occluded;
+}
+
+// Without a pyramid, a face's visibility is found by scan converting it against the z-buffer,
+// stopping at the first sample where it is not hidden (seed 2.1.1 and 4.3).
+bool Pipeline::face_tiling_visible(const Vec3 c[8], int axis, int side) {
+    // The face's corners in cyclic order around it.
+    const int a1 = (axis + 1) % 3, a2 = (axis + 2) % 3;
+    int idx[4];
+    const int bits[4][2] = {{0, 0}, {1, 0}, {1, 1}, {0, 1}};
+    for (int k = 0; k < 4; ++k) idx[k] = (side << axis) | (bits[k][0] << a1) | (bits[k][1] << a2);
+    ScreenVertex v[4];
+    for (int k = 0; k < 4; ++k) {
+        double p[3] = {c[idx[k]].x, c[idx[k]].y, c[idx[k]].z};
+        project(p, v[k]);
+        v[k].w *= 1 + kDepthSlack;
+    }
+    const float* zb = m_pyramid.zbuffer();
+    auto visit = [&](int gx, int gy, float w) {
+        const int x = gx - m_gx0, y = gy - m_gy0;
+        ++stats.cube_samples_traversed;
+        m_work_cube[size_t((y >> m_shift)) * m_window.w + (x >> m_shift)] += 1.f;
+        return w >= zb[size_t(y) * m_sw + x];
+    };
+    return raster_triangle(v[0], v[1], v[2], m_pattern, m_clip, true, visit) ||
+           raster_triangle(v[0], v[2], v[3], m_pattern, m_clip, true, visit);
+}
+
+// --- primitives ------------------------------------------------------------------------------
+
+bool Pipeline::clip_and_project(const Vec3 cam[3], ScreenVertex* out, int& n) {
+    ClipVertex poly[9], next[9];
+    int count = 3;
+    for (int k = 0; k < 3; ++k) poly[k] = {{double(cam[k].x), double(cam[k].y), double(cam[k].z)}};
+    for (const Plane& pl : m_clip_planes) {
+        bool all_in = true;
+        for (int k = 0; k < count; ++k) all_in &= pl.eval(poly[k].p[0], poly[k].p[1], poly[k].p[2]) >= 0;
+        if (all_in) continue;
+        // Sutherland-Hodgman against one plane.
+        int m = 0;
+        for (int k = 0; k < count; ++k) {
+            const ClipVertex& a = poly[k];
+            const ClipVertex& b = poly[(k + 1) % count];
+            bool ain = pl.eval(a.p[0], a.p[1], a.p[2]) >= 0, bin = pl.eval(b.p[0], b.p[1], b.p[2]) >= 0;
+            if (ain) next[m++] = a;
+            if (ain != bin) next[m++] = intersect(a, b, pl);
+        }
+        count = m;
+        if (count < 3) return false;
+        std::copy(next, next + count, poly);
+    }
+    for (int k = 0; k < count; ++k) project(poly[k].p, out[k]);
+    n = count;
+    return true;
+}
+
+void Pipeline::draw_triangle(const InstanceView& view, uint32_t prim, const Vec3 cam[3], bool test, bool propagate) {
+    ++stats.prims_considered;
+    for (const Plane& pl : m_window_planes)
+        if (pl.evalf(cam[0]) < 0 && pl.evalf(cam[1]) < 0 && pl.evalf(cam[2]) < 0) return;
+    ++stats.prims_in_frustum;
+
+    // Facing, in camera space where the eye is the origin.
+    const Vec3 n = cross(cam[1] - cam[0], cam[2] - cam[0]);
+    const float facing = dot(n, cam[0]);
+    const bool front = view.mirrored ? facing > 0 : facing < 0;
+    const uint32_t material = view.proto->materials[prim];
+    if (!front && options.cull_backfaces && !scene.material_double_sided[material]) return;
+    ++stats.prims_front_facing;
+
+    ScreenVertex v[9];
+    int count = 0;
+    if (!clip_and_project(cam, v, count)) return;
+    int64_t minX = INT64_MAX, minY = INT64_MAX, maxX = INT64_MIN, maxY = INT64_MIN;
+    double wmax = 0;
+    for (int k = 0; k < count; ++k) {
+        minX = std::min(minX, v[k].X); maxX = std::max(maxX, v[k].X);
+        minY = std::min(minY, v[k].Y); maxY = std::max(maxY, v[k].Y);
+        wmax = std::max(wmax, v[k].w);
+    }
+    SampleRect r = intersect(sample_rect_of(minX, minY, maxX, maxY, m_s), m_clip);
+    if (r.empty()) return;
+
+    if (test) {
+        // The fast z-pyramid test of the primitive's bounding rectangle at its nearest depth.
+        ++stats.prims_tested;
+        float w_nearest = float(wmax * (1 + kDepthSlack));
+        if (!m_pyramid.rect_visible(r.x0 - m_gx0, r.y0 - m_gy0, r.x1 - m_gx0, r.y1 - m_gy0, w_nearest,
+                                    stats.pyramid_cells_visited))
+            return;
+    }
+    ++stats.prims_tiled;
+
+    float* zb = m_pyramid.zbuffer();
+    const uint32_t inst = view.instance;
+    const uint64_t key = (uint64_t(inst) << 32) | prim;
+    auto visit = [&](int gx, int gy, float w) {
+        if (w < m_w_far) return false;  // beyond the far plane
+        const int x = gx - m_gx0, y = gy - m_gy0;
+        ++stats.samples_traversed;
+        m_work_polygon[size_t(y >> m_shift) * m_window.w + (x >> m_shift)] += 1.f;
+        const size_t i = size_t(y) * m_sw + x;
+        const float old = zb[i];
+        // Nearest wins; equal depth goes to the smaller (instance, primitive): order independent.
+        if (w > old || (w == old && key < ((uint64_t(m_inst[i]) << 32) | m_prim[i]))) {
+            zb[i] = w;
+            m_inst[i] = inst;
+            m_prim[i] = prim;
+            ++stats.pixels_written;
+            if (propagate) m_pyramid.propagate(x, y);
+        }
+        return false;
+    };
+    for (int k = 1; k + 1 < count; ++k) raster_triangle(v[0], v[k], v[k + 1], m_pattern, m_clip, false, visit);
+}
+
+// --- resolve ---------------------------------------------------------------------------------
+
+Vec3 Pipeline::shade(uint32_t instance, uint32_t prim) {
+    // Flat Lambert with a headlight: the light sits at the eye.
+    InstanceView view = instance_view(instance);
+    const Prototype& p = *view.proto;
+    Vec3 c[3];
+    for (int k = 0; k < 3; ++k) c[k] = view.cam_from_local.apply(p.vertex(p.indices[3 * size_t(prim) + k]));
+    Vec3 n = cross(c[1] - c[0], c[2] - c[0]);
+    if (view.mirrored) n = n * -1.f;
+    Vec3 centroid = (c[0] + c[1] + c[2]) * (1.f / 3.f);
+    float nl = std::sqrt(dot(n, n)), cl = std::sqrt(dot(centroid, centroid));
+    float cosine = (nl > 0 && cl > 0) ? -dot(n, centroid) / (nl * cl) : 1.f;
+    const uint32_t m = p.materials[prim];
+    if (scene.material_double_sided[m] || !options.cull_backfaces) cosine = std::fabs(cosine);
+    float intensity = options.ambient + (1 - options.ambient) * std::max(cosine, 0.f);
+    const float* rgb = scene.material_color + 3 * size_t(m);
+    return {rgb[0] * intensity, rgb[1] * intensity, rgb[2] * intensity};
+}
+
+void Pipeline::resolve(RenderResult& out) {
+    const int W = m_window.w, H = m_window.h, s = m_s, n = s * s;
+    out.width = W;
+    out.height = H;
+    const size_t pixels = size_t(W) * H;
+    out.rgba.reset(new float[pixels * 4]);
+    out.z.reset(new float[pixels]);
+    out.prim_id.reset(new uint32_t[pixels]);
+    out.instance_id.reset(new uint32_t[pixels]);
+    out.work_polygon.reset(new float[pixels]);
+    out.work_cube.reset(new float[pixels]);
+    out.work_pyramid.reset(new float[pixels]);
+    std::copy(m_work_polygon.begin(), m_work_polygon.end(), out.work_polygon.get());
+    std::copy(m_work_cube.begin(), m_work_cube.end(), out.work_cube.get());
+
+    // A small cache: neighbouring samples mostly show the same primitive.
+    constexpr int kCache = 256;
+    uint64_t cache_key[kCache];
+    Vec3 cache_rgb[kCache];
+    std::fill(cache_key, cache_key + kCache, ~uint64_t(0));
+    const float* zb = m_pyramid.zbuffer();
+    const float* bg = options.background;
+    for (int py = 0; py < H; ++py) {
+        for (int px = 0; px < W; ++px) {
+            double r = 0, g = 0, b = 0;
+            int hits = 0;
+            float best_w = -1;
+            uint64_t best_key = ~uint64_t(0);
+            for (int j = 0; j < s; ++j) {
+                for (int i = 0; i < s; ++i) {
+                    const size_t si = size_t(py * s + j) * m_sw + (px * s + i);
+                    if (m_inst[si] == kNone) continue;
+                    const uint64_t key = (uint64_t(m_inst[si]) << 32) | m_prim[si];
+                    const int slot = int(splitmix64(key) & (kCache - 1));
+                    if (cache_key[slot] != key) { cache_key[slot] = key; cache_rgb[slot] = shade(m_inst[si], m_prim[si]); }
+                    r += cache_rgb[slot].x; g += cache_rgb[slot].y; b += cache_rgb[slot].z;
+                    ++hits;
+                    // The pixel's depth and ids: its nearest sample (smaller ids on ties).
+                    if (zb[si] > best_w || (zb[si] == best_w && key < best_key)) { best_w = zb[si]; best_key = key; }
+                }
+            }
+            const size_t o = size_t(py) * W + px;
+            const double miss = double(n - hits) * bg[3];
+            out.rgba[4 * o + 0] = float((r + miss * bg[0]) / n);
+            out.rgba[4 * o + 1] = float((g + miss * bg[1]) / n);
+            out.rgba[4 * o + 2] = float((b + miss * bg[2]) / n);
+            out.rgba[4 * o + 3] = float((hits + miss) / n);
+            if (hits) {
+                out.z[o] = float(1.0 / double(best_w));
+                out.instance_id[o] = uint32_t(best_key >> 32);
+                out.prim_id[o] = uint32_t(best_key);
+            } else {
+                out.z[o] = INFINITY;
+                out.instance_id[o] = out.prim_id[o] = kNone;
+            }
+        }
+    }
+    // Pyramid work: each cell consulted adds 1 / (its area in samples) to every sample it covers.
+    std::fill(out.work_pyramid.get(), out.work_pyramid.get() + pixels, 0.f);
+    for (int l = 0; l < m_pyramid.level_count(); ++l) {
+        const std::vector<uint32_t>& v = m_pyramid.visits(l);
+        const int lw = m_pyramid.level_width(l);
+        const float amort = 1.f / float(1u << (2 * l));
+        for (int y = 0; y < m_sh; ++y) {
+            const uint32_t* row = v.data() + size_t(y >> l) * lw;
+            float* dst = out.work_pyramid.get() + size_t(y >> m_shift) * W;
+            for (int x = 0; x < m_sw; ++x) {
+                uint32_t c = row[x >> l];
+                if (c) dst[x >> m_shift] += float(c) * amort;
+            }
+        }
+    }
+}
+
+}  // namespace hiviz

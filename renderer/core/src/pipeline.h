@@ -1,0 +1,87 @@
+// The per-render state and the steps every algorithm shares: per-instance setup, the
+// primitive pipeline (frustum, facing, clipping, z-pyramid test, scan conversion), the cube
+// visibility test (IsCubeVisible, seed 2.1.1 with the fast pyramid test of 2.2 and 4.2), and
+// the resolve of samples into pixels.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "camera.h"
+#include "raster.h"
+#include "render.h"
+#include "sampling.h"
+#include "scene.h"
+#include "zpyramid.h"
+
+namespace hiviz {
+
+enum class Visibility { Visible, Occluded, OutsideFrustum };
+
+// An instance as seen from the camera: camera-from-local map and the eye in local space.
+struct InstanceView {
+    uint32_t instance = 0;
+    const Prototype* proto = nullptr;
+    Affine cam_from_local;
+    Vec3 eye_local;
+    bool mirrored = false;  // negative determinant: front faces wind clockwise (as glTF says)
+};
+
+class Pipeline {
+public:
+    Pipeline(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options);
+
+    InstanceView instance_view(uint32_t instance);
+    // The camera-space view of world space itself (for the instance octree).
+    InstanceView world_view();
+
+    // Frustum, near plane and (when `occlusion`) the z-pyramid or cube-face test of a box in
+    // the view's local space.
+    Visibility box_visibility(const Box3& local_box, const InstanceView& view, bool occlusion);
+
+    // One primitive through the pipeline. `test` applies the z-pyramid test before scan
+    // conversion, `propagate` keeps the pyramid up to date after writes.
+    void draw_triangle(const InstanceView& view, uint32_t prim, const Vec3 cam[3], bool test, bool propagate);
+
+    // Mailbox of the seed's 2.1.3, per instance visit: true the first time `prim` is seen.
+    void open_mailbox() { ++m_stamp; }
+    bool first_visit(uint32_t prim) {
+        if (m_mailbox[prim] == m_stamp) return false;
+        m_mailbox[prim] = m_stamp;
+        return true;
+    }
+
+    void rebuild_pyramid() { m_pyramid.rebuild(); }
+    void resolve(RenderResult& out);
+
+    Stats stats;
+    const Scene& scene;
+    const Camera& camera;
+    const RenderOptions& options;
+    bool use_pyramid() const { return options.algorithm == Algorithm::HZB && options.use_pyramid; }
+
+private:
+    bool clip_and_project(const Vec3 cam[3], ScreenVertex* out, int& n);
+    void project(const double p[3], ScreenVertex& v) const;
+    bool face_tiling_visible(const Vec3 corners[8], int axis, int side);
+    Vec3 shade(uint32_t instance, uint32_t prim);
+
+    Window m_window;
+    int m_s;                // samples per side
+    int m_shift;            // log2(m_s)
+    int m_sw, m_sh;         // window sample grid
+    int m_gx0, m_gy0;       // global sample coordinates of the window's first sample
+    SampleRect m_clip;      // the window's samples
+    SamplePattern m_pattern;
+    Plane m_window_planes[6];  // the window's frustum, widened by a pixel (culling only)
+    Plane m_clip_planes[5];    // near plane and the frame's guard band (clipping; frame-wide)
+    float m_w_far, m_w_near;   // 1/far, 1/near
+
+    ZPyramid m_pyramid;
+    std::vector<uint32_t> m_inst, m_prim;  // per sample: the winning fragment's ids
+    std::vector<float> m_work_polygon, m_work_cube;  // per pixel
+    std::vector<uint32_t> m_mailbox;
+    uint32_t m_stamp = 0;
+};
+
+}  // namespace hiviz

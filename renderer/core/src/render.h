@@ -1,0 +1,69 @@
+// The core's entry point: render one window of one frame of a scene.
+//
+// Algorithms (DESIGN.md "The core"):
+// - zbuffer: every primitive in the window's frustum scan converted; the baseline and reference.
+// - hzb: octree front to back, frustum and z-pyramid tests of cubes and primitives, scan
+//   conversion into the pyramid's finest level (seed "Hierarchical Z-Buffer Visibility" 2.1, 2.2).
+//   Given the visible set of the previous frame it runs the temporal-coherence procedure (2.3).
+// All give the same image: a sample keeps the nearest fragment, ties broken by the smaller
+// (instance, primitive) id, which makes the result independent of drawing order; every culling
+// test is conservative for that rule.
+//
+// Work images are per-pixel sums over the pixel's samples (seed 4.3): "pyramid" counts z-pyramid
+// cells consulted, each amortized over the samples it covers; "polygon" counts samples traversed
+// while scan converting primitives (in zbuffer mode: the naive depth complexity); "cube" counts
+// samples traversed while scan converting cube faces (hzb without the pyramid).
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "camera.h"
+#include "scene.h"
+
+namespace hiviz {
+
+enum class Algorithm { ZBuffer, HZB };
+
+struct RenderOptions {
+    Algorithm algorithm = Algorithm::HZB;
+    int samples_per_side = 1;   // 1, 2, 4 or 8 (1, 4, 16, 64 samples per pixel)
+    bool cull_backfaces = true; // never for double-sided materials
+    bool use_pyramid = true;    // hzb: false tiles cube faces instead (seed 4.3, Figure 8 middle row)
+    float ambient = 0.2f;
+    float background[4] = {0, 0, 0, 0};  // linear, premultiplied by its alpha when composited
+};
+
+// The octree nodes found visible in a frame: (instance << 32 | node) keys, sorted (seed 2.3).
+struct VisibleSet {
+    uint64_t scene_id = 0;
+    std::vector<uint64_t> keys;
+};
+
+struct Stats {
+    uint64_t nodes_visited = 0, nodes_culled_frustum = 0, nodes_culled_occlusion = 0;
+    uint64_t instances_visited = 0;
+    uint64_t prims_considered = 0;   // primitives of visited nodes (after the mailbox)
+    uint64_t prims_in_frustum = 0, prims_front_facing = 0, prims_tested = 0, prims_tiled = 0;
+    uint64_t pyramid_cells_visited = 0;
+    uint64_t samples_traversed = 0;  // samples inside scan-converted primitives
+    uint64_t pixels_written = 0;     // sample writes to the z-buffer (pixels when point sampled)
+    uint64_t cube_samples_traversed = 0;
+    uint64_t temporal_nodes_reused = 0;  // nodes of the previous visible set rendered in pass 1
+    double time_clear_ms = 0, time_pass1_ms = 0, time_traverse_ms = 0, time_resolve_ms = 0, time_total_ms = 0;
+};
+
+struct RenderResult {
+    int width = 0, height = 0;
+    std::unique_ptr<float[]> rgba, z, work_pyramid, work_polygon, work_cube;
+    std::unique_ptr<uint32_t[]> prim_id, instance_id;
+    Stats stats;
+    std::shared_ptr<VisibleSet> visible;
+};
+
+// Throws std::invalid_argument on bad input. Thread-safe for concurrent calls on one scene.
+RenderResult render(const Scene& scene, Camera camera, const Window& window, const RenderOptions& options,
+                    const VisibleSet* previous);
+
+}  // namespace hiviz

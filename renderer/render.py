@@ -1,0 +1,119 @@
+"""The Python face of the core: render one window, or a whole frame as a grid of windows.
+
+A window's pixels equal the full frame's there, bit for bit, so a frame can be cut into windows
+rendered anywhere (threads here, farm workers elsewhere) and stitched by plain copying.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from renderer.camera import Camera
+
+Algorithm = Literal["zbuffer", "hzb", "tiling"]
+NO_HIT = np.uint32(0xFFFFFFFF)
+WORK_IMAGES = ("pyramid", "polygon", "cube")
+
+
+@dataclass(frozen=True)
+class RenderOptions:
+    algorithm: Algorithm = "hzb"
+    samples: int = 1  # per pixel: 1, 4, 16 or 64 (s x s jittered grid, box filtered)
+    filter: Literal["box", "cosine"] = "box"  # tiling only
+    temporal: bool = True  # hzb: seed 2.3, carry the visible set from frame to frame
+    cull_backfaces: bool = True  # never for double-sided materials
+    use_pyramid: bool = True  # hzb without the pyramid tiles cube faces (seed Figure 8, middle row)
+    ambient: float = 0.2
+    background: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass
+class WindowResult:
+    window: tuple[int, int, int, int]
+    rgba: np.ndarray  # (h, w, 4) float32, linear, premultiplied
+    z: np.ndarray  # (h, w) float32, +inf where nothing was hit
+    prim_id: np.ndarray  # (h, w) uint32
+    instance_id: np.ndarray  # (h, w) uint32
+    work: dict[str, np.ndarray]  # per-pixel work images (seed 4.3)
+    stats: dict[str, float]
+    visible: Any = field(default=None, repr=False)  # opaque; pass as `previous` to the next frame
+
+
+def render_window(core_scene, camera: Camera, window: tuple[int, int, int, int], options: RenderOptions,
+                  previous=None) -> WindowResult:
+    """Render window (x0, y0, w, h) of `camera`'s frame. Releases the GIL while rendering."""
+    from renderer import _core
+
+    if options.algorithm == "tiling":
+        raise ValueError("the tiling algorithm is not available in this build yet")
+    if not (options.algorithm == "hzb" and options.temporal):
+        previous = None
+    raw = _core.render(
+        core_scene, camera.to_core(), tuple(int(v) for v in window), algorithm=options.algorithm,
+        samples=int(options.samples), cull_backfaces=options.cull_backfaces,
+        use_pyramid=options.use_pyramid, ambient=float(options.ambient),
+        background=tuple(float(v) for v in options.background), previous=previous)
+    return WindowResult(tuple(window), raw["rgba"], raw["z"], raw["prim_id"], raw["instance_id"],
+                        dict(raw["work"]), dict(raw["stats"]), raw["visible"])
+
+
+def window_grid(width: int, height: int, size: int) -> list[tuple[int, int, int, int]]:
+    """Windows of `size` pixels covering the frame, row by row; the last row and column may be partial."""
+    if size < 1:
+        raise ValueError("window size must be at least 1 pixel")
+    return [(x, y, min(size, width - x), min(size, height - y))
+            for y in range(0, height, size) for x in range(0, width, size)]
+
+
+def stitch(width: int, height: int, parts: list[WindowResult]) -> WindowResult:
+    """Copy window results into one frame-sized result; stats are summed."""
+    rgba = np.zeros((height, width, 4), np.float32)
+    z = np.full((height, width), np.inf, np.float32)
+    prim = np.full((height, width), NO_HIT, np.uint32)
+    inst = np.full((height, width), NO_HIT, np.uint32)
+    work = {k: np.zeros((height, width), np.float32) for k in WORK_IMAGES}
+    stats: dict[str, float] = {}
+    for p in parts:
+        x, y, w, h = p.window
+        rgba[y:y + h, x:x + w] = p.rgba
+        z[y:y + h, x:x + w] = p.z
+        prim[y:y + h, x:x + w] = p.prim_id
+        inst[y:y + h, x:x + w] = p.instance_id
+        for k in WORK_IMAGES:
+            work[k][y:y + h, x:x + w] = p.work[k]
+        for k, v in p.stats.items():
+            stats[k] = stats.get(k, 0) + v
+    return WindowResult((0, 0, width, height), rgba, z, prim, inst, work, stats, None)
+
+
+def render_frame(core_scene, camera: Camera, options: RenderOptions, window: int | None = None,
+                 threads: int = 1, previous: dict | None = None) -> WindowResult:
+    """Render the whole frame, as one window or as a grid of `window`-pixel windows on threads.
+
+    `previous` maps window rectangles to visible sets of the last frame (temporal coherence);
+    the returned result's `visible` is that map for this frame.
+    """
+    if window is None:
+        windows = [(0, 0, camera.width, camera.height)]
+    else:
+        windows = window_grid(camera.width, camera.height, window)
+    previous = previous or {}
+
+    def one(rect):
+        return render_window(core_scene, camera, rect, options, previous.get(rect))
+
+    if threads > 1 and len(windows) > 1:
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            parts = list(pool.map(one, windows))
+    else:
+        parts = [one(r) for r in windows]
+    if len(parts) == 1:
+        result = parts[0]
+    else:
+        result = stitch(camera.width, camera.height, parts)
+    result.visible = {p.window: p.visible for p in parts}
+    return result
