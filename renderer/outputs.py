@@ -1,0 +1,179 @@
+"""What a rendered frame leaves on disk, the same for `hiviz render` and the farm.
+
+Layout under an output folder (DESIGN.md "Storage"), NNNN the frame number in 4 digits or more:
+    frames/NNNN.exr   RGBA + Z + ids (see renderer.images)      frames/NNNN.png  sRGB preview
+    work/NNNN.png     log-scale total depth complexity          work/NNNN.exr    raw work images
+    stats/NNNN.json   the frame's counters and depth complexity windows.json   per-window records
+
+Depth complexity follows the seed (section 4.3, Figure 8): the mean over the frame's pixels of
+each work image ("pyramid": z-pyramid tests, "polygon": samples traversed tiling primitives, the
+naive depth complexity in zbuffer mode, "cube": tiling cube faces), and "total", their sum.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from renderer import images
+
+WORK_IMAGES = ("pyramid", "polygon", "cube")
+Rect = tuple[int, int, int, int]  # x0, y0, width, height in full-frame pixels (top-left origin)
+
+
+def frame_name(frame: int) -> str:
+    return f"{frame:04d}"
+
+
+@dataclass
+class WindowRecord:
+    """One window of one frame: where, when (seconds since the run started), how long, what work."""
+
+    frame: int
+    window: int
+    rect: Rect
+    start: float
+    end: float
+    render_ms: float
+    counters: dict[str, float] = field(default_factory=dict)
+    worker: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        record = asdict(self)
+        record["rect"] = [int(v) for v in self.rect]
+        record["counters"] = {name: _plain(value) for name, value in _numeric(self.counters).items()}
+        return record
+
+
+@dataclass
+class FrameImages:
+    """A whole frame's arrays, stitched from window results (or one whole-frame result)."""
+
+    rgba: np.ndarray  # (h, w, 4) float32, linear premultiplied
+    z: np.ndarray  # (h, w) float32, +inf where nothing was hit
+    prim_id: np.ndarray  # (h, w) uint32, 0xFFFFFFFF where nothing was hit
+    instance_id: np.ndarray
+    work: dict[str, np.ndarray]  # (h, w) float32 per-pixel counts
+
+    @classmethod
+    def empty(cls, width: int, height: int, work_names: Iterable[str] = WORK_IMAGES) -> FrameImages:
+        return cls(
+            rgba=np.zeros((height, width, 4), dtype=np.float32),
+            z=np.full((height, width), np.inf, dtype=np.float32),
+            prim_id=np.full((height, width), images.NO_HIT, dtype=np.uint32),
+            instance_id=np.full((height, width), images.NO_HIT, dtype=np.uint32),
+            work={name: np.zeros((height, width), dtype=np.float32) for name in work_names},
+        )
+
+    @classmethod
+    def of(cls, result) -> FrameImages:
+        """A whole-frame render result (anything with rgba, z, prim_id, instance_id, work)."""
+        return cls(result.rgba, result.z, result.prim_id, result.instance_id, dict(result.work))
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.rgba.shape[1], self.rgba.shape[0]
+
+    def paste(self, rect: Rect, result) -> None:
+        """Copy a window's result into its rectangle of the frame."""
+        x, y, w, h = rect
+        rows, cols = slice(y, y + h), slice(x, x + w)
+        if np.shape(result.rgba) != (h, w, 4):
+            raise ValueError(f"window {rect} result has shape {np.shape(result.rgba)}")
+        self.rgba[rows, cols] = result.rgba
+        self.z[rows, cols] = result.z
+        self.prim_id[rows, cols] = result.prim_id
+        self.instance_id[rows, cols] = result.instance_id
+        for name, values in result.work.items():
+            if name not in self.work:
+                width, height = self.size
+                self.work[name] = np.zeros((height, width), dtype=np.float32)
+            self.work[name][rows, cols] = values
+
+    def total_work(self) -> np.ndarray:
+        width, height = self.size
+        total = np.zeros((height, width), dtype=np.float64)
+        for values in self.work.values():
+            total += values
+        return total.astype(np.float32)
+
+
+def _plain(value) -> int | float:
+    return int(value) if isinstance(value, (int, np.integer)) else float(value)
+
+
+def _numeric(counters: Mapping[str, Any]) -> dict[str, float]:
+    return {name: value for name, value in counters.items()
+            if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)}
+
+
+def sum_counters(windows: Sequence[WindowRecord]) -> dict[str, float]:
+    """Window counters summed over the frame (times too: their sum is the frame's CPU time)."""
+    totals: dict[str, float] = {}
+    for record in windows:
+        for name, value in _numeric(record.counters).items():
+            totals[name] = totals.get(name, 0) + value
+    return {name: (int(v) if float(v).is_integer() and not name.endswith("_ms") else float(v))
+            for name, v in totals.items()}
+
+
+def depth_complexity(frame: FrameImages) -> dict[str, float]:
+    """Per-pixel averages of each work image and of their total (seed 4.3)."""
+    averages = {name: float(np.mean(values, dtype=np.float64)) for name, values in frame.work.items()}
+    averages["total"] = float(np.mean(frame.total_work(), dtype=np.float64))
+    return averages
+
+
+def frame_stats(frame_number: int, frame: FrameImages, windows: Sequence[WindowRecord],
+                info: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    width, height = frame.size
+    window_ms = [record.render_ms for record in windows]
+    return {
+        "frame": frame_number,
+        "width": width,
+        "height": height,
+        **dict(info or {}),
+        "windows": len(windows),
+        "window_ms": {"sum": float(sum(window_ms)), "max": float(max(window_ms, default=0.0))},
+        "depth_complexity": depth_complexity(frame),
+        "counters": sum_counters(windows),
+    }
+
+
+def write_json(path: str | os.PathLike, data: Any) -> None:
+    with images.atomic_path(path) as temporary:
+        temporary.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+def write_outputs(out_dir: str | os.PathLike, frame: int, result, windows: Sequence[WindowRecord],
+                  info: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Write one frame's files under `out_dir` (layout above) and return its stats record.
+
+    `result` is a FrameImages or a whole-frame render result; `windows` the frame's window
+    records; `info` extra fields for the stats (algorithm, samples, ...).
+    """
+    out = Path(out_dir)
+    frame_images = result if isinstance(result, FrameImages) else FrameImages.of(result)
+    name = frame_name(frame)
+    total = frame_images.total_work()
+    images.write_exr(out / "frames" / f"{name}.exr", frame_images.rgba, frame_images.z,
+                     frame_images.prim_id, frame_images.instance_id, metadata={"hiviz:frame": frame})
+    images.write_png_preview(out / "frames" / f"{name}.png", frame_images.rgba)
+    images.write_work_png(out / "work" / f"{name}.png", total)
+    images.write_work_exr(out / "work" / f"{name}.exr", {**frame_images.work, "total": total})
+    stats = frame_stats(frame, frame_images, windows, info)
+    write_json(out / "stats" / f"{name}.json", stats)
+    return stats
+
+
+def write_windows_json(out_dir: str | os.PathLike, windows: Iterable[WindowRecord],
+                       info: Mapping[str, Any] | None = None) -> None:
+    """windows.json: every window of every frame, for the timing heatmap and worker timeline."""
+    records = sorted((record.to_json() for record in windows), key=lambda r: (r["frame"], r["window"]))
+    write_json(Path(out_dir) / "windows.json", {**dict(info or {}), "windows": records})
