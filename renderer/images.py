@@ -25,10 +25,11 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-# Work PNGs map a count c to intensity log(1 + c) / log(1 + WORK_PNG_VMAX), so with 1023 each
-# tenth of full scale is a doubling (log2(1 + c) / 10) and 1023 traversals or more are white.
+# Work PNGs map a count c to intensity log(1 + c) / log(1 + WORK_PNG_VMAX): with 255, each eighth
+# of full scale is a doubling (log2(1 + c) / 8), 255 traversals or more are white, and both the
+# seed's hzb total (2.96, grey 0.25) and its naive depth complexity (83.7, grey 0.8) are legible.
 # Fixed, so the images of all frames and all runs are comparable.
-WORK_PNG_VMAX = 1023.0
+WORK_PNG_VMAX = 255.0
 EXR_COMPRESSION = "zip"  # lossless, and good on id and count channels
 RGBA_PART, ID_PART = "rgba", "id"
 NO_HIT = np.uint32(0xFFFFFFFF)

@@ -93,15 +93,15 @@ def test_png_preview_composites_over_background_in_srgb(tmp_path):
 
 
 def test_work_png_uses_one_fixed_log_scale(tmp_path):
-    work = np.array([[0, 3, 15, 1023, 5000]], dtype=np.float32)
+    work = np.array([[0, 1, 3, 255, 5000]], dtype=np.float32)
     images.write_work_png(tmp_path / "w.png", work)
     spec, pixels = read_png(tmp_path / "w.png")
     assert spec.nchannels == 1
-    # log2(1 + c) / 10: 0, 0.2, 0.4, 1, clipped to 1.
-    assert pixels[..., 0].tolist() == [[0, 51, 102, 255, 255]]
+    # log2(1 + c) / 8: 0, 0.125, 0.25, 1, clipped to 1.
+    assert pixels[..., 0].tolist() == [[0, 32, 64, 255, 255]]
     # The same count gives the same grey whatever else is in the frame.
     images.write_work_png(tmp_path / "w2.png", np.array([[3, 0]], dtype=np.float32))
-    assert read_png(tmp_path / "w2.png")[1][0, 0, 0] == 51
+    assert read_png(tmp_path / "w2.png")[1][0, 0, 0] == 64
     images.write_work_png(tmp_path / "w3.png", np.array([[3, 0]], dtype=np.float32), vmax=3)
     assert read_png(tmp_path / "w3.png")[1][0, 0, 0] == 255
 
