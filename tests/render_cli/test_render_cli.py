@@ -1,0 +1,138 @@
+"""`hiviz render` run as a user runs it: a subprocess writing real files."""
+
+import json
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+from renderer import images
+
+W, H = 80, 60
+
+
+def read_png(path):
+    inp = oiio.ImageInput.open(str(path))
+    pixels = np.asarray(inp.read_image(oiio.UINT8))
+    inp.close()
+    return pixels
+
+
+@pytest.fixture(scope="module")
+def run_37(hiviz, scene_npz, camera_json, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out37")
+    hiviz("render", scene_npz, "--camera", camera_json, "--frames", "0-2", "--size", f"{W}x{H}",
+          "--algorithm", "hzb", "--window", 37, "--threads", 2, "-o", out)
+    return out
+
+
+def test_render_writes_the_output_layout(run_37):
+    for frame in ("0000", "0001", "0002"):
+        for name in (f"frames/{frame}.exr", f"frames/{frame}.png", f"work/{frame}.png",
+                     f"work/{frame}.exr", f"stats/{frame}.json"):
+            assert (run_37 / name).is_file(), name
+    assert (run_37 / "windows.json").is_file()
+    assert not list(run_37.rglob(".*tmp*")), "temporary files left behind"
+
+
+def test_frame_exr_is_sane(run_37):
+    channels = images.read_exr(run_37 / "frames/0001.exr")
+    assert set(channels) == {"R", "G", "B", "A", "Z", "id.prim", "id.instance"}
+    assert channels["Z"].shape == (H, W)
+    hit = channels["id.prim"] != images.NO_HIT
+    assert 0.1 < hit.mean() < 0.9  # the squares cover part of the frame, not all of it
+    np.testing.assert_array_equal(channels["id.instance"] != images.NO_HIT, hit)
+    assert set(np.unique(channels["id.prim"][hit])) <= {0, 1, 2, 3, 4}
+    assert 4 in channels["id.prim"][hit]  # the triangle in front is seen
+    z = channels["Z"]
+    assert np.isinf(z[~hit]).all() and np.isfinite(z[hit]).all()
+    assert 2.5 < z[hit].min() and z[hit].max() < 6  # camera about 4 m from the squares
+    alpha = channels["A"].astype(np.float32)
+    np.testing.assert_array_equal(alpha[hit], 1.0)
+    np.testing.assert_array_equal(alpha[~hit], 0.0)
+    assert (channels["R"].astype(np.float32)[hit] > 0).all()
+    # The front triangle is nearer than the square it covers.
+    assert z[channels["id.prim"] == 4].max() < z[(channels["id.prim"] == 0) | (channels["id.prim"] == 1)].min()
+    preview = read_png(run_37 / "frames/0001.png")
+    assert preview.shape == (H, W, 3)
+    background = np.round(images.srgb_encode(np.array([0.18, 0.18, 0.2])) * 255)
+    np.testing.assert_array_equal(preview[~hit], np.broadcast_to(background, preview[~hit].shape))
+
+
+def test_stats_and_windows_agree(run_37):
+    stats = json.loads((run_37 / "stats/0002.json").read_text())
+    work = images.read_exr(run_37 / "work/0002.exr")
+    assert stats["frame"] == 2 and (stats["width"], stats["height"]) == (W, H)
+    complexity = stats["depth_complexity"]
+    for name in ("pyramid", "polygon", "cube"):
+        assert complexity[name] == pytest.approx(float(work[name].astype(np.float64).mean()))
+    assert complexity["total"] == pytest.approx(complexity["pyramid"] + complexity["polygon"] + complexity["cube"])
+    assert complexity["polygon"] > 0
+
+    windows = json.loads((run_37 / "windows.json").read_text())["windows"]
+    assert len(windows) == 3 * 6  # 80x60 in 37-pixel windows: 3 columns, 2 rows
+    frame2 = [w for w in windows if w["frame"] == 2]
+    assert sum(w["rect"][2] * w["rect"][3] for w in frame2) == W * H
+    assert {tuple(w["rect"]) for w in frame2} == {(x, y, min(37, W - x), min(37, H - y))
+                                                  for x in (0, 37, 74) for y in (0, 37)}
+    for w in windows:
+        assert w["end"] >= w["start"] and w["render_ms"] >= 0
+    for name, value in stats["counters"].items():
+        assert value == pytest.approx(sum(w["counters"][name] for w in frame2)), name
+    assert stats["windows"] == 6
+
+
+def test_window_size_does_not_change_the_frames(hiviz, run_37, scene_npz, camera_json, tmp_path):
+    hiviz("render", scene_npz, "--camera", camera_json, "--frames", "0-2", "--size", f"{W}x{H}",
+          "--algorithm", "hzb", "--window", 512, "--threads", 1, "-o", tmp_path)
+    for frame in ("0000", "0001", "0002"):
+        whole = images.read_exr(tmp_path / f"frames/{frame}.exr")
+        windowed = images.read_exr(run_37 / f"frames/{frame}.exr")
+        for name, values in whole.items():
+            np.testing.assert_array_equal(windowed[name], values, err_msg=f"{frame} {name}")
+        np.testing.assert_array_equal(read_png(run_37 / f"frames/{frame}.png"),
+                                      read_png(tmp_path / f"frames/{frame}.png"))
+
+
+def test_zbuffer_and_no_temporal_give_the_same_frames(hiviz, run_37, scene_npz, camera_json, tmp_path):
+    hiviz("render", scene_npz, "--camera", camera_json, "--frames", "1-2", "--size", f"{W}x{H}",
+          "--algorithm", "zbuffer", "--no-temporal", "--window", 64, "-o", tmp_path)
+    assert not (tmp_path / "frames/0000.exr").exists()
+    for frame in ("0001", "0002"):
+        reference = images.read_exr(tmp_path / f"frames/{frame}.exr")
+        hzb = images.read_exr(run_37 / f"frames/{frame}.exr")
+        for name, values in reference.items():
+            np.testing.assert_array_equal(hzb[name], values, err_msg=f"{frame} {name}")
+
+
+def test_without_a_camera_an_orbit_is_rendered(hiviz, scene_npz, tmp_path):
+    hiviz("render", scene_npz, "--frames", "0-1", "--size", "32x24", "-o", tmp_path)
+    first = images.read_exr(tmp_path / "frames/0000.exr")
+    second = images.read_exr(tmp_path / "frames/0001.exr")
+    assert (first["id.prim"] != images.NO_HIT).any()
+    assert not np.array_equal(first["Z"], second["Z"])  # the camera moves
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--size", "0x10"], "--size"),
+    (["--size", "big"], "--size"),
+    (["--frames", "5-2"], "--frames"),
+    (["--frames", "-3"], "--frames"),
+    (["--algorithm", "raytrace"], "--algorithm"),
+    (["--window", "0"], "--window"),
+    (["--samples", "3"], "--samples"),
+])
+def test_bad_parameters_are_refused(hiviz, scene_npz, camera_json, tmp_path, args, message):
+    result = hiviz("render", scene_npz, "--camera", camera_json, "-o", tmp_path, *args, check=False)
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr
+    assert not (tmp_path / "frames").exists()
+
+
+def test_invalid_camera_path_names_the_field(hiviz, scene_npz, tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"version": 1, "keys": [
+        {"time": 0, "position": [0, 0, 4], "look_at": [0, 0, 0], "fov_y": 200}]}))
+    result = hiviz("render", scene_npz, "--camera", bad, "-o", tmp_path / "out", check=False)
+    assert result.returncode == 2
+    assert "keys[0].fov_y: must be in (0, 180)" in result.stderr
