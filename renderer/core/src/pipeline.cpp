@@ -346,19 +346,29 @@ void Pipeline::resolve(RenderResult& out) {
             }
         }
     }
-    // Pyramid work: each cell consulted adds 1 / (its area in samples) to every sample it covers.
+    // Pyramid work: each cell consulted adds 1 / (its area in samples) to every sample it
+    // covers (seed 4.3); cells on the right and bottom edges cover fewer samples.
     std::fill(out.work_pyramid.get(), out.work_pyramid.get() + pixels, 0.f);
+    std::vector<float> per_sample;
     for (int l = 0; l < m_pyramid.level_count(); ++l) {
         const std::vector<uint32_t>& v = m_pyramid.visits(l);
-        const int lw = m_pyramid.level_width(l);
-        const float amort = 1.f / float(1u << (2 * l));
-        for (int y = 0; y < m_sh; ++y) {
-            const uint32_t* row = v.data() + size_t(y >> l) * lw;
-            float* dst = out.work_pyramid.get() + size_t(y >> m_shift) * W;
-            for (int x = 0; x < m_sw; ++x) {
-                uint32_t c = row[x >> l];
-                if (c) dst[x >> m_shift] += float(c) * amort;
+        const int lw = m_pyramid.level_width(l), lh = int(v.size()) / lw;
+        per_sample.assign(v.size(), 0.f);
+        bool any = false;
+        for (int cy = 0; cy < lh; ++cy) {
+            for (int cx = 0; cx < lw; ++cx) {
+                const uint32_t c = v[size_t(cy) * lw + cx];
+                if (!c) continue;
+                any = true;
+                const int cw = std::min((cx + 1) << l, m_sw) - (cx << l), chh = std::min((cy + 1) << l, m_sh) - (cy << l);
+                per_sample[size_t(cy) * lw + cx] = float(c) / float(cw * chh);
             }
+        }
+        if (!any) continue;
+        for (int y = 0; y < m_sh; ++y) {
+            const float* row = per_sample.data() + size_t(y >> l) * lw;
+            float* dst = out.work_pyramid.get() + size_t(y >> m_shift) * W;
+            for (int x = 0; x < m_sw; ++x) dst[x >> m_shift] += row[x >> l];
         }
     }
 }
