@@ -31,6 +31,9 @@ import OpenImageIO as oiio
 # Fixed, so the images of all frames and all runs are comparable.
 WORK_PNG_VMAX = 255.0
 EXR_COMPRESSION = "zip"  # lossless, and good on id and count channels
+# Measured on rendered 512x512 previews: level 6 (libpng's default) takes 1.7x as long for files
+# 2% smaller.
+PNG_COMPRESSION_LEVEL = 1
 RGBA_PART, ID_PART = "rgba", "id"
 NO_HIT = np.uint32(0xFFFFFFFF)
 
@@ -82,6 +85,12 @@ def _spec(width: int, height: int, names: tuple[str, ...], formats: tuple, part_
         spec.attribute("oiio:subimagename", part_name)
     if compression is not None:
         spec.attribute("compression", compression)
+    return spec
+
+
+def _png_spec(width: int, height: int, names: tuple[str, ...]) -> oiio.ImageSpec:
+    spec = _spec(width, height, names, (oiio.UINT8,), None, None)
+    spec.attribute("png:compressionLevel", PNG_COMPRESSION_LEVEL)
     return spec
 
 
@@ -152,19 +161,34 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
     return np.where(v <= 0.0031308, 12.92 * v, 1.055 * np.power(v, 1 / 2.4) - 0.055)
 
 
+def _srgb_decode(encoded: np.ndarray) -> np.ndarray:
+    return np.where(encoded <= 0.04045, encoded / 12.92, ((encoded + 0.055) / 1.055) ** 2.4)
+
+
+# The linear value at which each 8-bit sRGB code begins: code k covers encoded values from
+# (k - 0.5) / 255. A search in this table is round(255 * srgb_encode(v)) without a power per pixel.
+_SRGB8_THRESHOLDS = _srgb_decode((np.arange(1, 256) - 0.5) / 255.0)
+
+
+def srgb8(linear: np.ndarray) -> np.ndarray:
+    """8-bit sRGB codes of linear values (clipped to [0, 1]), rounded to nearest."""
+    return np.searchsorted(_SRGB8_THRESHOLDS, linear, side="right").astype(np.uint8)
+
+
 def _to_uint8(values: np.ndarray) -> np.ndarray:
     return np.round(np.clip(values, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
 def write_png_preview(path, rgba, background=(0.18, 0.18, 0.2)) -> None:
     """An 8-bit sRGB PNG of linear premultiplied `rgba` composited over a linear `background`."""
-    rgba = _image(rgba, "rgba").astype(np.float64)
+    rgba = _image(rgba, "rgba")
     if rgba.ndim != 3 or rgba.shape[2] != 4:
         raise ValueError(f"rgba must have shape (height, width, 4), got {rgba.shape}")
-    over = rgba[..., :3] + (1.0 - rgba[..., 3:4]) * np.asarray(background, dtype=np.float64)
-    pixels = _to_uint8(srgb_encode(over))
+    rgba = rgba.astype(np.float32, copy=False)
+    over = rgba[..., :3] + (1.0 - rgba[..., 3:4]) * np.asarray(background, dtype=np.float32)
+    pixels = srgb8(over)
     height, width = pixels.shape[:2]
-    _write_parts(path, [(_spec(width, height, ("R", "G", "B"), (oiio.UINT8,), None, None), pixels)])
+    _write_parts(path, [(_png_spec(width, height, ("R", "G", "B")), pixels)])
 
 
 def work_intensity(work: np.ndarray, vmax: float | None = None) -> np.ndarray:
@@ -184,7 +208,7 @@ def write_work_png(path, work, vmax: float | None = None) -> None:
         raise ValueError(f"work must have shape (height, width), got {work.shape}")
     pixels = _to_uint8(work_intensity(work, vmax))
     height, width = pixels.shape
-    _write_parts(path, [(_spec(width, height, ("Y",), (oiio.UINT8,), None, None), pixels[..., None])])
+    _write_parts(path, [(_png_spec(width, height, ("Y",)), pixels[..., None])])
 
 
 def write_work_exr(path, images: Mapping[str, np.ndarray]) -> None:

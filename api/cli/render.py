@@ -167,6 +167,8 @@ def render(
     except (ValueError, RuntimeError) as exc:
         console.print(f"[red]error:[/] {exc}")
         raise typer.Exit(1) from None
+    finally:
+        run.write_windows()  # also after a failure or Ctrl-C: the windows rendered so far
     console.print(f"{len(frame_numbers)} frames in {run.elapsed:.2f} s "
                   f"({1000 * run.elapsed / len(frame_numbers):.1f} ms per frame) -> {out}")
 
@@ -210,13 +212,14 @@ class _Run:
                         self.visible[record.window] = result.visible
                 self.records.extend(records)
                 writes.append(writer.submit(write_outputs, self.out, frame, images, records, self.info))
-                # The records so far, so an interrupted run still leaves a readable windows.json.
-                writes.append(writer.submit(write_windows_json, self.out, list(self.records), self.info))
                 for done in [w for w in writes if w.done()]:
-                    done.result()
+                    done.result()  # a failed write stops the run now, not at the end
             for write in writes:
                 write.result()
         self.elapsed = time.perf_counter() - self.t0
+
+    def write_windows(self) -> None:
+        write_windows_json(self.out, self.records, {**self.info, "width": self.width, "height": self.height})
 
     def _window(self, frame: int, index: int, rect: Rect, camera):
         previous = self.visible.get(index) if self.temporal else None

@@ -135,3 +135,12 @@ def test_writes_replace_atomically_and_create_folders(tmp_path):
     images.write_png_preview(path, np.zeros((2, 2, 4), dtype=np.float32))
     assert os.listdir(path.parent) == ["0001.png"]
     assert read_png(path)[1][0, 0].tolist() == [118, 118, 124]  # the default background
+
+
+def test_srgb8_table_matches_the_transfer_function():
+    linear = np.concatenate([np.linspace(-0.1, 1.2, 200_001), images._SRGB8_THRESHOLDS,
+                             np.nextafter(images._SRGB8_THRESHOLDS, 0)]).astype(np.float32)
+    expected = np.round(images.srgb_encode(linear.astype(np.float64)) * 255).astype(np.uint8)
+    mismatches = np.count_nonzero(images.srgb8(linear) != expected)
+    assert mismatches == 0
+    assert images.srgb8(np.array([0.0, 1.0, 0.5], np.float32)).tolist() == [0, 255, 188]
