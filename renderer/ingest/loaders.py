@@ -1,0 +1,21 @@
+"""Dispatch a bundle to its loader (runs inside the sandbox child; imports the heavy parsers)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from renderer.ingest.bundle import open_bundle
+from renderer.ingest.gltf import load_gltf
+from renderer.ingest.limits import IngestLimits
+from renderer.ingest.usd import load_usd
+from renderer.scene import Scene
+
+
+def parse_bundle(path: str | os.PathLike, workdir: Path, limits: IngestLimits, *,
+                 fps: float = 24.0, time: float | None = None, root: str | None = None,
+                 correct_layer_units: bool = False) -> Scene:
+    bundle = open_bundle(path, workdir, limits, root=root)
+    if bundle.kind in ("glb", "gltf"):
+        return load_gltf(bundle, fps=fps)
+    return load_usd(bundle, time=time, correct_layer_units=correct_layer_units)
