@@ -1,0 +1,112 @@
+"""Scenes by name: procedural benchmark scenes and plain array files.
+
+`load_scene_spec` is what `hiviz render SCENE` and the farm's workers call with a user's string:
+- `office:N`: the seed's office block, N x N x N modules by instancing (renderer.scenes.office);
+- `office-flat:N`: the same geometry flattened into one mesh (renderers without instancing);
+- a path to a `.npz` with arrays `positions` (V, 3), `indices` (T, 3) and optional
+  `material_ids` (T,), `colors` (M, 3) and `double_sided` (a bool);
+- glTF, USD and scene-pack files, through `renderer.ingest`.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+from pathlib import Path
+
+import numpy as np
+
+from renderer.scene import Scene, single_mesh_scene
+
+# office:33 is the seed's 538M-polygon block (35,937 instances); beyond 64 the instance arrays alone
+# pass 12 MB and a render of it is no longer a benchmark anyone waits for.
+MAX_OFFICE_N = 64
+# office-flat:N stores N^3 x ~15K triangles: N = 10 is 15M triangles, about 300 MB of arrays.
+MAX_OFFICE_FLAT_N = 10
+
+INGEST_SUFFIXES = (".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz", ".zip", ".pack")
+
+ACCEPTED = (f"office:N (1 <= N <= {MAX_OFFICE_N}), office-flat:N (1 <= N <= {MAX_OFFICE_FLAT_N}), "
+            f"a .npz of arrays (positions, indices[, material_ids, colors, double_sided]), "
+            f"or a scene file ({', '.join(INGEST_SUFFIXES)})")
+
+_PROCEDURAL = re.compile(r"^(office|office-flat):(.*)$")
+
+
+def load_scene_spec(spec: str) -> Scene:
+    """The scene a user names with `spec` (see the module docstring); ValueError if unknown."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"empty scene spec; accepted: {ACCEPTED}")
+    spec = spec.strip()
+    match = _PROCEDURAL.match(spec)
+    if match:
+        return _office(match.group(1), match.group(2))
+
+    path = Path(spec)
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        return load_npz_scene(path)
+    if suffix in INGEST_SUFFIXES:
+        # Hook for the ingestion engineer: glTF / USD / bundles / scene packs.
+        if importlib.util.find_spec("renderer.ingest") is None:
+            raise ValueError(f"cannot load {spec!r}: ingestion not available yet (renderer.ingest)")
+        import renderer.ingest as ingest
+
+        if not hasattr(ingest, "load_scene_file"):
+            raise ValueError(f"cannot load {spec!r}: ingestion not available yet "
+                             "(renderer.ingest has no load_scene_file)")
+        return ingest.load_scene_file(path)
+    raise ValueError(f"unknown scene spec {spec!r}; accepted: {ACCEPTED}")
+
+
+def _office(kind: str, arg: str) -> Scene:
+    from renderer.scenes.office import office_flat_scene, office_scene
+
+    limit = MAX_OFFICE_N if kind == "office" else MAX_OFFICE_FLAT_N
+    if not re.fullmatch(r"\d+", arg.strip()):
+        raise ValueError(f"{kind}:N needs an integer N (1 <= N <= {limit}), got {arg!r}")
+    n = int(arg)
+    if not 1 <= n <= limit:
+        hint = " (use office:N, which instances, for bigger blocks)" if kind == "office-flat" else ""
+        raise ValueError(f"{kind}:N needs 1 <= N <= {limit}, got {n}{hint}")
+    return office_scene(n) if kind == "office" else office_flat_scene(n)
+
+
+def load_npz_scene(path: str | Path) -> Scene:
+    """A one-mesh scene from a `.npz` of arrays (see the module docstring)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"no such scene file: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not a readable .npz of arrays ({exc})") from None
+    missing = [name for name in ("positions", "indices") if name not in arrays]
+    if missing:
+        raise ValueError(f"{path}: missing array(s) {', '.join(missing)} "
+                         f"(has {', '.join(sorted(arrays)) or 'none'})")
+    positions, indices = arrays["positions"], arrays["indices"]
+    if positions.ndim != 2 or positions.shape[1] != 3:
+        raise ValueError(f"{path}: positions must be (V, 3), got {positions.shape}")
+    if indices.size % 3 or (indices.ndim == 2 and indices.shape[1] != 3) or indices.ndim > 2:
+        raise ValueError(f"{path}: indices must be (T, 3), got {indices.shape}")
+    if not np.issubdtype(indices.dtype, np.integer):
+        raise ValueError(f"{path}: indices must be integers, got {indices.dtype}")
+    material_ids = arrays.get("material_ids")
+    colors = arrays.get("colors")
+    double_sided = bool(np.asarray(arrays["double_sided"]).any()) if "double_sided" in arrays \
+        else False
+    return single_mesh_scene(positions, indices, material_ids, colors, double_sided,
+                             name=path.stem)
+
+
+def save_npz_scene(path: str | Path, scene: Scene) -> None:
+    """Write a one-prototype, identity-instance scene as the `.npz` that `load_npz_scene` reads."""
+    if len(scene.prototypes) != 1 or scene.instance_count != 1 or not np.allclose(
+            scene.instance_transforms[0], np.eye(3, 4)):
+        raise ValueError("only a single mesh placed once (e.g. office-flat:N) can be written as .npz")
+    proto = scene.prototypes[0]
+    np.savez(path, positions=proto.positions, indices=proto.indices,
+             material_ids=proto.material_ids, colors=scene.material_colors,
+             double_sided=np.asarray(bool(scene.material_double_sided.any())))
