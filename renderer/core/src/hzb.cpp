@@ -27,25 +27,48 @@ public:
         : m_pipe(pipe), m_prev(previous), m_visible(visible),
           m_instance_seen(pipe.scene.n_instances, 0) {}
 
-    // Pass 1 of 2.3: the primitives of last frame's visible nodes, without pyramid tests.
+    // Pass 1 of 2.3: the primitives of last frame's visible nodes, instances nearest first.
+    // Departure from the seed: its pass 1 ran on a hardware z-buffer, where drawing blind was
+    // cheaper than testing; in software the z-pyramid test per primitive (with propagation, so
+    // the pyramid is built as the pass goes) is cheaper than scan converting hidden primitives.
     void render_previous() {
         const Scene& scene = m_pipe.scene;
-        uint32_t current = kNone;
-        InstanceView view;
-        for (uint64_t key : m_prev->keys) {
-            const uint32_t inst = uint32_t(key >> 32), node = uint32_t(key);
-            if (inst >= scene.n_instances) continue;
-            if (inst != current) {
-                current = inst;
-                view = m_pipe.instance_view(inst);
-                m_pipe.open_mailbox();
+        struct Group { float distance; size_t begin, end; };
+        std::vector<Group> groups;
+        const double* eye = m_pipe.camera.position;
+        for (size_t i = 0; i < m_prev->keys.size();) {
+            const uint32_t inst = uint32_t(m_prev->keys[i] >> 32);
+            size_t j = i;
+            while (j < m_prev->keys.size() && uint32_t(m_prev->keys[j] >> 32) == inst) ++j;
+            if (inst < scene.n_instances) {
+                const Box3& b = scene.instance_bounds[inst];
+                float d = 0;
+                for (int a = 0; a < 3; ++a) {
+                    const float e = float(eye[a]);
+                    const float gap = e < b.lo[a] ? b.lo[a] - e : (e > b.hi[a] ? e - b.hi[a] : 0.f);
+                    d += gap * gap;
+                }
+                groups.push_back({d, i, j});
             }
-            const Octree& tree = view.proto->octree;
-            if (node >= tree.node_count()) continue;
-            ++m_pipe.stats.temporal_nodes_reused;
-            draw_items(view, tree.nodes()[node], false);
+            i = j;
         }
-        m_pipe.rebuild_pyramid();
+        std::sort(groups.begin(), groups.end(), [](const Group& a, const Group& b) { return a.distance < b.distance; });
+        for (const Group& g : groups) {
+            InstanceView view = m_pipe.instance_view(uint32_t(m_prev->keys[g.begin] >> 32));
+            m_pipe.open_mailbox();
+            const Octree& tree = view.proto->octree;
+            for (size_t k = g.begin; k < g.end; ++k) {
+                const uint32_t node = uint32_t(m_prev->keys[k]);
+                if (node >= tree.node_count()) continue;
+                ++m_pipe.stats.temporal_nodes_reused;
+                // Nodes are tested too: one hidden by what pass 1 drew so far stays hidden, and
+                // pass 2 skips it as drawn (culling is conservative, so the image is unchanged).
+                const OctreeNode& n = tree.nodes()[node];
+                if (m_pipe.use_pyramid() && m_pipe.box_visibility(n.tight(), view, true) != Visibility::Visible) continue;
+                draw_items(view, n, m_pipe.use_pyramid());
+            }
+        }
+        if (!m_pipe.use_pyramid()) m_pipe.rebuild_pyramid();
     }
 
     void traverse() {
@@ -58,7 +81,7 @@ public:
 private:
     void visit_instance_node(const Octree& tree, uint32_t index, const InstanceView& world) {
         const OctreeNode& n = tree.nodes()[index];
-        if (m_pipe.box_visibility(n.box(), world, true) != Visibility::Visible) return;
+        if (m_pipe.box_visibility(n.tight(), world, true) != Visibility::Visible) return;
         for (uint32_t k = 0; k < n.item_count; ++k) {
             const uint32_t inst = tree.items()[n.item_begin + k];
             if (m_instance_seen[inst]) continue;  // an instance may sit in several nodes
@@ -88,7 +111,7 @@ private:
 
     void visit_node(const InstanceView& view, const Octree& tree, uint32_t index) {
         const OctreeNode& n = tree.nodes()[index];
-        if (m_pipe.box_visibility(n.box(), view, true) != Visibility::Visible) return;
+        if (m_pipe.box_visibility(n.tight(), view, true) != Visibility::Visible) return;
         if (n.item_count) {
             const uint64_t key = (uint64_t(view.instance) << 32) | index;
             m_visible.keys.push_back(key);

@@ -18,6 +18,7 @@ struct TempNode {
     std::vector<uint32_t> items;
     std::unique_ptr<TempNode> child[8];
     uint32_t subtree_items = 0;
+    Box3 tight;
 };
 
 Box3 cube_box(const double lo[3], double size) {
@@ -35,6 +36,7 @@ public:
         if (list.size() <= m_params.leaf_size || depth >= m_params.max_depth) {
             node.items = std::move(list);
             node.subtree_items = uint32_t(node.items.size());
+            tighten(node);
             return;
         }
         const double half = 0.5 * node.size;
@@ -92,6 +94,21 @@ public:
         uint32_t total = uint32_t(node.items.size());
         for (auto& c : node.child) if (c) total += c->subtree_items;
         node.subtree_items = total;
+        tighten(node);
+    }
+
+    // The node's items' bounds clipped to its cube, with its children's tight bounds.
+    void tighten(TempNode& node) const {
+        const Box3 cube = cube_box(node.lo, node.size);
+        node.tight = Box3{};
+        for (uint32_t item : node.items) {
+            Box3 b = m_items.bounds(item);
+            b.lo = vmax(b.lo, cube.lo);
+            b.hi = vmin(b.hi, cube.hi);
+            node.tight.extend(b);
+        }
+        for (auto& c : node.child) if (c) node.tight.extend(c->tight);
+        if (node.tight.empty()) node.tight = cube;
     }
 
 private:
@@ -109,7 +126,7 @@ struct BlobHeader {
     uint32_t node_count;
     uint32_t item_count;
 };
-constexpr uint32_t kBlobVersion = 1;
+constexpr uint32_t kBlobVersion = 2;  // 2: tight node bounds
 
 }  // namespace
 
@@ -136,6 +153,7 @@ Octree Octree::build(const OctreeItems& items, const OctreeParams& params) {
         OctreeNode n{};
         for (int a = 0; a < 3; ++a) n.lo[a] = float(t->lo[a]);
         n.size = float(t->size);
+        for (int a = 0; a < 3; ++a) { n.tight_lo[a] = t->tight.lo[a]; n.tight_hi[a] = t->tight.hi[a]; }
         n.item_begin = uint32_t(tree.m_owned_items.size());
         n.item_count = uint32_t(t->items.size());
         tree.m_owned_items.insert(tree.m_owned_items.end(), t->items.begin(), t->items.end());
@@ -198,6 +216,9 @@ Octree Octree::view(const uint8_t* bytes, size_t size, uint32_t item_limit) {
                         "octree blob: child index out of range");
         }
         HIVIZ_CHECK(std::isfinite(n.size) && n.size > 0, "octree blob: bad node size");
+        for (int a = 0; a < 3; ++a)
+            HIVIZ_CHECK(std::isfinite(n.tight_lo[a]) && std::isfinite(n.tight_hi[a]) && std::isfinite(n.lo[a]),
+                        "octree blob: bad node bounds");
     }
     for (uint32_t i = 0; i < t.m_item_count; ++i)
         HIVIZ_CHECK_LT(t.m_items[i], item_limit, "octree blob: item index out of range");

@@ -273,7 +273,15 @@ void Pipeline::draw_triangle(const InstanceView& view, uint32_t prim, const Vec3
 
 Vec3 Pipeline::shade(uint32_t instance, uint32_t prim) {
     // Flat Lambert with a headlight: the light sits at the eye.
-    InstanceView view = instance_view(instance);
+    if (instance != m_shade_instance) {  // resolve meets instances in runs: keep the last one's map
+        m_shade_instance = instance;
+        m_shade_view.instance = instance;
+        m_shade_view.proto = &scene.prototypes[scene.instance_prototype[instance]];
+        AffineD m = camera.view * scene.instance_affine(instance);
+        m_shade_view.cam_from_local = m.to_float();
+        m_shade_view.mirrored = m.det() < 0;
+    }
+    const InstanceView& view = m_shade_view;
     const Prototype& p = *view.proto;
     Vec3 c[3];
     for (int k = 0; k < 3; ++k) c[k] = view.cam_from_local.apply(p.vertex(p.indices[3 * size_t(prim) + k]));
@@ -305,10 +313,9 @@ void Pipeline::resolve(RenderResult& out) {
     std::copy(m_work_cube.begin(), m_work_cube.end(), out.work_cube.get());
 
     // A small cache: neighbouring samples mostly show the same primitive.
-    constexpr int kCache = 256;
-    uint64_t cache_key[kCache];
-    Vec3 cache_rgb[kCache];
-    std::fill(cache_key, cache_key + kCache, ~uint64_t(0));
+    constexpr int kCache = 4096;
+    std::vector<uint64_t> cache_key(kCache, ~uint64_t(0));
+    std::vector<Vec3> cache_rgb(kCache);
     const float* zb = m_pyramid.zbuffer();
     const float* bg = options.background;
     for (int py = 0; py < H; ++py) {

@@ -82,6 +82,8 @@ private:
     std::vector<float> m_work_polygon, m_work_cube;  // per pixel
     std::vector<uint32_t> m_mailbox;
     uint32_t m_stamp = 0;
+    uint32_t m_shade_instance = kNone;
+    InstanceView m_shade_view;
 };
 
 }  // namespace hiviz
