@@ -148,6 +148,11 @@ class Storage:
             yield tmp
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
+            if self.local:
+                try:
+                    tmp.parent.rmdir()  # only when no other staging is under way
+                except OSError:
+                    pass
 
     def publish_tree(self, local_dir: Path, *, once: bool = False) -> list[str]:
         """Publish every file under a local folder at the same relative paths."""

@@ -1,0 +1,115 @@
+"""`hiviz worker` and `hiviz up`: the farm's processes."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+WORKER_STOP_GRACE_S = 30.0
+
+
+def register(app: typer.Typer) -> None:
+    app.command("worker")(worker)
+    app.command("up")(up)
+
+
+def worker(
+    queues: Annotated[Optional[list[str]], typer.Option(
+        "--queues", "-q", help="queues to serve, in priority order (default: hiviz-high, "
+        "hiviz-normal, hiviz-low)")] = None,
+    url: Annotated[Optional[str], typer.Option(
+        "--url", help="Redis URL (default: HIVIZ_REDIS_URL, else redis://127.0.0.1:6379/0)")] = None,
+    name: Annotated[Optional[str], typer.Option(help="worker name (default: host.pid.xxxx)")] = None,
+    burst: Annotated[bool, typer.Option(help="exit when the queues are empty")] = False,
+) -> None:
+    """Run one farm worker: renders, assembles and finishes tasks from the queues."""
+    from worker.workerproc import RedisPolicyError, run_worker
+
+    try:
+        run_worker(queues, url, name, burst)
+    except RedisPolicyError as exc:
+        typer.echo(f"hiviz worker: {exc}", err=True)
+        raise typer.Exit(2)
+
+
+def up(
+    workers: Annotated[int, typer.Option("--workers", "-w", min=1, help="worker processes")] = 2,
+    port: Annotated[int, typer.Option(help="API port (when the API is installed)")] = 8000,
+    redis_port: Annotated[int, typer.Option(help="redis-server port")] = 6379,
+    data: Annotated[Path, typer.Option(help="folder for Redis data and (by default) results")] = Path("hiviz-data"),
+    storage: Annotated[Optional[str], typer.Option(
+        help="results storage URL (default: HIVIZ_STORAGE_URL, else DATA/storage)")] = None,
+) -> None:
+    """A one-machine farm: redis-server (AOF on, noeviction), N workers and the API. Ctrl-C stops it."""
+    from worker.dispatch import Farm
+    from worker.redis_server import RedisServer
+
+    data = data.resolve()
+    storage_url = storage or os.environ.get("HIVIZ_STORAGE_URL") or (data / "storage").as_uri()
+    server = RedisServer(data / "redis", port=redis_port)
+    try:
+        server.start()
+    except RuntimeError as exc:
+        typer.echo(f"hiviz up: {exc}", err=True)
+        raise typer.Exit(1)
+    env = {**os.environ, "HIVIZ_REDIS_URL": server.url, "HIVIZ_STORAGE_URL": storage_url}
+    os.environ.update({"HIVIZ_REDIS_URL": server.url, "HIVIZ_STORAGE_URL": storage_url})
+    from worker.settings import get_settings
+
+    get_settings.cache_clear()
+    Farm(server.url).register_storage(overwrite=True)
+
+    children: list[tuple[str, subprocess.Popen]] = []
+    stopping = {"now": False}
+
+    def on_signal(signum, frame):
+        stopping["now"] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        for i in range(workers):
+            # Own sessions: Ctrl-C reaches only us, and we stop everything in order.
+            proc = subprocess.Popen([sys.executable, "-m", "worker.workerproc", "--url", server.url],
+                                    env=env, start_new_session=True)
+            children.append((f"worker {i + 1}", proc))
+        api_line = "API: not installed"
+        if importlib.util.find_spec("api.app") is not None:
+            proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "api.app:app", "--host", "127.0.0.1",
+                                     "--port", str(port)], env=env, start_new_session=True)
+            children.append(("api", proc))
+            api_line = f"API: http://127.0.0.1:{port}/"
+        typer.echo(f"hiviz farm up: Redis {server.url} (data {server.data_dir}), {workers} workers, "
+                   f"storage {storage_url}; {api_line}. Ctrl-C stops it.")
+        while not stopping["now"]:
+            for label, proc in children:
+                if proc.poll() is not None:
+                    typer.echo(f"hiviz up: {label} exited with {proc.returncode}; stopping", err=True)
+                    stopping["now"] = True
+            time.sleep(0.3)
+    finally:
+        typer.echo("hiviz up: stopping workers (running tasks are handed back)...")
+        _stop_all(children)
+        server.stop()
+        typer.echo("hiviz up: stopped")
+
+
+def _stop_all(children: list[tuple[str, subprocess.Popen]]) -> None:
+    for _label, proc in children:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)  # warm shutdown: the current task is handed back
+    deadline = time.monotonic() + WORKER_STOP_GRACE_S
+    for _label, proc in children:
+        try:
+            proc.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

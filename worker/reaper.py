@@ -1,0 +1,226 @@
+"""Keeping the farm honest: heartbeats, the reaper and the reconciler.
+
+RQ notices a dead worker's job only at its maintenance, about every 10 minutes, and has had bugs
+marking finished jobs abandoned. So every worker runs a thread (in its main process, not the work
+horse) that:
+- refreshes the worker's heartbeat key every `heartbeat_interval` (it expires after
+  `heartbeat_ttl`);
+- as the *reaper* (one worker at a time, under a Redis lock): puts back on the queue every
+  running task whose worker's heartbeat is gone, under a fresh token: a SIGKILLed worker's task
+  runs again within heartbeat_ttl + reaper_interval (16 s by default, the bound is 60 s);
+- moves due retries (RQ's backoff) from the scheduled registries to their queues;
+- as the *reconciler*: re-creates jobs that Redis lost from their manifests in storage (plan,
+  parts, timing files), and re-enqueues tasks the farm state says are queued but RQ no longer has.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+
+import redis
+from rq import Queue
+from rq.exceptions import NoSuchJobError
+from rq.job import Job, JobStatus
+from rq.scheduler import RQScheduler
+
+from worker.dispatch import ALL_QUEUES, Farm
+from worker.planner import Plan
+from worker.spec import JobSpec
+from worker.state import FINISH_TASK, TERMINAL, assemble_task_id, new_token
+from worker.storage import JobStore, Storage
+
+log = logging.getLogger("hiviz.reaper")
+
+# A task queued this recently may simply not have reached RQ yet; leave it alone.
+QUEUED_GRACE_S = 10.0
+LIVE_RQ_STATES = {JobStatus.QUEUED, JobStatus.STARTED, JobStatus.SCHEDULED, JobStatus.DEFERRED}
+
+
+def reap(farm: Farm) -> int:
+    """Re-enqueue running tasks whose worker is gone. Returns how many."""
+    state = farm.state
+    live = set(state.live_workers())
+    count = 0
+    for job_id in state.active_jobs():
+        for task_id in state.running(job_id):
+            task = state.task(job_id, task_id)
+            if task.get("state") != "running":
+                state.r.srem(state._k(job_id, "running"), task_id)
+                continue
+            dead = task.get("worker", "")
+            if dead in live:
+                continue
+            fresh = new_token(job_id, task_id)
+            ttl = farm.settings.heartbeat_ttl
+            outcome = state.record_failure(
+                job_id, task_id, task["token"], dead, f"worker {dead} lost (no heartbeat for {ttl:g} s)",
+                max_attempts=farm.settings.max_attempts, lost=True, requeue_token=fresh)
+            if outcome == "requeued":
+                farm.push(job_id, task_id, fresh, at_front=True)
+                count += 1
+                log.warning("reaped %s/%s from lost worker %s", job_id, task_id, dead)
+    return count
+
+
+def move_due_retries(farm: Farm, scheduler: RQScheduler) -> None:
+    scheduler.acquire_locks()
+    if scheduler.acquired_locks:
+        try:
+            scheduler.enqueue_scheduled_jobs()
+        finally:
+            scheduler.release_locks()
+
+
+def reconcile(farm: Farm) -> dict[str, int]:
+    """Bring Redis in line with storage and RQ. Returns counts of what was fixed."""
+    fixed = {"rebuilt": 0, "requeued": 0}
+    root = Storage(farm.settings.storage_url, farm.settings.storage_options)
+    for job_id in root.listdir("active"):
+        if job_id.startswith(".") or farm.state.job_exists(job_id):
+            continue
+        if rebuild_job(farm, job_id):
+            fixed["rebuilt"] += 1
+    for job_id in farm.state.active_jobs():
+        fixed["requeued"] += requeue_lost(farm, job_id)
+    return fixed
+
+
+def rebuild_job(farm: Farm, job_id: str) -> bool:
+    """Re-create a job's farm state from its manifest and results in storage."""
+    store = JobStore.for_job(farm.settings.storage_url, job_id, farm.settings.storage_options)
+    try:
+        manifest = store.storage.read_json("job.json")
+        plan = Plan.from_json(store.storage.read_json("plan.json"))
+    except FileNotFoundError:
+        return False
+    if manifest.get("state") in TERMINAL:
+        farm.mark_inactive(job_id)
+        return False
+    spec = JobSpec.model_validate(manifest["spec"])
+    all_keys = {w.key for w in plan.windows}
+    assembled = {f for f in plan.frames if store.frame_assembled(f)}
+    stored = {f: (all_keys if f in assembled else store.parts_done(f)) for f in plan.frames}
+    done = [t.id for t in plan.tasks
+            if all(plan.windows[t.window].key in stored[f] for f in t.frames)]
+    farm.state.create_job(job_id, spec.to_json(), plan, farm.settings.storage_url,
+                          manifest.get("queue", "hiviz-normal"), manifest.get("tenant", ""),
+                          tasks_done=done, frames_stored=stored, frames_assembled=assembled,
+                          state="running")
+    farm.state.r.hset(farm.state.job_key(job_id), "created_at", manifest.get("created_at", time.time()))
+    n = farm.enqueue_pending(job_id)
+    log.warning("rebuilt job %s from storage: %d frames assembled, %d tasks re-enqueued",
+                job_id, len(assembled), n)
+    return True
+
+
+def requeue_lost(farm: Farm, job_id: str) -> int:
+    """Tasks the farm thinks are queued but RQ lost or gave up on; due work never enqueued."""
+    state = farm.state
+    if state.job_state(job_id) not in ("queued", "running"):
+        return 0
+    tasks = state.tasks(job_id)
+    live = set(state.live_workers())
+    count = 0
+    now = time.time()
+    for task_id, task in tasks.items():
+        st = task.get("state")
+        if st == "pending":
+            count += bool(farm.enqueue(job_id, task_id))
+            continue
+        if st == "waiting":
+            _promote_if_ready(farm, job_id, task_id, tasks)
+            continue
+        if st != "queued" or now - float(task.get("queued_at") or 0) < QUEUED_GRACE_S:
+            continue
+        token = task.get("token", "")
+        if _rq_job_alive(farm, token, live):
+            continue
+        fresh = new_token(job_id, task_id)
+        if state.release(job_id, task_id, token, "queued", new_token=fresh):
+            farm.push(job_id, task_id, fresh)
+            count += 1
+            log.warning("re-enqueued %s/%s: RQ lost job %s", job_id, task_id, token)
+    return count
+
+
+def _promote_if_ready(farm: Farm, job_id: str, task_id: str, tasks: dict) -> None:
+    state = farm.state
+    if task_id == FINISH_TASK:
+        if len(state.assembled(job_id)) == len(state.plan(job_id).frames):
+            if state._assembly_ready(job_id, FINISH_TASK):
+                farm.finish_due(job_id)
+        return
+    frame = int(task_id[1:])
+    stored = state.frames_stored(job_id, frame)
+    if len(stored) == int(state.job(job_id)["windows_per_frame"]):
+        if state._assembly_ready(job_id, assemble_task_id(frame)):
+            farm.assembly_due(job_id, frame)
+
+
+def _rq_job_alive(farm: Farm, token: str, live_workers: set[str]) -> bool:
+    if not token:
+        return False
+    try:
+        job = Job.fetch(token, connection=farm.rq)
+    except NoSuchJobError:
+        return False
+    status = job.get_status(refresh=False)
+    if status not in LIVE_RQ_STATES:
+        return False
+    if status == JobStatus.STARTED and job.worker_name and job.worker_name not in live_workers:
+        return False  # its worker died between dequeue and claim
+    return True
+
+
+class Maintenance(threading.Thread):
+    """The heartbeat / reaper / reconciler thread of one worker process."""
+
+    def __init__(self, worker_name: str, redis_url: str, current_task=lambda: None):
+        super().__init__(name="hiviz-maintenance", daemon=True)
+        self.worker_name = worker_name
+        # Own connections: nothing this thread holds is touched by a forked work horse.
+        self.farm = Farm(redis_url)
+        self.current_task = current_task
+        self.stopping = threading.Event()
+        self.scheduler = RQScheduler([Queue(q, connection=self.farm.rq) for q in ALL_QUEUES],
+                                     connection=self.farm.rq)
+        self.info = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()}
+
+    def beat(self) -> None:
+        current = self.current_task() or {}
+        self.farm.state.heartbeat(self.worker_name, {**self.info, **current},
+                                  self.farm.settings.heartbeat_ttl)
+
+    def run(self) -> None:
+        s = self.farm.settings
+        next_reap = next_reconcile = 0.0
+        while not self.stopping.is_set():
+            try:
+                self.beat()
+                now = time.monotonic()
+                if now >= next_reap:
+                    next_reap = now + s.reaper_interval
+                    if self.farm.state.try_lock("reaper", self.worker_name, s.reaper_interval * 0.9):
+                        reap(self.farm)
+                    move_due_retries(self.farm, self.scheduler)
+                if now >= next_reconcile:
+                    next_reconcile = now + s.reconcile_interval
+                    if self.farm.state.try_lock("reconciler", self.worker_name, s.reconcile_interval * 0.9):
+                        reconcile(self.farm)
+            except redis.exceptions.ConnectionError as exc:
+                log.warning("maintenance: Redis unreachable (%s); retrying", exc)
+            except Exception:
+                log.exception("maintenance pass failed")
+            self.stopping.wait(s.heartbeat_interval)
+
+    def stop(self) -> None:
+        self.stopping.set()
+        self.join(timeout=5)
+        try:
+            self.farm.state.worker_gone(self.worker_name)
+        except redis.exceptions.RedisError:
+            pass

@@ -1,0 +1,107 @@
+"""From a job's `scene` string to a compiled scene, cached per host and per worker process.
+
+A scene is a built-in spec (`office:6`, built by `renderer.scenes`) or a scene pack: a path, a
+URL, or a name relative to the farm's storage (`scenes/<id>.hvpack`). A pack is fetched once per
+host into the cache folder (temporary name, then rename, under a file lock) and memory-mapped
+by every task on that host. Within a worker the compiled scene is kept in a small cache in the
+*parent* process, so the work horses forked for each task inherit it without loading anything.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import threading
+import uuid
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from worker.storage import Storage
+
+BUILTIN_SCHEMES = ("file://", "s3://", "memory://", "gs://", "http://", "https://")
+PACK_SUFFIXES = (".hvpack", ".pack")
+
+
+def is_builtin(scene: str) -> bool:
+    """Whatever `renderer.scenes.load_scene_spec` reads (`office:6`, a local .npz or scene file);
+    scene packs and URLs go through storage and the host's cache instead."""
+    return not scene.startswith(BUILTIN_SCHEMES) and not scene.endswith(PACK_SUFFIXES)
+
+
+@dataclass
+class LoadedScene:
+    scene: Any  # renderer.scene.Scene
+    core: Any  # the compiled scene
+    ref: str
+
+
+class SceneCache:
+    """Compiled scenes by reference, most recent last; at most `capacity` kept."""
+
+    def __init__(self, capacity: int = 2):
+        self.capacity = capacity
+        self._items: OrderedDict[str, LoadedScene] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, ref: str, storage: Storage | None, cache_dir: str | os.PathLike) -> LoadedScene:
+        with self._lock:
+            if ref in self._items:
+                self._items.move_to_end(ref)
+                return self._items[ref]
+        loaded = load_scene(ref, storage, cache_dir)
+        with self._lock:
+            self._items[ref] = loaded
+            while len(self._items) > self.capacity:
+                self._items.popitem(last=False)
+        return loaded
+
+    def peek(self, ref: str) -> LoadedScene | None:
+        return self._items.get(ref)
+
+
+SCENES = SceneCache()
+
+
+def load_scene(ref: str, storage: Storage | None, cache_dir: str | os.PathLike) -> LoadedScene:
+    if is_builtin(ref):
+        from renderer.scenes import load_scene_spec
+
+        scene = load_scene_spec(ref)
+        return LoadedScene(scene, scene.to_core(), ref)
+    from renderer.pack import open_pack
+
+    local = fetch_pack(ref, storage, cache_dir)
+    scene, octrees = open_pack(local)
+    return LoadedScene(scene, scene.to_core(octrees=octrees), ref)
+
+
+def fetch_pack(ref: str, storage: Storage | None, cache_dir: str | os.PathLike) -> Path:
+    """The pack as a local file: as is when local, else copied once into the host's cache."""
+    if ref.startswith("file://"):
+        return Path(ref[len("file://"):])
+    if not ref.startswith(BUILTIN_SCHEMES):
+        if os.path.exists(ref):
+            return Path(ref)
+        if storage is None:
+            raise FileNotFoundError(f"scene pack {ref!r} not found")
+        if storage.local:
+            return Path(storage.path(ref))
+        source, rel = storage, ref
+    else:
+        source, rel = Storage(ref.rsplit("/", 1)[0], None), ref.rsplit("/", 1)[1]
+    digest = hashlib.sha256(f"{source.url}|{source.path(rel)}".encode()).hexdigest()[:32]
+    cache = Path(cache_dir) / "packs"
+    cache.mkdir(parents=True, exist_ok=True)
+    target = cache / f"{digest}.hvpack"
+    if target.exists():
+        return target
+    with open(cache / f"{digest}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one download per host, however many workers ask
+        if not target.exists():
+            tmp = cache / f".{digest}.{uuid.uuid4().hex}"
+            source.get_file(rel, tmp)
+            os.replace(tmp, target)
+    return target

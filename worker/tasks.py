@@ -1,0 +1,182 @@
+"""The RQ task: `run_task(job_id, task_id, token)`, thin, taking ids only.
+
+It claims the task in the farm state (the token fences off stale copies), does the work of its
+kind (render a window over a chunk of frames, assemble a frame, finish the job) and records the
+outcome. A failure is recorded with its reason; the farm state decides whether RQ retries it.
+Callable directly in tests: it needs only Redis and storage.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+
+from worker.assemble import finish_job, write_frame
+from worker.dispatch import Farm
+from worker.scenes import SCENES
+from worker.spec import JobSpec
+from worker.state import FINISH_TASK, new_token
+from worker.storage import Storage
+from worker.windows import WindowPart, render_window_frames
+
+log = logging.getLogger("hiviz.tasks")
+
+# Set in a work horse when its worker is asked to stop (SIGTERM): the task hands back the rest
+# of its frames at the next frame boundary instead of finishing them.
+STOP_REQUESTED = threading.Event()
+
+
+class ResourceLimitExceeded(Exception):
+    """A per-task cap (memory, wall clock) was exceeded: the task fails for good with the reason."""
+
+
+def worker_name() -> str:
+    return os.environ.get("RQ_WORKER_ID") or f"{socket.gethostname()}.{os.getpid()}"
+
+
+def run_task(job_id: str, task_id: str, token: str) -> str:
+    farm = Farm()
+    state = farm.state
+    worker = worker_name()
+    verdict = state.claim(job_id, task_id, token, worker, banned_ok=_may_work_on(farm, job_id, worker))
+    if verdict == "banned":
+        return _hand_to_another_worker(farm, job_id, task_id, token)
+    if verdict != "ok":
+        log.info("task %s/%s not run: %s", job_id, task_id, verdict)
+        return verdict
+    kind = state.task(job_id, task_id).get("kind")
+    try:
+        if kind == "render":
+            return _render(farm, job_id, task_id, token, worker)
+        if kind == "assemble":
+            return _assemble(farm, job_id, task_id, token)
+        return _finish(farm, job_id, token)
+    except Exception as exc:
+        reason, permanent = describe_failure(exc, farm)
+        outcome = state.record_failure(job_id, task_id, token, worker, reason, permanent=permanent,
+                                       max_attempts=farm.settings.max_attempts)
+        log.warning("task %s/%s failed (%s): %s", job_id, task_id, outcome, reason)
+        if outcome == "retry":
+            raise  # RQ retries it, with backoff
+        if outcome == "failed":
+            _job_failed(farm, job_id)
+        return f"failed: {reason}"
+
+
+def describe_failure(exc: BaseException, farm: Farm) -> tuple[str, bool]:
+    from rq.timeouts import JobTimeoutException
+
+    if isinstance(exc, JobTimeoutException):
+        return f"wall-clock limit of {farm.settings.task_timeout} s exceeded", True
+    if isinstance(exc, MemoryError):
+        return f"memory limit of {farm.settings.task_memory_mb} MiB exceeded", True
+    if isinstance(exc, ResourceLimitExceeded):
+        return str(exc), True
+    return f"{type(exc).__name__}: {exc}", False
+
+
+def _may_work_on(farm: Farm, job_id: str, worker: str) -> bool:
+    """False when this worker failed this job too often and a better worker is alive."""
+    limit = farm.settings.worker_failure_limit
+    fails = farm.state.worker_failures(job_id)
+    if fails.get(worker, 0) < limit:
+        return True
+    others = [w for w in farm.state.live_workers() if w != worker and fails.get(w, 0) < limit]
+    return not others
+
+
+def _hand_to_another_worker(farm: Farm, job_id: str, task_id: str, token: str) -> str:
+    time.sleep(1.0)  # let a healthier worker be the one to dequeue it
+    fresh = new_token(job_id, task_id)
+    if farm.state.release(job_id, task_id, token, "queued", new_token=fresh):
+        farm.push(job_id, task_id, fresh)
+    return "banned"
+
+
+def _context(farm: Farm, job_id: str):
+    job = farm.state.job(job_id)
+    spec = JobSpec.model_validate_json(job["spec"])
+    plan = farm.state.plan(job_id)
+    store = farm.store(job_id, job["storage_url"])
+    return job, spec, plan, store
+
+
+def _render(farm: Farm, job_id: str, task_id: str, token: str, worker: str) -> str:
+    state = farm.state
+    job, spec, plan, store = _context(farm, job_id)
+    task = plan.task(task_id)
+    window = plan.windows[task.window]
+    # Frames this window already has (a retry resumes where the last attempt stopped).
+    p = state.r.pipeline(transaction=False)
+    for f in task.frames:
+        p.sismember(state._k(job_id, f"frame:{f}"), window.key)
+    stored = {f for f, has in zip(task.frames, p.execute()) if has}
+    loaded = SCENES.get(spec.scene, Storage(job["storage_url"], farm.settings.storage_options),
+                        farm.settings.cache_dir)
+    stop = {"why": ""}
+
+    def should_stop(frame: int) -> bool:
+        if STOP_REQUESTED.is_set():
+            stop["why"] = "shutdown"
+        else:
+            job_state = state.job_state(job_id)
+            if job_state in ("cancelled", "failed", "paused"):
+                stop["why"] = job_state
+        return bool(stop["why"])
+
+    for part in render_window_frames(loaded, spec, plan, window, task.frames, worker=worker,
+                                     skip=stored.__contains__, should_stop=should_stop):
+        store.write_part(part.frame, window.key, part.arrays(), part.meta())
+        if state.window_stored(job_id, part.frame, window.key, part.meta()):
+            farm.assembly_due(job_id, part.frame)
+    why = stop["why"]
+    if why == "shutdown":
+        fresh = new_token(job_id, task_id)
+        if state.release(job_id, task_id, token, "queued", new_token=fresh):
+            farm.push(job_id, task_id, fresh, at_front=True)
+        return "handed back"
+    if why == "paused":
+        state.release(job_id, task_id, token, "pending")
+        return "paused"
+    if why:
+        state.release(job_id, task_id, token, "cancelled")
+        return why
+    state.complete(job_id, task_id, token)
+    return "done"
+
+
+def _assemble(farm: Farm, job_id: str, task_id: str, token: str) -> str:
+    state = farm.state
+    job, spec, plan, store = _context(farm, job_id)
+    frame = int(task_id[1:])
+    parts = [WindowPart.from_stored(*store.read_part(frame, w.key)) for w in plan.windows]
+    write_frame(store, spec, plan, frame, parts, float(job["created_at"]))
+    state.complete(job_id, task_id, token)
+    last = state.frame_assembled(job_id, frame)
+    store.drop_parts(frame)
+    if last:
+        farm.finish_due(job_id)
+    return "assembled"
+
+
+def _finish(farm: Farm, job_id: str, token: str) -> str:
+    state = farm.state
+    job, spec, plan, store = _context(farm, job_id)
+    record = {"id": job_id, "tenant": job.get("tenant", ""), "queue": job.get("queue", ""),
+              "created_at": float(job["created_at"]),
+              "started_at": float(job["started_at"] or job["created_at"]),
+              "finished_at": time.time()}
+    finish_job(store, spec, plan, record, float(job["created_at"]))
+    store.storage.delete("parts")
+    state.complete(job_id, FINISH_TASK, token)
+    state.set_job_state(job_id, "finished")
+    farm.mark_inactive(job_id)
+    return "finished"
+
+
+def _job_failed(farm: Farm, job_id: str) -> None:
+    farm._write_state(job_id, "failed")
+    farm.mark_inactive(job_id)

@@ -1,0 +1,151 @@
+"""Rendering one window over consecutive frames: the body of a render task, local or on the farm.
+
+The previous frame's visible set is carried from frame to frame (temporal coherence, seed 2.3),
+so a task's frames are rendered in order. The window is rendered with the job's apron and cropped
+to its interior, so the stitched frame equals a whole-frame render.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from worker.planner import Plan, Window
+from worker.scenes import LoadedScene
+from worker.spec import JobSpec
+
+ARRAY_NAMES = ("rgba", "z", "prim_id", "instance_id")
+
+
+@dataclass
+class WindowPart:
+    """One window of one frame, cropped to the window: what a task stores and assembly pastes."""
+
+    frame: int
+    window: int
+    rect: tuple[int, int, int, int]
+    rgba: np.ndarray
+    z: np.ndarray
+    prim_id: np.ndarray
+    instance_id: np.ndarray
+    work: dict[str, np.ndarray]
+    stats: dict[str, Any]
+    start: float  # epoch seconds
+    end: float
+    render_ms: float
+    worker: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {name: getattr(self, name) for name in ARRAY_NAMES}
+        out.update({f"work.{name}": values for name, values in self.work.items()})
+        return out
+
+    def meta(self) -> dict[str, Any]:
+        return {"frame": self.frame, "window": self.window, "rect": list(self.rect),
+                "stats": _json_safe(self.stats), "start": self.start, "end": self.end,
+                "render_ms": self.render_ms, "worker": self.worker, **self.extra}
+
+    @staticmethod
+    def from_stored(arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> "WindowPart":
+        work = {k[len("work."):]: v for k, v in arrays.items() if k.startswith("work.")}
+        return WindowPart(meta["frame"], meta["window"], tuple(meta["rect"]),
+                          *(arrays[name] for name in ARRAY_NAMES), work=work,
+                          stats=meta["stats"], start=meta["start"], end=meta["end"],
+                          render_ms=meta["render_ms"], worker=meta.get("worker", ""))
+
+
+def camera_path_of(spec: JobSpec, scene) -> Any:
+    """The job's camera path: given inline, named in the scene, or the scene's first camera,
+    else one orbit around the scene's bounds."""
+    from renderer.camera_path import orbit_path, parse_camera_path
+
+    if spec.camera is not None:
+        path = parse_camera_path(spec.camera)
+        if path.scene_camera is None:
+            return path
+        name = path.scene_camera
+        if name not in scene.cameras:
+            raise ValueError(f"scene has no camera {name!r} (it has {sorted(scene.cameras)})")
+        return _as_path(scene.cameras[name])
+    if scene.cameras:
+        return _as_path(next(iter(scene.cameras.values())))
+    return orbit_path(scene.bounds())  # as `hiviz render` does
+
+
+def _as_path(value):
+    """A camera path, or a fixed `Camera` (a scene camera without animation)."""
+    from renderer.camera import Camera
+    from renderer.camera_path import CameraPath, parse_camera_path
+
+    return value if isinstance(value, (CameraPath, Camera)) else parse_camera_path(value)
+
+
+def camera_for(path, frame: int, width: int, height: int):
+    from renderer.camera import Camera
+    from renderer.camera_path import camera_at
+
+    if isinstance(path, Camera):
+        return path.with_size(width, height)
+    return camera_at(path, frame, width, height)
+
+
+def render_options(spec: JobSpec):
+    from renderer.render import RenderOptions
+
+    return RenderOptions(algorithm=spec.algorithm, samples=spec.samples, temporal=spec.temporal,
+                         filter="cosine" if spec.filter == "cosine-hump" else "box")
+
+
+def render_window_frames(loaded: LoadedScene, spec: JobSpec, plan: Plan, window: Window,
+                         frames: Iterable[int], *, worker: str = "",
+                         skip: Callable[[int], bool] = lambda f: False,
+                         should_stop: Callable[[int], bool] = lambda f: False) -> Iterator[WindowPart]:
+    """Yield the window's part for each frame in order; `skip` frames already stored, stop
+    before a frame when `should_stop` says so (cancel, pause, shutdown)."""
+    from renderer.render import render_window
+
+    path = camera_path_of(spec, loaded.scene)
+    opts = render_options(spec)
+    rect = window.render_rect(plan.width, plan.height, plan.apron)
+    ox, oy = window.x - rect[0], window.y - rect[1]
+    rows, cols = slice(oy, oy + window.h), slice(ox, ox + window.w)
+    previous = None
+    for frame in frames:
+        if should_stop(frame):
+            return
+        if skip(frame):
+            previous = None  # the chain is broken; the image is the same without it
+            continue
+        camera = camera_for(path, frame, plan.width, plan.height)
+        start = time.time()
+        t0 = time.perf_counter()
+        res = render_window(loaded.core, camera, rect, opts,
+                            previous=previous if spec.temporal else None)
+        render_ms = (time.perf_counter() - t0) * 1000.0
+        previous = res.visible if spec.temporal else None
+        yield WindowPart(
+            frame, window.index, (window.x, window.y, window.w, window.h),
+            np.ascontiguousarray(res.rgba[rows, cols]), np.ascontiguousarray(res.z[rows, cols]),
+            np.ascontiguousarray(res.prim_id[rows, cols]),
+            np.ascontiguousarray(res.instance_id[rows, cols]),
+            {name: np.ascontiguousarray(v[rows, cols]) for name, v in res.work.items()},
+            dict(res.stats), start, time.time(), render_ms, worker)
+
+
+def _json_safe(stats: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for name, value in stats.items():
+        if isinstance(value, (bool, np.bool_)):
+            out[name] = bool(value)
+        elif isinstance(value, (int, np.integer)):
+            out[name] = int(value)
+        elif isinstance(value, (float, np.floating)):
+            out[name] = float(value)
+        elif isinstance(value, (str, list, dict)) or value is None:
+            out[name] = value
+    return out

@@ -1,0 +1,268 @@
+"""The farm's RQ worker: `FarmWorker`, and `run_worker` behind `hiviz worker`.
+
+What it adds to rq's forking Worker:
+- heavy modules (numpy, OpenImageIO, the compiled core) are imported before the first fork, and
+  the job's compiled scene is loaded in the worker process just before forking, so every work
+  horse inherits both instead of loading them (rq's "Preload libraries");
+- it refuses to start unless Redis runs with `maxmemory-policy noeviction` (evicting keys would
+  silently drop farm state);
+- per-task caps, enforced from the parent, which keeps serving afterwards: the work horse gets an
+  RLIMIT_DATA of its current data size plus `task_memory_mb` (allocations past it raise
+  MemoryError) and is killed if its private memory passes the cap anyway; a horse still running
+  `task_timeout` + 5 s after it started is killed (rq's own hard limit is timeout + 60 s, and its
+  in-horse alarm cannot interrupt a long call into the core). Either fails the task with the reason;
+- a horse killed from outside (the OOM killer) fails its attempt with that reason and is retried
+  at once;
+- SIGTERM (warm shutdown): the horse is told to hand back its task at the next frame boundary
+  (frames already rendered are kept), then the worker exits; a second SIGTERM is a cold shutdown;
+- the work horse dies with its worker (PR_SET_PDEATHSIG), so a lost worker leaves no orphan
+  rendering unsupervised;
+- a maintenance thread: heartbeats, reaper, reconciler (`worker.reaper`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import resource
+import signal
+import socket
+import sys
+import time
+import uuid
+
+import psutil
+import redis
+from rq import Worker
+
+from worker.dispatch import ALL_QUEUES
+from worker.reaper import Maintenance
+from worker.settings import FarmSettings, get_settings
+
+log = logging.getLogger("hiviz.worker")
+HARD_LIMIT_GRACE_S = 5.0
+PR_SET_PDEATHSIG = 1
+
+
+class RedisPolicyError(RuntimeError):
+    pass
+
+
+def check_redis_policy(conn: redis.Redis) -> None:
+    """Refuse a Redis that may evict keys."""
+    try:
+        policy = conn.config_get("maxmemory-policy").get("maxmemory-policy")
+    except redis.exceptions.ResponseError:  # CONFIG disabled (managed Redis): INFO says it too
+        policy = conn.info("memory").get("maxmemory_policy")
+    if isinstance(policy, bytes):
+        policy = policy.decode()
+    if policy != "noeviction":
+        raise RedisPolicyError(
+            f"Redis runs with maxmemory-policy {policy!r}; the farm needs 'noeviction' (evicted keys "
+            "would lose jobs). Start redis-server with --maxmemory-policy noeviction or set it "
+            "with CONFIG SET maxmemory-policy noeviction.")
+
+
+def preload() -> None:
+    """Import what every task needs, once, before the first fork."""
+    import numpy  # noqa: F401
+    import OpenImageIO  # noqa: F401
+
+    import renderer.camera_path  # noqa: F401
+    import renderer.outputs  # noqa: F401
+    import worker.assemble  # noqa: F401
+    import worker.tasks  # noqa: F401
+    try:
+        import renderer.render  # noqa: F401
+        from renderer import _core  # noqa: F401
+    except ImportError as exc:  # the worker can still assemble; renders will fail with this
+        log.warning("compiled core not importable: %s", exc)
+
+
+def _data_size_bytes() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmData:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+class FarmWorker(Worker):
+    def __init__(self, *args, settings: FarmSettings | None = None, **kwargs):
+        kwargs.setdefault("job_monitoring_interval", 1)
+        super().__init__(*args, **kwargs)
+        self.settings = settings or get_settings()
+        self._kill_reason: str | None = None
+        self._current: dict | None = None
+        self._horse_started = 0.0
+        self.maintenance: Maintenance | None = None
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def work(self, *args, **kwargs):
+        check_redis_policy(self.connection)
+        url = self.settings.redis_url
+        self.maintenance = Maintenance(self.name, url, current_task=lambda: self._current)
+        self.maintenance.beat()
+        self.maintenance.start()
+        try:
+            return super().work(*args, **kwargs)
+        finally:
+            self.maintenance.stop()
+
+    def request_stop(self, signum, frame):
+        # Warm shutdown: let the horse hand its task back at the next frame boundary.
+        if self.horse_pid:
+            try:
+                os.kill(self.horse_pid, signal.SIGUSR1)
+            except ProcessLookupError:
+                pass
+        super().request_stop(signum, frame)
+
+    # -- one task --------------------------------------------------------------------------
+    def execute_job(self, job, queue):
+        self._kill_reason = None
+        job_id, task_id = (job.args + ("", ""))[:2] if job.args else ("", "")
+        self._current = {"job": job_id, "task": task_id, "since": time.time()}
+        self._warm_scene(job_id)
+        try:
+            super().execute_job(job, queue)
+        finally:
+            self._current = None
+
+    def _warm_scene(self, job_id: str) -> None:
+        """Load the job's scene here, before the fork, so horses inherit it."""
+        if not job_id:
+            return
+        try:
+            from worker.scenes import SCENES
+            from worker.spec import JobSpec
+            from worker.state import FarmState
+            from worker.storage import Storage
+
+            state = FarmState(self.connection)
+            raw = state.r.hget(state.job_key(job_id), "spec")
+            storage_url = state.r.hget(state.job_key(job_id), "storage_url")
+            if raw:
+                spec = JobSpec.model_validate_json(raw)
+                SCENES.get(spec.scene, Storage(storage_url, self.settings.storage_options),
+                           self.settings.cache_dir)
+        except Exception as exc:  # the horse will load it again and fail with the reason
+            log.warning("could not preload the scene of job %s: %s", job_id, exc)
+
+    def fork_work_horse(self, job, queue):
+        self._horse_started = time.monotonic()
+        super().fork_work_horse(job, queue)
+
+    def main_work_horse(self, job, queue):
+        _die_with_parent()
+        limit = _data_size_bytes() + self.settings.task_memory_mb * 1024 * 1024
+        try:
+            resource.setrlimit(resource.RLIMIT_DATA, (limit, resource.getrlimit(resource.RLIMIT_DATA)[1]))
+        except (ValueError, OSError) as exc:
+            log.warning("could not set the memory limit: %s", exc)
+        from worker import tasks
+
+        signal.signal(signal.SIGUSR1, lambda *_: tasks.STOP_REQUESTED.set())
+        super().main_work_horse(job, queue)
+
+    def maintain_heartbeats(self, job, execution):
+        super().maintain_heartbeats(job, execution)
+        self._enforce_limits(job)
+
+    def _enforce_limits(self, job) -> None:
+        if not self.horse_pid:
+            return
+        elapsed = time.monotonic() - self._horse_started
+        timeout = job.timeout if job.timeout and job.timeout > 0 else self.settings.task_timeout
+        if elapsed > timeout + HARD_LIMIT_GRACE_S:
+            self._kill_reason = f"wall-clock limit of {timeout} s exceeded"
+        else:
+            try:
+                uss = psutil.Process(self.horse_pid).memory_full_info().uss
+            except (psutil.NoSuchProcess, psutil.AccessDenied):
+                return
+            cap = self.settings.task_memory_mb * 1024 * 1024
+            if uss > cap:
+                self._kill_reason = (f"memory limit of {self.settings.task_memory_mb} MiB exceeded "
+                                     f"({uss / 2**20:.0f} MiB private)")
+        if self._kill_reason:
+            log.warning("killing work horse %s: %s", self.horse_pid, self._kill_reason)
+            self.kill_horse(signal.SIGKILL)
+
+    def handle_work_horse_killed(self, job, retpid, ret_val, rusage):
+        """Record why the horse died; retry at once unless a cap was exceeded."""
+        from worker.state import FarmState
+
+        if ret_val is not None and os.WIFSIGNALED(ret_val):
+            how = f"signal {signal.Signals(os.WTERMSIG(ret_val)).name}"
+        else:
+            how = f"exit status {os.waitstatus_to_exitcode(ret_val) if ret_val is not None else '?'}"
+        permanent = self._kill_reason is not None
+        reason = self._kill_reason or f"work horse died ({how}; out of memory?)"
+        if len(job.args) >= 3:
+            job_id, task_id, token = job.args[:3]
+            outcome = FarmState(self.connection).record_failure(
+                job_id, task_id, token, self.name, reason, permanent=permanent,
+                max_attempts=self.settings.max_attempts)
+            log.warning("task %s/%s: %s -> %s", job_id, task_id, reason, outcome)
+            if outcome != "retry":
+                job.retries_left = 0  # failed for good, or stale: RQ must not run it again
+            else:
+                job.retry_intervals = []  # at once: the task did nothing wrong
+            if outcome == "failed":
+                from worker.dispatch import Farm
+
+                farm = Farm(self.settings.redis_url, self.settings)
+                farm._write_state(job_id, "failed")
+                farm.mark_inactive(job_id)
+        super().handle_work_horse_killed(job, retpid, ret_val, rusage)
+
+
+def _die_with_parent() -> None:
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except OSError:
+        pass
+
+
+def run_worker(queues: list[str] | None = None, redis_url: str | None = None, name: str | None = None,
+               burst: bool = False, log_level: str = "INFO") -> bool:
+    settings = get_settings()
+    url = redis_url or settings.redis_url or "redis://127.0.0.1:6379/0"
+    # Horses and helper connections read the URL from the settings.
+    os.environ["HIVIZ_REDIS_URL"] = url
+    get_settings.cache_clear()
+    settings = get_settings()
+    conn = redis.Redis.from_url(url)
+    check_redis_policy(conn)
+    if "HIVIZ_STORAGE_URL" in os.environ:
+        from worker.dispatch import Farm
+
+        Farm(url, settings).register_storage()
+    preload()
+    worker = FarmWorker(queues or ALL_QUEUES, connection=conn, settings=settings,
+                        name=name or f"{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:4]}")
+    return worker.work(burst=burst, logging_level=log_level, with_scheduler=False)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m worker.workerproc")
+    parser.add_argument("--queues", nargs="*", default=None)
+    parser.add_argument("--url", default=None)
+    parser.add_argument("--name", default=None)
+    parser.add_argument("--burst", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        run_worker(args.queues, args.url, args.name, args.burst)
+    except RedisPolicyError as exc:
+        print(f"hiviz worker: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
