@@ -97,6 +97,20 @@ class SceneBuilder:
         self.instance_mats.append(world[:, :3, :].astype(np.float32))
 
     def add_camera(self, name: str, path: dict) -> None:
+        """Keep a scene camera as camera-path JSON, if it validates against the schema."""
+        from renderer.camera_path import CameraPathError, parse_camera_path
+
+        first = path["frames"][0]
+        if first < 0:  # the schema numbers frames from 0
+            path = camera_path(path["cameras"][-first:], path["fps"], 0)
+            self.warn(f"camera {name!r}: {-first} frame(s) before frame 0 dropped")
+            if not path["cameras"]:
+                return
+        try:
+            parse_camera_path(path)
+        except CameraPathError as exc:
+            self.warn(f"camera {name!r} skipped: {exc.errors[0][0]}: {exc.errors[0][1]}")
+            return
         base, n = name, 2
         while name in self.cameras:
             name, n = f"{base}#{n}", n + 1

@@ -190,6 +190,7 @@ class _Reader:
         else:  # no scenes: every node that is nobody's child is a root
             children = {c for n in doc.nodes for c in n.children}
             roots = [i for i in range(len(doc.nodes)) if i not in children]
+        self._check_image_uris()
         parents = self._parents(roots)
         world = self._world_matrices(roots)
         self._check_instance_budget(world)
@@ -211,6 +212,19 @@ class _Reader:
             self.builder.warn(f"{len(doc.animations)} animation(s): geometry is static at t=0; "
                               "only camera animation is used")
         return self.builder.build()
+
+    def _check_image_uris(self) -> None:
+        """Images are never decoded (no textures), but their URIs must still stay in the bundle."""
+        for index, image in enumerate(getattr(self.doc, "images", None) or []):
+            uri = image.get("uri") if isinstance(image, dict) else None
+            if not isinstance(uri, str):
+                continue
+            if uri.startswith("data:"):
+                if len(uri) * 3 // 4 > self.limits.max_data_uri_bytes:
+                    raise LimitExceeded(f"{self.name} images[{index}] data: URI size",
+                                        len(uri) * 3 // 4, self.limits.max_data_uri_bytes)
+                continue
+            self.bundle.resolve(urllib.parse.unquote(uri), self.bundle.scene)
 
     def _parents(self, roots: list[int]) -> dict[int, int | None]:
         """Parent of every node reachable from `roots`; refuses cycles, shared children, depth."""

@@ -147,6 +147,7 @@ class Gltf(_Model):
     cameras: list[Camera] = []
     animations: list[Animation] = []
     extensionsRequired: list[str] = []
+    images: list[dict] = []
 
 
 def parse_gltf_json(document: object, name: str) -> Gltf:

@@ -62,6 +62,7 @@ def check_layer_graph(bundle: Bundle) -> None:
         size = path.stat().st_size
         if size > bundle.limits.max_bundle_bytes:
             raise LimitExceeded(f"layer {path.name} size", size, bundle.limits.max_bundle_bytes)
+        done.add(path)  # before descending: references may lead back here
         if path.suffix.lower() == ".usdz":
             raise UnsafeReference(path.name, "nested .usdz packages are not supported; unpack "
                                   "it into the bundle")
@@ -83,7 +84,6 @@ def check_layer_graph(bundle: Bundle) -> None:
                     raise CycleError(f"sublayer cycle: {names}; remove one of these subLayers")
                 if target.suffix.lower() in _LAYER_EXTS and target != path:
                     visit(target, chain + (path,) if kind == "sublayer" else ())
-        done.add(path)
 
     visit(bundle.scene, ())
 

@@ -1,0 +1,360 @@
+"""Every refusal of untrusted input: a hostile file made here, a typed error, an untouched canary."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import zipfile
+
+import pytest
+
+from renderer.ingest import load_scene_file
+from renderer.ingest.errors import (CycleError, InvalidGeometry, LimitExceeded, MagicMismatch,
+                                    MalformedFile, ParserCrashed, ParserOutOfMemory, ParserTimeout,
+                                    UnsafeReference)
+from tests.ingest.conftest import Canary
+from tests.ingest.hostile import gltf_document, usd_cube, usda, write_glb, write_gltf
+
+
+# ---- references out of the bundle -----------------------------------------------------------
+
+@pytest.mark.parametrize("uri", ["../canary.bin", "sub/../../canary.bin", "{abs}",
+                                 "file://{abs}", "http://example.com/canary.bin",
+                                 "%2E%2E/canary.bin"])
+def test_gltf_buffer_uri_outside_the_bundle_is_refused(bundle_dir, canary, uri):
+    uri = uri.format(abs=canary.path)
+    scene = write_gltf(bundle_dir / "scene.gltf", buffer_uri=uri)
+    with pytest.raises(UnsafeReference) as err:
+        load_scene_file(scene)
+    assert uri in str(err.value) or "canary" in str(err.value)
+    assert not canary.opened()
+
+
+def test_gltf_image_uri_outside_the_bundle_is_refused(bundle_dir, canary):
+    scene = write_gltf(bundle_dir / "scene.gltf", buffer_uri="cube.bin",
+                       extra={"images": [{"uri": "../canary.bin"}]})
+    with pytest.raises(UnsafeReference, match="canary"):
+        load_scene_file(scene)
+    assert not canary.opened()
+
+
+def test_symlink_inside_the_bundle_is_refused(bundle_dir, canary):
+    (bundle_dir / "cube.bin").symlink_to(canary.path)
+    doc, _ = gltf_document("cube.bin")
+    (bundle_dir / "scene.gltf").write_text(json.dumps(doc))
+    with pytest.raises(UnsafeReference, match="symbolic link"):
+        load_scene_file(bundle_dir / "scene.gltf")
+    assert not canary.opened()
+
+
+def test_scene_file_that_is_a_symlink_is_refused(bundle_dir, tmp_path):
+    target = write_gltf(tmp_path / "real.gltf", buffer_uri="cube.bin")
+    watched = Canary(tmp_path / "watch.gltf", target.read_bytes())
+    (bundle_dir / "scene.gltf").symlink_to(watched.path)
+    with pytest.raises(UnsafeReference, match="symbolic link"):
+        load_scene_file(bundle_dir / "scene.gltf")
+    assert not watched.opened()
+
+
+@pytest.mark.parametrize("arc", [
+    "subLayers = [@../canary.usda@]",
+    "subLayers = [@{abs}@]",
+    "subLayers = [@file:{abs}@]",
+])
+def test_usd_sublayer_outside_the_bundle_is_refused(bundle_dir, tmp_path, arc):
+    canary = Canary(tmp_path / "canary.usda", usda(usd_cube()).encode())
+    arc = arc.format(abs=canary.path)
+    (bundle_dir / "scene.usda").write_text(usda(usd_cube("inside"), arc))
+    with pytest.raises(UnsafeReference):
+        load_scene_file(bundle_dir / "scene.usda")
+    assert not canary.opened()
+
+
+@pytest.mark.parametrize("arc", ["references = @../canary.usda@", "payload = @../canary.usda@",
+                                 "references = @http://example.com/canary.usda@"])
+def test_usd_reference_or_payload_outside_the_bundle_is_refused(bundle_dir, tmp_path, arc):
+    canary = Canary(tmp_path / "canary.usda", usda(usd_cube()).encode())
+    (bundle_dir / "scene.usda").write_text(usda(f'def Xform "a" (\n prepend {arc}\n) {{}}'))
+    with pytest.raises(UnsafeReference, match="canary"):
+        load_scene_file(bundle_dir / "scene.usda")
+    assert not canary.opened()
+
+
+def test_usd_asset_path_attribute_outside_the_bundle_is_refused(bundle_dir, canary):
+    body = usd_cube(extra='asset texture = @../canary.bin@')
+    (bundle_dir / "scene.usda").write_text(usda(body))
+    with pytest.raises(UnsafeReference, match="canary"):
+        load_scene_file(bundle_dir / "scene.usda")
+    assert not canary.opened()
+
+
+def test_reference_inside_a_nested_layer_is_checked_too(bundle_dir, tmp_path):
+    canary = Canary(tmp_path / "canary.usda", usda(usd_cube()).encode())
+    (bundle_dir / "sub").mkdir()
+    (bundle_dir / "sub" / "inner.usda").write_text(usda("", "subLayers = [@../../canary.usda@]"))
+    (bundle_dir / "scene.usda").write_text(usda(usd_cube(), "subLayers = [@sub/inner.usda@]"))
+    with pytest.raises(UnsafeReference, match="inner.usda"):
+        load_scene_file(bundle_dir / "scene.usda")
+    assert not canary.opened()
+
+
+# ---- zip archives ----------------------------------------------------------------------------
+
+def _zip(path, entries: dict[str, bytes], symlinks: dict[str, str] | None = None):
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, data in entries.items():
+            z.writestr(name, data)
+        for name, target in (symlinks or {}).items():
+            info = zipfile.ZipInfo(name)
+            info.external_attr = (0o120777 << 16)
+            z.writestr(info, target)
+    return path
+
+
+def _cube_entries():
+    doc, blob = gltf_document("cube.bin")
+    return {"scene.gltf": json.dumps(doc).encode(), "cube.bin": blob}
+
+
+def test_zip_bundle_loads(tmp_path):
+    scene = load_scene_file(_zip(tmp_path / "b.zip", _cube_entries()))
+    assert scene.triangle_count == 12
+
+
+def test_zip_slip_entry_is_refused(tmp_path, canary):
+    entries = _cube_entries() | {"../canary.bin": b"overwritten"}
+    with pytest.raises(UnsafeReference, match="canary"):
+        load_scene_file(_zip(tmp_path / "b.zip", entries))
+    assert canary.path.read_bytes() == b"\x00" * 4096
+
+
+def test_zip_symlink_entry_is_refused(tmp_path, canary):
+    archive = _zip(tmp_path / "b.zip", {"scene.gltf": _cube_entries()["scene.gltf"]},
+                   {"cube.bin": str(canary.path)})
+    with pytest.raises(UnsafeReference, match="symbolic link"):
+        load_scene_file(archive)
+    assert not canary.opened()
+
+
+def test_zip_gltf_referencing_next_to_the_archive_is_refused(tmp_path, canary):
+    doc, _ = gltf_document("../canary.bin")
+    archive = _zip(tmp_path / "b.zip", {"scene.gltf": json.dumps(doc).encode()})
+    with pytest.raises(UnsafeReference):
+        load_scene_file(archive)
+    assert not canary.opened()
+
+
+def test_zip_entry_count_is_capped(tmp_path):
+    entries = _cube_entries() | {f"pad/{i}.txt": b"x" for i in range(20)}
+    with pytest.raises(LimitExceeded, match="entry count"):
+        load_scene_file(_zip(tmp_path / "b.zip", entries), max_zip_entries=10)
+
+
+def test_zip_bomb_ratio_is_refused_before_inflating(tmp_path):
+    entries = _cube_entries() | {"bomb.bin": b"\x00" * (64 << 20)}
+    archive = _zip(tmp_path / "b.zip", entries)
+    assert archive.stat().st_size < 1 << 20
+    with pytest.raises(LimitExceeded, match="compression ratio"):
+        load_scene_file(archive)
+
+
+def test_bundle_size_is_capped(tmp_path):
+    scene = write_gltf(tmp_path / "scene.gltf", buffer_uri="cube.bin")
+    with pytest.raises(LimitExceeded, match="size"):
+        load_scene_file(scene, max_bundle_bytes=100)
+    archive = _zip(tmp_path / "b.zip", _cube_entries())
+    assert sum(len(v) for v in _cube_entries().values()) > archive.stat().st_size + 1
+    with pytest.raises(LimitExceeded, match="uncompressed size"):
+        load_scene_file(archive, max_bundle_bytes=archive.stat().st_size + 1)
+
+
+# ---- magic bytes -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name,content", [("scene.glb", b'{"asset": {"version": "2.0"}}'),
+                                          ("scene.gltf", b"glTF\x02\x00\x00\x00"),
+                                          ("scene.usdc", b"#usda 1.0\n"),
+                                          ("scene.usda", b"PXR-USDC" + b"\x00" * 80),
+                                          ("scene.zip", b"#usda 1.0\n"),
+                                          ("scene.usdz", b"glTF\x02\x00\x00\x00")])
+def test_magic_bytes_must_match_the_extension(tmp_path, name, content):
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(MagicMismatch, match="first bytes"):
+        load_scene_file(tmp_path / name)
+
+
+# ---- caps before allocating ------------------------------------------------------------------
+
+def test_triangle_count_is_capped(tmp_path):
+    nodes = [{"children": list(range(1, 11))}] + [{"mesh": 0}] * 10
+    scene = write_gltf(tmp_path / "scene.gltf", nodes=nodes)
+    assert load_scene_file(scene).triangle_count == 120
+    with pytest.raises(LimitExceeded, match="rendered triangles"):
+        load_scene_file(scene, max_triangles=100)
+    with pytest.raises(LimitExceeded, match="stored triangles"):
+        load_scene_file(scene, max_prototype_triangles=11)
+
+
+def test_instance_count_is_capped_before_matrices_are_built(tmp_path):
+    doc, blob = gltf_document(None)
+    count = 1000
+    translations = b"\x00" * (12 * count)
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": len(blob),
+                               "byteLength": len(translations)})
+    doc["accessors"].append({"bufferView": 2, "componentType": 5126, "count": count,
+                             "type": "VEC3"})
+    doc["buffers"][0]["byteLength"] = len(blob) + len(translations)
+    doc["nodes"] = [{"mesh": 0, "extensions": {"EXT_mesh_gpu_instancing": {
+        "attributes": {"TRANSLATION": 2}}}}]
+    scene = write_glb(tmp_path / "scene.glb", doc, blob + translations)
+    assert load_scene_file(scene).instance_count == count
+    with pytest.raises(LimitExceeded, match="instance count"):
+        load_scene_file(scene, max_instances=999)
+
+
+def test_prototype_count_is_capped(tmp_path):
+    body = "".join(usd_cube(f"c{i}") for i in range(5))
+    (tmp_path / "scene.usda").write_text(usda(body))
+    assert len(load_scene_file(tmp_path / "scene.usda").prototypes) == 5
+    with pytest.raises(LimitExceeded, match="prototype count"):
+        load_scene_file(tmp_path / "scene.usda", max_prototypes=4)
+
+
+def test_node_depth_is_capped(tmp_path):
+    depth = 40
+    nodes = [{"children": [i + 1]} for i in range(depth)] + [{"mesh": 0}]
+    scene = write_gltf(tmp_path / "scene.gltf", nodes=nodes)
+    assert load_scene_file(scene).triangle_count == 12
+    with pytest.raises(LimitExceeded, match="node depth"):
+        load_scene_file(scene, max_node_depth=20)
+    body = 'def Xform "a" {\n' * depth + usd_cube() + "}\n" * depth
+    (tmp_path / "deep.usda").write_text(usda(body))
+    with pytest.raises(LimitExceeded, match="nesting depth"):
+        load_scene_file(tmp_path / "deep.usda", max_node_depth=20)
+
+
+def test_data_uri_size_is_checked_before_decoding(tmp_path):
+    scene = write_gltf(tmp_path / "scene.gltf", buffer_uri="embed")
+    assert load_scene_file(scene).triangle_count == 12
+    with pytest.raises(LimitExceeded, match="data: URI"):
+        load_scene_file(scene, max_data_uri_bytes=100)
+
+
+# ---- cycles ----------------------------------------------------------------------------------
+
+def test_gltf_node_cycle_is_refused(data):
+    with pytest.raises(CycleError, match="cycle"):
+        load_scene_file(data / "malformed/assimp/RecursiveNodes/RecursiveNodes.gltf")
+
+
+def test_gltf_node_with_two_parents_is_refused(tmp_path):
+    nodes = [{"children": [2]}, {"children": [2]}, {"mesh": 0}]
+    doc, blob = gltf_document("cube.bin", nodes=nodes)
+    doc["scenes"] = [{"nodes": [0, 1]}]
+    (tmp_path / "cube.bin").write_bytes(blob)
+    (tmp_path / "scene.gltf").write_text(json.dumps(doc))
+    with pytest.raises(CycleError, match="two parents"):
+        load_scene_file(tmp_path / "scene.gltf")
+
+
+def test_usd_sublayer_cycle_is_refused(tmp_path):
+    (tmp_path / "a.usda").write_text(usda(usd_cube(), "subLayers = [@b.usda@]"))
+    (tmp_path / "b.usda").write_text(usda("", "subLayers = [@a.usda@]"))
+    with pytest.raises(CycleError, match="sublayer cycle"):
+        load_scene_file(tmp_path / "a.usda")
+
+
+def test_usd_reference_cycle_is_refused(tmp_path):
+    (tmp_path / "a.usda").write_text(usda('def Xform "A" (\n references = @b.usda@</B>\n) {}',
+                                          'defaultPrim = "A"'))
+    (tmp_path / "b.usda").write_text(usda('def Xform "B" (\n references = @a.usda@</A>\n) {}',
+                                          'defaultPrim = "B"'))
+    with pytest.raises(CycleError, match="cycle"):
+        load_scene_file(tmp_path / "a.usda")
+
+
+def test_point_instancer_containing_itself_is_refused(tmp_path):
+    body = '''def PointInstancer "pi" {
+        rel prototypes = </pi>
+        int[] protoIndices = [0]
+        point3f[] positions = [(0, 0, 0)]
+    }'''
+    (tmp_path / "scene.usda").write_text(usda(body))
+    with pytest.raises(CycleError, match="contains itself"):
+        load_scene_file(tmp_path / "scene.usda")
+
+
+# ---- non-finite values and bad indices -------------------------------------------------------
+
+def test_non_finite_vertices_are_dropped_with_a_warning(data):
+    scene = load_scene_file(data / "malformed/assimp/BoxWithInfinites/BoxWithInfinites.glb")
+    assert scene.triangle_count == 0
+    assert any("non-finite vertices" in w for w in scene.warnings)
+
+
+def test_non_finite_transform_drops_the_node_with_a_warning(tmp_path):
+    nodes = [{"children": [1, 2]}, {"mesh": 0, "translation": [float("nan"), 0, 0]},
+             {"mesh": 0, "translation": [2, 0, 0]}]
+    doc, blob = gltf_document("cube.bin", nodes=nodes)
+    (tmp_path / "cube.bin").write_bytes(blob)
+    (tmp_path / "scene.gltf").write_text(json.dumps(doc).replace("NaN", "1e999"))
+    scene = load_scene_file(tmp_path / "scene.gltf")
+    assert scene.instance_count == 1
+    assert any("non-finite transform" in w for w in scene.warnings)
+    body = usd_cube("bad", 'double3 xformOp:translate = (1e999, 0, 0)\n'
+                           'uniform token[] xformOpOrder = ["xformOp:translate"]') + usd_cube("ok")
+    (tmp_path / "scene.usda").write_text(usda(body))
+    scene = load_scene_file(tmp_path / "scene.usda")
+    assert scene.instance_count == 1 and any("not finite" in w for w in scene.warnings)
+
+
+@pytest.mark.parametrize("name", ["IndexOutOfRange.gltf", "AllIndicesOutOfRange.gltf"])
+def test_gltf_indices_out_of_range_are_an_error(data, name):
+    with pytest.raises(InvalidGeometry, match="out of range"):
+        load_scene_file(data / "malformed/assimp/IndexOutOfRange" / name)
+
+
+def test_usd_indices_out_of_range_are_an_error(tmp_path):
+    body = usd_cube().replace("[0, 1, 3, 2,", "[0, 1, 3, 99,")
+    (tmp_path / "scene.usda").write_text(usda(body))
+    with pytest.raises(InvalidGeometry, match="out of range"):
+        load_scene_file(tmp_path / "scene.usda")
+
+
+def test_accessor_past_its_buffer_view_is_malformed(tmp_path):
+    doc, blob = gltf_document("cube.bin")
+    doc["accessors"][0]["count"] = 9  # 9 positions in a view of 8
+    (tmp_path / "cube.bin").write_bytes(blob)
+    (tmp_path / "scene.gltf").write_text(json.dumps(doc))
+    with pytest.raises(MalformedFile, match=r"accessors\[0\] needs"):
+        load_scene_file(tmp_path / "scene.gltf")
+
+
+# ---- the parser child ------------------------------------------------------------------------
+
+def test_parser_crash_fails_the_ingest_and_the_caller_lives(tmp_path):
+    # usd-core's text parser recurses per nesting level and overflows its stack (SIGSEGV).
+    n = 200_000
+    (tmp_path / "crash.usda").write_text("#usda 1.0\n" + 'def "a" {\n' * n + "}\n" * n)
+    with pytest.raises(ParserCrashed, match="SIGSEGV"):
+        load_scene_file(tmp_path / "crash.usda")
+    assert load_scene_file(write_gltf(tmp_path / "ok.gltf")).triangle_count == 12
+
+
+def test_parser_time_limit(tmp_path):
+    # Deeply nested parentheses make usd-core's parser backtrack for minutes.
+    n = 200_000
+    (tmp_path / "slow.usda").write_text('#usda 1.0\ndef "a" {\n custom double x = '
+                                        + "(" * n + "1" + ")" * n + "\n}\n")
+    with pytest.raises(ParserTimeout, match="longer than 2 s"):
+        load_scene_file(tmp_path / "slow.usda", time_seconds=2)
+
+
+def test_parser_memory_cap(tmp_path):
+    doc, blob = gltf_document("cube.bin")
+    doc["accessors"][0] = {"componentType": 5126, "count": 1_000_000_000, "type": "VEC3"}
+    (tmp_path / "cube.bin").write_bytes(blob)
+    (tmp_path / "scene.gltf").write_text(json.dumps(doc))
+    with pytest.raises(ParserOutOfMemory, match="memory cap"):
+        load_scene_file(tmp_path / "scene.gltf", memory_bytes=3 << 30,
+                        max_bundle_bytes=64 << 30)
