@@ -642,23 +642,26 @@ def build_office_module() -> OfficeModule:
     """The module with its part list (cached: the build is deterministic)."""
     global _MODULE_CACHE
     if _MODULE_CACHE is None:
-        rng = np.random.default_rng(RNG_SEED)
-        mb = MeshBuilder()
-        _add_slab(mb)
-        _add_columns(mb)
-        for name in POD_QUADRANTS:
-            _add_pod(mb, QUADRANTS[name], rng)
-        for hole in HOLES:
-            _add_stairwell(mb, hole)
-        _add_lights(mb)
-        positions, indices, materials = mb.arrays()
-        for array in (positions, indices, materials):
-            array.setflags(write=False)
-        _MODULE_CACHE = OfficeModule(
-            positions, indices, materials,
-            np.array([c for _, c in MATERIALS], dtype=np.float32),
-            [n for n, _ in MATERIALS], mb.parts)
+        _MODULE_CACHE = _build_module()
     return _MODULE_CACHE
+
+
+def _build_module() -> OfficeModule:
+    rng = np.random.default_rng(RNG_SEED)
+    mb = MeshBuilder()
+    _add_slab(mb)
+    _add_columns(mb)
+    for name in POD_QUADRANTS:
+        _add_pod(mb, QUADRANTS[name], rng)
+    for hole in HOLES:
+        _add_stairwell(mb, hole)
+    _add_lights(mb)
+    positions, indices, materials = mb.arrays()
+    for array in (positions, indices, materials):
+        array.setflags(write=False)  # shared by every scene built from the cache
+    return OfficeModule(positions, indices, materials,
+                        np.array([c for _, c in MATERIALS], dtype=np.float32),
+                        [n for n, _ in MATERIALS], mb.parts)
 
 
 def office_module():
@@ -793,13 +796,13 @@ def corridor_camera(n: int) -> dict:
 # --- Checking eye positions against the geometry ------------------------------------------------
 
 def eye_clearance(points: np.ndarray) -> np.ndarray:
-    """For world points (P, 3) in the block, a lower bound-like clearance to the nearest part (m).
+    """Clearance (m) from world points (P, 3) in the block to the nearest part; < 0 inside one.
 
     The block is periodic, so each point is folded into module coordinates and checked against the
-    parts of its own module and of the 26 around it. Per convex part the clearance is the largest
-    signed plane distance (exact off a face, an underestimate near edges and corners); the result
-    is the minimum over parts. Negative means inside geometry. Open column tubes and slab cells
-    count as the solids they bound.
+    parts of its own module and of those around it. Per convex part the measure is the largest
+    signed distance to the planes of its faces: negative exactly inside, and never more than the
+    true distance outside (equal off a face, smaller near edges and corners), so a positive
+    clearance (up to 4 m) is a safe bound. Open column tubes and slab cells count as the solids they bound.
     """
     m = build_office_module()
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -808,11 +811,18 @@ def eye_clearance(points: np.ndarray) -> np.ndarray:
     planes = np.concatenate([p.planes for p in m.parts])
     starts = np.cumsum([0] + [len(p.planes) for p in m.parts[:-1]])
     best = np.full(len(pts), np.inf)
+    reach = 4.0  # a neighbour's part is this close only if the point is this close to its side
     for shift in np.array(np.meshgrid((-1, 0, 1), (-1, 0, 1), (-1, 0, 1))).T.reshape(-1, 3):
-        moved = local - shift * pitch  # the point as seen from the neighbouring module
+        near_side = np.ones(len(pts), dtype=bool)
+        for axis in np.flatnonzero(shift):
+            near_side &= (local[:, axis] < reach) if shift[axis] < 0 else (
+                local[:, axis] > pitch[axis] - reach)
+        if not near_side.any():
+            continue
+        moved = local[near_side] - shift * pitch  # the point as seen from that neighbour
         dist = moved @ planes[:, :3].T + planes[:, 3]
         per_part = np.maximum.reduceat(dist, starts, axis=1)
-        best = np.minimum(best, per_part.min(axis=1))
+        best[near_side] = np.minimum(best[near_side], per_part.min(axis=1))
     return best
 
 
