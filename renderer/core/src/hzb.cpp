@@ -24,8 +24,7 @@ int near_octant(const OctreeNode& n, const Vec3& eye) {
 class HzbTraversal {
 public:
     HzbTraversal(Pipeline& pipe, const VisibleSet* previous, VisibleSet& visible)
-        : m_pipe(pipe), m_prev(previous), m_visible(visible),
-          m_instance_seen(pipe.scene.n_instances, 0) {}
+        : m_pipe(pipe), m_prev(previous), m_visible(visible) {}
 
     // Pass 1 of 2.3: the primitives of last frame's visible nodes, instances nearest first.
     // Departure from the seed: its pass 1 ran on a hardware z-buffer, where drawing blind was
@@ -84,9 +83,7 @@ private:
         if (m_pipe.box_visibility(n.tight(), world, true) != Visibility::Visible) return;
         for (uint32_t k = 0; k < n.item_count; ++k) {
             const uint32_t inst = tree.items()[n.item_begin + k];
-            if (m_instance_seen[inst]) continue;  // an instance may sit in several nodes
-            m_instance_seen[inst] = 1;
-            visit_instance(inst);
+            if (m_pipe.first_instance_visit(inst)) visit_instance(inst);  // it may sit in several nodes
         }
         int order[8];
         front_to_back_octants(near_octant(n, world.eye_local), order);
@@ -140,7 +137,6 @@ private:
     Pipeline& m_pipe;
     const VisibleSet* m_prev;
     VisibleSet& m_visible;
-    std::vector<uint8_t> m_instance_seen;
     std::vector<uint64_t>::const_iterator m_prev_lo, m_prev_hi;
 };
 

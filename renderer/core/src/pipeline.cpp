@@ -42,7 +42,7 @@ ClipVertex intersect(ClipVertex a, ClipVertex b, const Plane& pl) {
 
 Pipeline::Pipeline(const Scene& scene_, const Camera& camera_, const Window& window, const RenderOptions& options_)
     : scene(scene_), camera(camera_), options(options_), m_window(window), m_s(options_.samples_per_side),
-      m_pattern(options_.samples_per_side) {
+      m_pattern(options_.samples_per_side), m_mail(thread_mailboxes()) {
     m_shift = __builtin_ctz(unsigned(m_s));
     m_sw = window.w * m_s;
     m_sh = window.h * m_s;
@@ -64,7 +64,14 @@ Pipeline::Pipeline(const Scene& scene_, const Camera& camera_, const Window& win
     m_prim.assign(size_t(m_sw) * m_sh, kNone);
     m_work_polygon.assign(size_t(window.w) * window.h, 0.f);
     m_work_cube.assign(size_t(window.w) * window.h, 0.f);
-    m_mailbox.assign(scene.max_prototype_triangles, 0);
+    if (m_mail.boxes.size() < scene.max_prototype_triangles) m_mail.boxes.resize(scene.max_prototype_triangles, 0u);
+    if (m_mail.instance_boxes.size() < scene.n_instances) m_mail.instance_boxes.resize(scene.n_instances, 0u);
+    m_frame_stamp = m_mail.next_stamp();
+}
+
+Pipeline::Mailboxes& Pipeline::thread_mailboxes() {
+    thread_local Mailboxes mail;
+    return mail;
 }
 
 InstanceView Pipeline::instance_view(uint32_t instance) {

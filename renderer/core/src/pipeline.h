@@ -43,11 +43,21 @@ public:
     // conversion, `propagate` keeps the pyramid up to date after writes.
     void draw_triangle(const InstanceView& view, uint32_t prim, const Vec3 cam[3], bool test, bool propagate);
 
-    // Mailbox of the seed's 2.1.3, per instance visit: true the first time `prim` is seen.
-    void open_mailbox() { ++m_stamp; }
+    // Mailbox of the seed's 2.1.3 ("frame-number mailboxes"), stamped per instance visit: true
+    // the first time `prim` is seen in this visit. The scene is shared read-only between
+    // threads, so the mailboxes live with the thread and are never cleared: stamps only grow.
+    void open_mailbox() { m_stamp = m_mail.next_stamp(); }
     bool first_visit(uint32_t prim) {
-        if (m_mailbox[prim] == m_stamp) return false;
-        m_mailbox[prim] = m_stamp;
+        uint32_t& box = m_mail.boxes[prim];
+        if (box == m_stamp) return false;
+        box = m_stamp;
+        return true;
+    }
+    // The same for instances (an instance may sit in several nodes of the instance octree).
+    bool first_instance_visit(uint32_t instance) {
+        uint32_t& box = m_mail.instance_boxes[instance];
+        if (box == m_frame_stamp) return false;
+        box = m_frame_stamp;
         return true;
     }
 
@@ -80,8 +90,21 @@ private:
     ZPyramid m_pyramid;
     std::vector<uint32_t> m_inst, m_prim;  // per sample: the winning fragment's ids
     std::vector<float> m_work_polygon, m_work_cube;  // per pixel
-    std::vector<uint32_t> m_mailbox;
-    uint32_t m_stamp = 0;
+    struct Mailboxes {
+        std::vector<uint32_t> boxes, instance_boxes;
+        uint32_t stamp = 0;
+        uint32_t next_stamp() {
+            if (++stamp == 0) {  // wrapped: start over with clean boxes
+                std::fill(boxes.begin(), boxes.end(), 0u);
+                std::fill(instance_boxes.begin(), instance_boxes.end(), 0u);
+                stamp = 1;
+            }
+            return stamp;
+        }
+    };
+    static Mailboxes& thread_mailboxes();
+    Mailboxes& m_mail;
+    uint32_t m_stamp = 0, m_frame_stamp = 0;
     uint32_t m_shade_instance = kNone;
     InstanceView m_shade_view;
 };

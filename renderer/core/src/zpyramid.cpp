@@ -31,10 +31,16 @@ void ZPyramid::rebuild() {
 
 bool ZPyramid::rect_visible(int x0, int y0, int x1, int y1, float w_nearest, uint64_t& cells_visited) {
     m_rx0 = x0; m_ry0 = y0; m_rx1 = x1; m_ry1 = y1;
-    // Step 1: the finest cell whose region encloses the rectangle.
+    // Step 1 (seed 2.2) looks up the finest cell enclosing the rectangle. A rectangle that
+    // straddles a coarse cell boundary would start at a much coarser cell than its size (the
+    // root, for one crossing the window's center), so start instead at the finest level where
+    // it spans at most 2 x 2 cells and test those: the same cells the descent would reach next.
     int l = 0;
-    while (l + 1 < int(m_levels.size()) && ((x0 >> l) != (x1 >> l) || (y0 >> l) != (y1 >> l))) ++l;
-    return visible(l, x0 >> l, y0 >> l, w_nearest, cells_visited);
+    while (l + 1 < int(m_levels.size()) && ((x1 >> l) - (x0 >> l) > 1 || (y1 >> l) - (y0 >> l) > 1)) ++l;
+    for (int y = y0 >> l; y <= (y1 >> l); ++y)
+        for (int x = x0 >> l; x <= (x1 >> l); ++x)
+            if (visible(l, x, y, w_nearest, cells_visited)) return true;
+    return false;
 }
 
 bool ZPyramid::visible(int l, int cx, int cy, float w, uint64_t& cells) {

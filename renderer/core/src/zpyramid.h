@@ -41,8 +41,8 @@ public:
     void rebuild();
 
     // The fast test of seed 2.2 and 4.2: is any sample of the inclusive rectangle [x0, x1] x
-    // [y0, y1] of level 0 possibly visible at depth `w_nearest`? Starts at the finest cell that
-    // encloses the rectangle and descends where the test fails to prove it hidden. Each cell
+    // [y0, y1] of level 0 possibly visible at depth `w_nearest`? Starts at the coarse cells that
+    // cover the rectangle and descends where the test fails to prove it hidden. Each cell
     // consulted is counted (for the work images of seed 4.3) in `cells_visited` and `visits`.
     bool rect_visible(int x0, int y0, int x1, int y1, float w_nearest, uint64_t& cells_visited);
 
