@@ -12,16 +12,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout, uninstalled
-
-from renderer.scenes import save_npz_scene  # noqa: E402
-from renderer.scenes.office import (MODULE_HEIGHT, MODULE_SIZE, build_office_module,  # noqa: E402
-                                    corridor_camera, office_flat_scene, office_scene,
-                                    walkthrough_path)
+from renderer.scenes import save_npz_scene
+from renderer.scenes.office import (
+    MODULE_HEIGHT,
+    MODULE_SIZE,
+    build_office_module,
+    corridor_camera,
+    office_flat_scene,
+    office_scene,
+    walkthrough_path,
+)
 
 
 def main(argv: list[str] | None = None) -> int:

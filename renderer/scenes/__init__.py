@@ -50,7 +50,7 @@ def load_scene_spec(spec: str) -> Scene:
         # Hook for the ingestion engineer: glTF / USD / bundles / scene packs.
         if importlib.util.find_spec("renderer.ingest") is None:
             raise ValueError(f"cannot load {spec!r}: ingestion not available yet (renderer.ingest)")
-        import renderer.ingest as ingest
+        from renderer import ingest
 
         if not hasattr(ingest, "load_scene_file"):
             raise ValueError(f"cannot load {spec!r}: ingestion not available yet "
@@ -67,7 +67,7 @@ def _office(kind: str, arg: str) -> Scene:
         raise ValueError(f"{kind}:N needs an integer N (1 <= N <= {limit}), got {arg!r}")
     n = int(arg)
     if not 1 <= n <= limit:
-        hint = " (use office:N, which instances, for bigger blocks)" if kind == "office-flat" else ""
+        hint = " (office:N instances, for bigger blocks)" if kind == "office-flat" else ""
         raise ValueError(f"{kind}:N needs 1 <= N <= {limit}, got {n}{hint}")
     return office_scene(n) if kind == "office" else office_flat_scene(n)
 
@@ -105,7 +105,7 @@ def save_npz_scene(path: str | Path, scene: Scene) -> None:
     """Write a one-prototype, identity-instance scene as the `.npz` that `load_npz_scene` reads."""
     if len(scene.prototypes) != 1 or scene.instance_count != 1 or not np.allclose(
             scene.instance_transforms[0], np.eye(3, 4)):
-        raise ValueError("only a single mesh placed once (e.g. office-flat:N) can be written as .npz")
+        raise ValueError("only a single mesh placed once (e.g. office-flat:N) can be a .npz")
     proto = scene.prototypes[0]
     np.savez(path, positions=proto.positions, indices=proto.indices,
              material_ids=proto.material_ids, colors=scene.material_colors,

@@ -712,14 +712,14 @@ def office_flat_scene(n: int) -> Scene:
     m = build_office_module()
     offsets = grid_offsets(n)
     positions = (m.positions[None, :, :] + offsets[:, None, :]).reshape(-1, 3)
-    vertex_base = (np.arange(len(offsets), dtype=np.uint64) * len(m.positions))
-    indices = (m.indices[None].astype(np.uint64) + vertex_base[:, None, None]).reshape(-1, 3)
-    if indices.size and indices.max() >= 2**32:
+    if len(offsets) * len(m.positions) >= 2**32:
         raise ValueError(f"office-flat:{n} has too many vertices for uint32 indices")
+    vertex_base = np.arange(len(offsets), dtype=np.uint32) * np.uint32(len(m.positions))
+    indices = (m.indices[None] + vertex_base[:, None, None]).reshape(-1, 3)
     material_ids = np.tile(m.material_ids, len(offsets))
     return Scene(
-        prototypes=[Prototype(np.ascontiguousarray(positions, dtype=np.float32),
-                              indices.astype(np.uint32), material_ids, name="office_flat")],
+        prototypes=[Prototype(np.ascontiguousarray(positions, dtype=np.float32), indices,
+                              material_ids, name="office_flat")],
         instance_prototypes=np.zeros(1, dtype=np.uint32),
         instance_transforms=np.eye(3, 4, dtype=np.float32)[None].copy(),
         material_colors=m.material_colors,
@@ -802,7 +802,8 @@ def eye_clearance(points: np.ndarray) -> np.ndarray:
     parts of its own module and of those around it. Per convex part the measure is the largest
     signed distance to the planes of its faces: negative exactly inside, and never more than the
     true distance outside (equal off a face, smaller near edges and corners), so a positive
-    clearance (up to 4 m) is a safe bound. Open column tubes and slab cells count as the solids they bound.
+    clearance (up to 4 m) is a safe bound. Open column tubes and slab cells count as the solids
+    they bound.
     """
     m = build_office_module()
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)

@@ -1,5 +1,7 @@
 """One office module: size, mesh validity, outward winding, no z-fighting, seamless tiling."""
 
+import itertools
+
 import numpy as np
 
 from renderer.scenes import office
@@ -42,7 +44,7 @@ def test_mesh_is_valid(module):
     # Parts cover every triangle exactly once, in order.
     spans = [(p.tri_start, p.tri_end) for p in module.parts]
     assert spans[0][0] == 0 and spans[-1][1] == module.triangle_count
-    assert all(e == s for (_, e), (s, _) in zip(spans, spans[1:]))
+    assert all(e == s for (_, e), (s, _) in itertools.pairwise(spans))
 
 
 def test_every_face_points_out_of_its_part(module):
@@ -140,9 +142,9 @@ def _vertex_set(module, kinds, axis, value, material=None):
         if part.kind not in kinds:
             continue
         tris = slice(part.tri_start, part.tri_end)
-        if material is not None:
-            if (module.material_ids[tris] != office.MATERIAL_INDEX[material]).all():
-                continue
+        if material is not None and (
+                module.material_ids[tris] != office.MATERIAL_INDEX[material]).all():
+            continue
         p = module.positions[np.unique(module.indices[tris])]
         on = p[p[:, axis] == np.float32(value)]
         out |= {tuple(np.delete(v, axis).tolist()) for v in on}

@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from renderer.scenes import load_scene_spec, save_npz_scene
-from renderer.scenes.office import (MODULE_HEIGHT, MODULE_SIZE, office_flat_scene,
-                                    office_scene)
+from renderer.scenes.office import MODULE_HEIGHT, MODULE_SIZE, office_flat_scene, office_scene
 
 
 def _array_bytes(scene):
