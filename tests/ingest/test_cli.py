@@ -1,0 +1,41 @@
+"""`hiviz ingest` and `hiviz inspect` through the real typer app."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from api.cli import _register_all, app
+from renderer.pack import open_pack
+
+_register_all()
+runner = CliRunner()
+
+
+def test_ingest_then_inspect_the_pack(data, tmp_path):
+    source = data / "openusd/testUsdAbcCamera/testShotFlattened.usd"
+    result = runner.invoke(app, ["ingest", str(source), "-o", str(tmp_path / "s.pack")])
+    assert result.exit_code == 0, result.output
+    scene, blob = open_pack(tmp_path / "s.pack")
+    assert scene.triangle_count == 504 and blob.size > 0
+    result = runner.invoke(app, ["inspect", str(tmp_path / "s.pack"), "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert (summary["triangles"], summary["instances"], summary["prototypes"]) == (504, 42, 1)
+    assert summary["cameras"]["/World/main_cam"]["frames"] == [1, 20]
+    assert summary["pack"]["octrees"] is True
+
+
+def test_inspect_a_bundle_in_text(data):
+    result = runner.invoke(app, ["inspect", str(data / "gltf-khronos/Cameras/Cameras.gltf")])
+    assert result.exit_code == 0, result.output
+    assert "triangles   2 rendered" in result.output and "orthographic" in result.output
+
+
+def test_ingest_refusal_exits_2_with_the_reason(data, tmp_path):
+    bad = data / "malformed/assimp/IndexOutOfRange/IndexOutOfRange.gltf"
+    result = runner.invoke(app, ["ingest", str(bad), "-o", str(tmp_path / "s.pack")])
+    assert result.exit_code == 2
+    assert "out of range" in result.output and "invalid_geometry" in result.output
+    assert not (tmp_path / "s.pack").exists()
