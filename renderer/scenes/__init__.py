@@ -55,7 +55,12 @@ def load_scene_spec(spec: str) -> Scene:
         if not hasattr(ingest, "load_scene_file"):
             raise ValueError(f"cannot load {spec!r}: ingestion not available yet "
                              "(renderer.ingest has no load_scene_file)")
-        return ingest.load_scene_file(path)
+        from renderer.ingest.errors import IngestError
+
+        try:
+            return ingest.load_scene_file(path)
+        except IngestError as exc:  # callers of a spec handle ValueError; the code stays in __cause__
+            raise ValueError(f"{spec}: {exc}") from exc
     raise ValueError(f"unknown scene spec {spec!r}; accepted: {ACCEPTED}")
 
 

@@ -106,3 +106,17 @@ def test_npz_errors(tmp_path):
         load_scene_spec(str(junk))
     with pytest.raises(ValueError, match="only a single mesh"):
         save_npz_scene(tmp_path / "x.npz", office_scene(2))
+
+
+def test_scene_files_go_through_ingest(tmp_path):
+    import trimesh
+
+    path = tmp_path / "box.glb"
+    trimesh.creation.box(extents=(1, 2, 3)).export(path)
+    scene = load_scene_spec(str(path))
+    assert scene.triangle_count == 12
+    assert np.allclose(scene.bounds(), [[-0.5, -1, -1.5], [0.5, 1, 1.5]], atol=1e-5)
+    junk = tmp_path / "junk.glb"
+    junk.write_bytes(b"definitely not glTF")
+    with pytest.raises(ValueError, match="junk.glb"):
+        load_scene_spec(str(junk))
