@@ -737,8 +737,12 @@ NEAR = 0.1
 
 
 def _middle(n: int) -> tuple[float, float, float]:
-    """Origin of the central module of the block (x and z) and its floor height (y)."""
-    c = n // 2
+    """Origin of the central module of the block (x and z) and its floor height (y).
+
+    For even n the lower of the two middle modules: a floor that has one above it keeps its
+    ceiling (the top floor of a block has none).
+    """
+    c = (n - 1) // 2
     return c * MODULE_SIZE, c * MODULE_HEIGHT + FLOOR_Y, c * MODULE_SIZE
 
 

@@ -25,7 +25,7 @@ def _part_boxes(module):
     return np.array(boxes)
 
 
-@pytest.mark.parametrize("n", [1, 3, 33])
+@pytest.mark.parametrize("n", [1, 2, 3, 33])
 def test_walkthrough_is_a_valid_path_at_eye_height(n):
     raw = walkthrough_path(n)
     path = parse_camera_path(raw)
@@ -37,12 +37,12 @@ def test_walkthrough_is_a_valid_path_at_eye_height(n):
         assert cam.far > office.MODULE_SIZE * n  # sees across the whole block
         # Eye 1.7 m above the middle floor of the block.
         assert cam.position[1] == pytest.approx(
-            (n // 2) * office.MODULE_HEIGHT + office.FLOOR_Y + office.EYE_HEIGHT)
+            ((n - 1) // 2) * office.MODULE_HEIGHT + office.FLOOR_Y + office.EYE_HEIGHT)
         forward = -np.array(cam.rotation)[:, 2]
         assert forward[0] > 0.8  # looking down the corridor, deep into the block
 
 
-@pytest.mark.parametrize("n", [1, 3, 33])
+@pytest.mark.parametrize("n", [1, 2, 3, 33])
 def test_walkthrough_never_enters_geometry(module, n):
     eyes = np.array(_dense(walkthrough_path(n)))
     assert len(eyes) > 150

@@ -40,7 +40,7 @@ def test_corridor_view_sees_an_office_deep_into_the_block(office3):
 
 
 def test_walkthrough_sees_other_floors_through_the_stairwells(office3):
-    middle = N // 2
+    middle = (N - 1) // 2
     below = above = 0
     for frame in (0, 24, 28):
         _, hit, materials, floors = _render(office3, "walkthrough", frame)
