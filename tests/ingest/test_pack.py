@@ -132,3 +132,26 @@ def test_render_from_pack_is_bit_identical(data, tmp_path, relative):
         for name in ("rgba", "z", "prim_id", "instance_id"):
             np.testing.assert_array_equal(getattr(res, name), getattr(reference, name),
                                           err_msg=f"{algorithm} {name}")
+
+
+def test_opening_a_large_pack_reads_no_array_pages(tmp_path):
+    import time
+
+    import psutil
+
+    from renderer.scene import single_mesh_scene
+
+    n = 2_000_000  # triangles; the pack holds ~50 MB of arrays
+    rng = np.random.default_rng(0)
+    scene = single_mesh_scene(rng.random((n, 3), dtype=np.float32),
+                              rng.integers(0, n, (n, 3), dtype=np.uint32))
+    path = write_pack(scene, tmp_path / "big.pack")
+    del scene
+    proc = psutil.Process()
+    rss0 = proc.memory_info().rss
+    t0 = time.perf_counter()
+    mapped, _ = open_pack(path)
+    elapsed = time.perf_counter() - t0
+    grown = proc.memory_info().rss - rss0
+    assert elapsed < 0.1 and grown < 4 << 20, (elapsed, grown)
+    assert mapped.triangle_count == n
