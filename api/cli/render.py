@@ -140,7 +140,9 @@ def render(
     frame_numbers = parse_frames(frames) if frames is not None else None
     given_path = read_camera_file(camera) if camera is not None else None
 
+    started = time.perf_counter()
     loaded = _load_scene(scene)
+    load_seconds = time.perf_counter() - started
     path, source = resolve_camera_path(given_path, loaded)
     if frame_numbers is None:
         try:
@@ -156,8 +158,9 @@ def render(
         raise typer.BadParameter(str(exc), param_hint="--algorithm") from None
     started = time.perf_counter()
     core_scene = loaded.to_core()
-    console.print(f"[bold]{scene}[/]: {loaded.triangle_count:,} triangles in "
-                  f"{loaded.instance_count:,} instances, built in {time.perf_counter() - started:.2f} s; "
+    build_seconds = time.perf_counter() - started
+    console.print(f"[bold]{scene}[/]: {loaded.triangle_count:,} triangles in {loaded.instance_count:,} "
+                  f"instances (loaded in {load_seconds:.2f} s, octrees built in {build_seconds:.2f} s); "
                   f"camera: {source}")
     run = _Run(core_render, core_scene, path, options, out, width, height, window, temporal, threads,
                info={"scene": scene, "algorithm": algorithm.value, "samples": samples,

@@ -136,3 +136,20 @@ def test_invalid_camera_path_names_the_field(hiviz, scene_npz, tmp_path):
     result = hiviz("render", scene_npz, "--camera", bad, "-o", tmp_path / "out", check=False)
     assert result.returncode == 2
     assert "keys[0].fov_y: must be in (0, 180)" in result.stderr
+
+
+def test_office_renders_from_its_own_camera(hiviz, tmp_path):
+    result = hiviz("render", "office:1", "--frames", "3-4", "--size", "48x32", "--window", 32, "-o", tmp_path)
+    assert "scene camera 'walkthrough'" in result.stderr
+    channels = images.read_exr(tmp_path / "frames/0004.exr")
+    assert (channels["id.prim"] != images.NO_HIT).mean() > 0.5  # inside the building: walls everywhere
+    assert sorted(p.name for p in (tmp_path / "stats").iterdir()) == ["0003.json", "0004.json"]
+
+
+def test_scene_camera_by_name_and_unknown_names(hiviz, scene_npz, tmp_path):
+    named = tmp_path / "named.json"
+    named.write_text(json.dumps({"version": 1, "scene_camera": "walkthrough"}))
+    hiviz("render", "office:1", "--camera", named, "--frames", "0", "--size", "16x16", "-o", tmp_path / "a")
+    assert (tmp_path / "a/frames/0000.exr").is_file()
+    result = hiviz("render", scene_npz, "--camera", named, "-o", tmp_path / "b", check=False)
+    assert result.returncode == 2 and "no camera 'walkthrough'" in result.stderr
