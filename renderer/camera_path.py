@@ -26,8 +26,16 @@ from collections.abc import Iterator
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import (AfterValidator, BaseModel, ConfigDict, Strict, ValidationError, ValidationInfo,
-                      field_validator, model_validator)
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Strict,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 from pydantic_core import PydanticCustomError
 
 from renderer.camera import Camera
@@ -56,6 +64,7 @@ class CameraPathError(ValueError):
 
 # --- field types --------------------------------------------------------------------------------
 
+
 def _check(predicate, message: str):
     def check(value):
         if not predicate(value):
@@ -83,7 +92,9 @@ def _raise_problems(problems: list[Problem]) -> None:
     """Raise several problems of one object as one pydantic error that keeps each relative path."""
     if problems:
         summary = "; ".join(f"{path}: {message}" for path, message in problems)
-        raise PydanticCustomError(_PROBLEMS, "{summary}", {"summary": summary, "problems": problems})
+        raise PydanticCustomError(
+            _PROBLEMS, "{summary}", {"summary": summary, "problems": problems}
+        )
 
 
 def _look_at_problem(position, target, up) -> Problem | None:
@@ -104,6 +115,7 @@ def _look_at_problem(position, target, up) -> Problem | None:
 
 
 # --- the schema ---------------------------------------------------------------------------------
+
 
 class CameraPose(_Schema):
     """One camera: `look_at` (+ `up`, default +Y) or `rotation`, plus the lens."""
@@ -168,7 +180,9 @@ class CameraPath(_Schema):
     interpolation: Literal["linear", "catmull-rom"] = "linear"
     keys: list[Key] | None = None
     cameras: list[CameraPose] | None = None
-    scene_camera: Annotated[str, _check(lambda v: v.strip() != "", "must not be empty")] | None = None
+    scene_camera: Annotated[str, _check(lambda v: v.strip() != "", "must not be empty")] | None = (
+        None
+    )
 
     @model_validator(mode="after")
     def _valid_path(self) -> CameraPath:
@@ -179,7 +193,9 @@ class CameraPath(_Schema):
         return self
 
     def _problems(self) -> Iterator[Problem]:
-        given = [name for name in ("keys", "cameras", "scene_camera") if getattr(self, name) is not None]
+        given = [
+            name for name in ("keys", "cameras", "scene_camera") if getattr(self, name) is not None
+        ]
         if not given:
             yield "keys", "give keys, cameras or scene_camera"
         for name in given[1:]:
@@ -198,8 +214,13 @@ class CameraPath(_Schema):
             elif self.frames is not None and self.frames[1] >= self.frames[0]:
                 count = self.frames[1] - self.frames[0] + 1
                 if len(self.cameras) != count:
-                    yield "cameras", (f"holds {len(self.cameras)} cameras but frames "
-                                      f"[{self.frames[0]}, {self.frames[1]}] has {count}")
+                    yield (
+                        "cameras",
+                        (
+                            f"holds {len(self.cameras)} cameras but frames "
+                            f"[{self.frames[0]}, {self.frames[1]}] has {count}"
+                        ),
+                    )
             elif self.frames is None and len(self.cameras) > MAX_FRAMES:
                 yield "cameras", f"at most {MAX_FRAMES} cameras"
 
@@ -210,12 +231,17 @@ class CameraPath(_Schema):
             return
         for i in range(1, len(keys)):
             if keys[i].time <= keys[i - 1].time:
-                yield f"keys[{i}].time", f"must be greater than keys[{i - 1}].time ({keys[i - 1].time:g})"
+                yield (
+                    f"keys[{i}].time",
+                    f"must be greater than keys[{i - 1}].time ({keys[i - 1].time:g})",
+                )
         kind = keys[0].orientation_kind
         for i, key in enumerate(keys[1:], start=1):
             if key.orientation_kind != kind:
-                yield (f"keys[{i}].{key.orientation_kind}",
-                       f"all keys must orient the camera the same way (keys[0] gives {kind})")
+                yield (
+                    f"keys[{i}].{key.orientation_kind}",
+                    f"all keys must orient the camera the same way (keys[0] gives {kind})",
+                )
         if self.frames is None:
             first, last = _frames_covered(keys[0].time, keys[-1].time, self.fps)
             if last < first:
@@ -224,7 +250,7 @@ class CameraPath(_Schema):
                 yield "frames", f"the key times cover more than {MAX_FRAMES} frames: give frames"
 
     def _interpolation_problems(self) -> Iterator[Problem]:
-        """Interpolated look-at cameras can degenerate between valid keys: find the first such frame."""
+        """Interpolated look-at cameras can degenerate between valid keys: find the first frame."""
         if self.keys[0].orientation_kind != "look_at" or len(self.keys) == 1:
             return
         frames = np.arange(self.frame_range().start, self.frame_range().stop)
@@ -236,10 +262,16 @@ class CameraPath(_Schema):
             if bad.any():
                 i = int(np.argmax(bad))
                 frame = int(chunk[i])
-                field, message = _look_at_problem(sample["position"][i], sample["look_at"][i],
-                                                  sample["up"][i]) or ("look_at", "is degenerate")
-                yield "keys", (f"frame {frame} (time {frame / self.fps:g} s): the interpolated "
-                               f"camera's {field} {message}")
+                field, message = _look_at_problem(
+                    sample["position"][i], sample["look_at"][i], sample["up"][i]
+                ) or ("look_at", "is degenerate")
+                yield (
+                    "keys",
+                    (
+                        f"frame {frame} (time {frame / self.fps:g} s): the interpolated "
+                        f"camera's {field} {message}"
+                    ),
+                )
                 return
 
     def frame_range(self) -> range:
@@ -260,6 +292,7 @@ def _frames_covered(t0: float, t1: float, fps: float) -> tuple[int, int]:
 
 
 # --- parsing ------------------------------------------------------------------------------------
+
 
 def _json_path(loc: tuple) -> str:
     path = ""
@@ -286,7 +319,7 @@ def _errors_of(exc: ValidationError) -> list[Problem]:
 
 
 def parse_camera_path(data: dict | str | bytes) -> CameraPath:
-    """Validate a camera path given as JSON text or as the decoded object. Raises CameraPathError."""
+    """Validate a camera path, as JSON text or as the decoded object. Raises CameraPathError."""
     if isinstance(data, (str, bytes, bytearray)):
         try:
             data = json.loads(data)
@@ -299,6 +332,7 @@ def parse_camera_path(data: dict | str | bytes) -> CameraPath:
 
 
 # --- evaluation ---------------------------------------------------------------------------------
+
 
 def _segments(times: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For clamped times t: the segment index i (keys i, i + 1) and the fraction u in [0, 1]."""
@@ -324,8 +358,12 @@ def _interpolate_points(times, points, i, u, catmull_rom: bool) -> np.ndarray:
     m = _catmull_rom_tangents(times, points)
     dt = (times[i + 1] - times[i])[:, None]
     u2, u3 = u * u, u * u * u
-    return ((2 * u3 - 3 * u2 + 1) * p0 + (u3 - 2 * u2 + u) * dt * m[i]
-            + (-2 * u3 + 3 * u2) * p1 + (u3 - u2) * dt * m[i + 1])
+    return (
+        (2 * u3 - 3 * u2 + 1) * p0
+        + (u3 - 2 * u2 + u) * dt * m[i]
+        + (-2 * u3 + 3 * u2) * p1
+        + (u3 - u2) * dt * m[i + 1]
+    )
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -360,7 +398,9 @@ def _sample_keys(path: CameraPath, t: np.ndarray) -> dict[str, np.ndarray]:
     catmull_rom = path.interpolation == "catmull-rom" and len(keys) > 2
     lerp = lambda a: a[i] + u * (a[i + 1] - a[i])  # noqa: E731
     sample = {
-        "position": _interpolate_points(times, pad(column(lambda k: k.position)), i, u, catmull_rom),
+        "position": _interpolate_points(
+            times, pad(column(lambda k: k.position)), i, u, catmull_rom
+        ),
         "fov_y": lerp(pad(column(lambda k: k.fov_y))),
         "near": lerp(pad(column(lambda k: k.near))),
         "far": lerp(pad(column(lambda k: k.far))),
@@ -369,8 +409,9 @@ def _sample_keys(path: CameraPath, t: np.ndarray) -> dict[str, np.ndarray]:
         quats = pad(column(lambda k: k.rotation))
         sample["rotation"] = _slerp(quats[i], quats[i + 1], u)
     else:
-        sample["look_at"] = _interpolate_points(times, pad(column(lambda k: k.look_at)), i, u,
-                                                catmull_rom)
+        sample["look_at"] = _interpolate_points(
+            times, pad(column(lambda k: k.look_at)), i, u, catmull_rom
+        )
         ups = pad(column(lambda k: k.up_or_default))
         sample["up"] = ups[i] + u[:, None] * (ups[i + 1] - ups[i])
     return sample
@@ -390,26 +431,51 @@ def _degenerate(position: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.
 def quaternion_to_matrix(q) -> np.ndarray:
     """The 3x3 rotation of a unit quaternion [x, y, z, w] (normalized first)."""
     x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _camera(position, fov_y, near, far, width, height, *, rotation=None, look_at=None, up=None):
     if rotation is not None:
         matrix = quaternion_to_matrix(rotation)
-        return Camera(tuple(float(c) for c in position), tuple(map(tuple, matrix.tolist())),
-                      float(fov_y), float(near), float(far), int(width), int(height))
-    return Camera.look_at(tuple(float(c) for c in position), tuple(float(c) for c in look_at),
-                          tuple(float(c) for c in up), fov_y=float(fov_y), near=float(near),
-                          far=float(far), width=width, height=height)
+        return Camera(
+            tuple(float(c) for c in position),
+            tuple(map(tuple, matrix.tolist())),
+            float(fov_y),
+            float(near),
+            float(far),
+            int(width),
+            int(height),
+        )
+    return Camera.look_at(
+        tuple(float(c) for c in position),
+        tuple(float(c) for c in look_at),
+        tuple(float(c) for c in up),
+        fov_y=float(fov_y),
+        near=float(near),
+        far=float(far),
+        width=width,
+        height=height,
+    )
 
 
 def _pose_camera(pose: CameraPose, width: int, height: int) -> Camera:
-    return _camera(pose.position, pose.fov_y, pose.near, pose.far, width, height,
-                   rotation=pose.rotation, look_at=pose.look_at, up=pose.up_or_default)
+    return _camera(
+        pose.position,
+        pose.fov_y,
+        pose.near,
+        pose.far,
+        width,
+        height,
+        rotation=pose.rotation,
+        look_at=pose.look_at,
+        up=pose.up_or_default,
+    )
 
 
 def camera_at(path: CameraPath, frame: int, width: int, height: int) -> Camera:
@@ -422,20 +488,39 @@ def camera_at(path: CameraPath, frame: int, width: int, height: int) -> Camera:
         return _pose_camera(path.cameras[index], width, height)
     if path.keys is None:
         raise ValueError(f"scene camera {path.scene_camera!r} must be resolved against the scene")
-    s = {name: values[0] for name, values in _sample_keys(path, np.array([frame / path.fps])).items()}
+    s = {
+        name: values[0] for name, values in _sample_keys(path, np.array([frame / path.fps])).items()
+    }
     if "rotation" in s:
-        return _camera(s["position"], s["fov_y"], s["near"], s["far"], width, height,
-                       rotation=s["rotation"])
+        return _camera(
+            s["position"], s["fov_y"], s["near"], s["far"], width, height, rotation=s["rotation"]
+        )
     problem = _look_at_problem(s["position"], s["look_at"], s["up"])
     if problem is not None:
-        raise ValueError(f"frame {frame} (time {frame / path.fps:g} s): the interpolated camera's "
-                         f"{problem[0]} {problem[1]}")
-    return _camera(s["position"], s["fov_y"], s["near"], s["far"], width, height,
-                   look_at=s["look_at"], up=s["up"])
+        raise ValueError(
+            f"frame {frame} (time {frame / path.fps:g} s): the interpolated camera's "
+            f"{problem[0]} {problem[1]}"
+        )
+    return _camera(
+        s["position"],
+        s["fov_y"],
+        s["near"],
+        s["far"],
+        width,
+        height,
+        look_at=s["look_at"],
+        up=s["up"],
+    )
 
 
-def orbit_path(bounds, frames: int = 48, fps: float = 24.0, *, fov_y: float = 50.0,
-               elevation_degrees: float = 25.0) -> CameraPath:
+def orbit_path(
+    bounds,
+    frames: int = 48,
+    fps: float = 24.0,
+    *,
+    fov_y: float = 50.0,
+    elevation_degrees: float = 25.0,
+) -> CameraPath:
     """One turn around a scene's bounds ([[min xyz], [max xyz]]), framing its bounding sphere.
 
     The orbit is one explicit camera per frame (exact circle, loops seamlessly). The sphere fits
@@ -454,9 +539,21 @@ def orbit_path(bounds, frames: int = 48, fps: float = 24.0, *, fov_y: float = 50
     cameras = []
     for i in range(frames):
         azimuth = 2 * math.pi * i / frames
-        offset = distance * np.array([math.cos(elevation) * math.sin(azimuth), math.sin(elevation),
-                                      math.cos(elevation) * math.cos(azimuth)])
-        cameras.append(CameraPose(position=tuple((center + offset).tolist()),
-                                  look_at=tuple(center.tolist()), up=DEFAULT_UP,
-                                  fov_y=fov_y, near=near, far=far))
+        offset = distance * np.array(
+            [
+                math.cos(elevation) * math.sin(azimuth),
+                math.sin(elevation),
+                math.cos(elevation) * math.cos(azimuth),
+            ]
+        )
+        cameras.append(
+            CameraPose(
+                position=tuple((center + offset).tolist()),
+                look_at=tuple(center.tolist()),
+                up=DEFAULT_UP,
+                fov_y=fov_y,
+                near=near,
+                far=far,
+            )
+        )
     return CameraPath(version=1, fps=fps, frames=(0, frames - 1), cameras=cameras)

@@ -38,8 +38,15 @@ RGBA_PART, ID_PART = "rgba", "id"
 NO_HIT = np.uint32(0xFFFFFFFF)
 
 _FORMATS = {"half": oiio.HALF, "float": oiio.FLOAT}
-_NUMPY_OF = {"half": np.float16, "float": np.float32, "uint": np.uint32, "uint8": np.uint8,
-             "uint16": np.uint16, "int": np.int32, "double": np.float64}
+_NUMPY_OF = {
+    "half": np.float16,
+    "float": np.float32,
+    "uint": np.uint32,
+    "uint8": np.uint8,
+    "uint16": np.uint16,
+    "int": np.int32,
+    "double": np.float64,
+}
 
 
 @contextlib.contextmanager
@@ -64,7 +71,11 @@ def _write_parts(path: str | os.PathLike, parts: list[tuple[oiio.ImageSpec, np.n
             raise OSError(f"cannot write {path}: {oiio.geterror()}")
         try:
             specs = tuple(spec for spec, _ in parts)
-            ok = out.open(str(temporary), specs) if len(parts) > 1 else out.open(str(temporary), specs[0])
+            ok = (
+                out.open(str(temporary), specs)
+                if len(parts) > 1
+                else out.open(str(temporary), specs[0])
+            )
             for index, (spec, pixels) in enumerate(parts):
                 if ok and index > 0:
                     ok = out.open(str(temporary), spec, "AppendSubimage")
@@ -75,8 +86,14 @@ def _write_parts(path: str | os.PathLike, parts: list[tuple[oiio.ImageSpec, np.n
             out.close()
 
 
-def _spec(width: int, height: int, names: tuple[str, ...], formats: tuple, part_name: str | None,
-          compression: str | None = EXR_COMPRESSION) -> oiio.ImageSpec:
+def _spec(
+    width: int,
+    height: int,
+    names: tuple[str, ...],
+    formats: tuple,
+    part_name: str | None,
+    compression: str | None = EXR_COMPRESSION,
+) -> oiio.ImageSpec:
     spec = oiio.ImageSpec(width, height, len(names), formats[0])
     spec.channelnames = names
     if len(set(formats)) > 1:
@@ -103,8 +120,16 @@ def _image(array, name: str, shape: tuple[int, ...] | None = None, dtype=None) -
     return array
 
 
-def write_exr(path, rgba, z, prim_id, instance_id, *, color: str = "half",
-              metadata: Mapping[str, str | int | float] | None = None) -> None:
+def write_exr(
+    path,
+    rgba,
+    z,
+    prim_id,
+    instance_id,
+    *,
+    color: str = "half",
+    metadata: Mapping[str, str | int | float] | None = None,
+) -> None:
     """The frame EXR: RGBA + Z in part "rgba", uint ids in part "id" (see the module docstring).
 
     `rgba` (h, w, 4) linear premultiplied, `z` (h, w), ids (h, w) uint32. `color` is "half" or
@@ -120,11 +145,14 @@ def write_exr(path, rgba, z, prim_id, instance_id, *, color: str = "half",
     prim_id = _image(prim_id, "prim_id", (height, width), np.uint32)
     instance_id = _image(instance_id, "instance_id", (height, width), np.uint32)
 
-    color_spec = _spec(width, height, ("R", "G", "B", "A", "Z"), (_FORMATS[color],) * 4 + (oiio.FLOAT,),
-                       RGBA_PART)
+    color_spec = _spec(
+        width, height, ("R", "G", "B", "A", "Z"), (_FORMATS[color],) * 4 + (oiio.FLOAT,), RGBA_PART
+    )
     for name, value in (metadata or {}).items():
         color_spec.attribute(name, value)
-    color_pixels = np.concatenate([rgba.astype(np.float32), z.astype(np.float32)[..., None]], axis=2)
+    color_pixels = np.concatenate(
+        [rgba.astype(np.float32), z.astype(np.float32)[..., None]], axis=2
+    )
     id_spec = _spec(width, height, ("id.prim", "id.instance"), (oiio.UINT, oiio.UINT), ID_PART)
     id_pixels = np.stack([prim_id, instance_id], axis=2)
     _write_parts(path, [(color_spec, color_pixels), (id_spec, id_pixels)])
@@ -143,12 +171,14 @@ def read_exr(path) -> dict[str, np.ndarray]:
             spec = inp.spec()
             formats = spec.channelformats or (spec.format,) * spec.nchannels
             part = spec.getattribute("oiio:subimagename") or str(subimage)
-            for index, (name, fmt) in enumerate(zip(spec.channelnames, formats)):
+            for index, (name, fmt) in enumerate(zip(spec.channelnames, formats, strict=True)):
                 pixels = inp.read_image(subimage, 0, index, index + 1, fmt)
                 if pixels is None:
                     raise OSError(f"cannot read {path}: {inp.geterror()}")
                 key = name if name not in channels else f"{part}.{name}"
-                channels[key] = np.asarray(pixels, dtype=_NUMPY_OF[str(fmt)]).reshape(spec.height, spec.width)
+                channels[key] = np.asarray(pixels, dtype=_NUMPY_OF[str(fmt)]).reshape(
+                    spec.height, spec.width
+                )
             subimage += 1
     finally:
         inp.close()
@@ -219,8 +249,9 @@ def write_work_exr(path, images: Mapping[str, np.ndarray]) -> None:
     arrays = [_image(images[name], f"work image {name!r}") for name in names]
     shape = arrays[0].shape
     if len(shape) != 2 or any(a.shape != shape for a in arrays):
-        raise ValueError(f"work images must share one (height, width) shape, got "
-                         f"{[a.shape for a in arrays]}")
+        raise ValueError(
+            f"work images must share one (height, width) shape, got {[a.shape for a in arrays]}"
+        )
     pixels = np.stack([a.astype(np.float32) for a in arrays], axis=2)
     spec = _spec(shape[1], shape[0], names, (oiio.FLOAT,) * len(names), None)
     _write_parts(path, [(spec, pixels)])

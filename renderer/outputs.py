@@ -47,7 +47,9 @@ class WindowRecord:
     def to_json(self) -> dict[str, Any]:
         record = asdict(self)
         record["rect"] = [int(v) for v in self.rect]
-        record["counters"] = {name: _plain(value) for name, value in _numeric(self.counters).items()}
+        record["counters"] = {
+            name: _plain(value) for name, value in _numeric(self.counters).items()
+        }
         return record
 
 
@@ -109,8 +111,11 @@ def _plain(value) -> int | float:
 
 
 def _numeric(counters: Mapping[str, Any]) -> dict[str, float]:
-    return {name: value for name, value in counters.items()
-            if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)}
+    return {
+        name: value
+        for name, value in counters.items()
+        if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    }
 
 
 def sum_counters(windows: Sequence[WindowRecord]) -> dict[str, float]:
@@ -119,19 +124,27 @@ def sum_counters(windows: Sequence[WindowRecord]) -> dict[str, float]:
     for record in windows:
         for name, value in _numeric(record.counters).items():
             totals[name] = totals.get(name, 0) + value
-    return {name: (int(v) if float(v).is_integer() and not name.endswith("_ms") else float(v))
-            for name, v in totals.items()}
+    return {
+        name: (int(v) if float(v).is_integer() and not name.endswith("_ms") else float(v))
+        for name, v in totals.items()
+    }
 
 
 def depth_complexity(frame: FrameImages) -> dict[str, float]:
     """Per-pixel averages of each work image and of their total (seed 4.3)."""
-    averages = {name: float(np.mean(values, dtype=np.float64)) for name, values in frame.work.items()}
+    averages = {
+        name: float(np.mean(values, dtype=np.float64)) for name, values in frame.work.items()
+    }
     averages["total"] = float(np.mean(frame.total_work(), dtype=np.float64))
     return averages
 
 
-def frame_stats(frame_number: int, frame: FrameImages, windows: Sequence[WindowRecord],
-                info: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def frame_stats(
+    frame_number: int,
+    frame: FrameImages,
+    windows: Sequence[WindowRecord],
+    info: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
     width, height = frame.size
     window_ms = [record.render_ms for record in windows]
     return {
@@ -151,8 +164,13 @@ def write_json(path: str | os.PathLike, data: Any) -> None:
         temporary.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
 
 
-def write_outputs(out_dir: str | os.PathLike, frame: int, result, windows: Sequence[WindowRecord],
-                  info: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def write_outputs(
+    out_dir: str | os.PathLike,
+    frame: int,
+    result,
+    windows: Sequence[WindowRecord],
+    info: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
     """Write one frame's files under `out_dir` (layout above) and return its stats record.
 
     `result` is a FrameImages or a whole-frame render result; `windows` the frame's window
@@ -162,8 +180,14 @@ def write_outputs(out_dir: str | os.PathLike, frame: int, result, windows: Seque
     frame_images = result if isinstance(result, FrameImages) else FrameImages.of(result)
     name = frame_name(frame)
     total = frame_images.total_work()
-    images.write_exr(out / "frames" / f"{name}.exr", frame_images.rgba, frame_images.z,
-                     frame_images.prim_id, frame_images.instance_id, metadata={"hiviz:frame": frame})
+    images.write_exr(
+        out / "frames" / f"{name}.exr",
+        frame_images.rgba,
+        frame_images.z,
+        frame_images.prim_id,
+        frame_images.instance_id,
+        metadata={"hiviz:frame": frame},
+    )
     images.write_png_preview(out / "frames" / f"{name}.png", frame_images.rgba)
     images.write_work_png(out / "work" / f"{name}.png", total)
     images.write_work_exr(out / "work" / f"{name}.exr", {**frame_images.work, "total": total})
@@ -172,8 +196,13 @@ def write_outputs(out_dir: str | os.PathLike, frame: int, result, windows: Seque
     return stats
 
 
-def write_windows_json(out_dir: str | os.PathLike, windows: Iterable[WindowRecord],
-                       info: Mapping[str, Any] | None = None) -> None:
+def write_windows_json(
+    out_dir: str | os.PathLike,
+    windows: Iterable[WindowRecord],
+    info: Mapping[str, Any] | None = None,
+) -> None:
     """windows.json: every window of every frame, for the timing heatmap and worker timeline."""
-    records = sorted((record.to_json() for record in windows), key=lambda r: (r["frame"], r["window"]))
+    records = sorted(
+        (record.to_json() for record in windows), key=lambda r: (r["frame"], r["window"])
+    )
     write_json(Path(out_dir) / "windows.json", {**dict(info or {}), "windows": records})

@@ -28,8 +28,9 @@ def project(camera, point):
 
 
 def keyed(interpolation, keys, **fields):
-    return parse_camera_path({"version": 1, "fps": 10, "interpolation": interpolation,
-                              "keys": keys, **fields})
+    return parse_camera_path(
+        {"version": 1, "fps": 10, "interpolation": interpolation, "keys": keys, **fields}
+    )
 
 
 def k(time, position, look_at=(0, 0, 0), **extra):
@@ -37,7 +38,9 @@ def k(time, position, look_at=(0, 0, 0), **extra):
 
 
 def test_key_frames_are_reproduced_exactly():
-    path = keyed("catmull-rom", [k(0, (0, 1, 5), fov_y=40), k(1, (5, 1, 0), fov_y=60), k(3, (0, 2, -5))])
+    path = keyed(
+        "catmull-rom", [k(0, (0, 1, 5), fov_y=40), k(1, (5, 1, 0), fov_y=60), k(3, (0, 2, -5))]
+    )
     camera = camera_at(path, 10, 64, 48)  # frame 10 is at t = 1 s: the second key
     assert camera.position == (5.0, 1.0, 0.0)
     assert camera.fov_y == 60.0
@@ -47,25 +50,38 @@ def test_key_frames_are_reproduced_exactly():
 
 
 def test_linear_interpolation_and_lens():
-    path = keyed("linear", [k(0, (0, 0, 10), near=0.1, far=100, fov_y=30),
-                            k(2, (0, 0, 20), near=0.3, far=300, fov_y=90)])
+    path = keyed(
+        "linear",
+        [
+            k(0, (0, 0, 10), near=0.1, far=100, fov_y=30),
+            k(2, (0, 0, 20), near=0.3, far=300, fov_y=90),
+        ],
+    )
     camera = camera_at(path, 5, 16, 16)  # t = 0.5 s, a quarter of the way
     assert camera.position == pytest.approx((0, 0, 12.5))
     assert (camera.fov_y, camera.near, camera.far) == pytest.approx((45, 0.15, 150))
 
 
 def test_catmull_rom_is_smooth_through_keys_and_linear_for_lens():
-    keys = [k(0, (0, 0, 10), fov_y=30), k(1, (10, 0, 10), fov_y=60), k(2, (10, 0, 0), fov_y=90),
-            k(3, (20, 0, 0), fov_y=30)]
+    keys = [
+        k(0, (0, 0, 10), fov_y=30),
+        k(1, (10, 0, 10), fov_y=60),
+        k(2, (10, 0, 0), fov_y=90),
+        k(3, (20, 0, 0), fov_y=30),
+    ]
     smooth, straight = keyed("catmull-rom", keys, fps=1000), keyed("linear", keys, fps=1000)
     # Passes through the keys, bends away from the polyline between them.
     assert camera_at(smooth, 1000, 8, 8).position == (10.0, 0.0, 10.0)
     mid_smooth = np.array(camera_at(smooth, 1250, 8, 8).position)
     mid_straight = np.array(camera_at(straight, 1250, 8, 8).position)
     assert np.linalg.norm(mid_smooth - mid_straight) > 0.5
+
     # The velocity is continuous across an interior key (C1), unlike the polyline's.
     def velocity(path, frame):
-        return np.subtract(camera_at(path, frame + 1, 8, 8).position, camera_at(path, frame, 8, 8).position)
+        return np.subtract(
+            camera_at(path, frame + 1, 8, 8).position, camera_at(path, frame, 8, 8).position
+        )
+
     assert np.allclose(velocity(smooth, 999), velocity(smooth, 1000), atol=1e-3)
     assert not np.allclose(velocity(straight, 999), velocity(straight, 1000), atol=1e-3)
     # fov is interpolated linearly even in catmull-rom paths.
@@ -76,7 +92,8 @@ def test_two_key_catmull_rom_is_the_straight_line():
     keys = [k(0, (0, 0, 10)), k(1, (4, 2, 10))]
     for frame in range(11):
         assert camera_at(keyed("catmull-rom", keys), frame, 8, 8).position == pytest.approx(
-            camera_at(keyed("linear", keys), frame, 8, 8).position)
+            camera_at(keyed("linear", keys), frame, 8, 8).position
+        )
 
 
 def test_frames_outside_the_keys_are_clamped():
@@ -93,9 +110,16 @@ def test_frames_default_to_the_key_times():
 
 def test_rotation_keys_slerp():
     half = math.sqrt(0.5)
-    path = parse_camera_path({"version": 1, "fps": 2, "keys": [
-        {"time": 0, "position": [0, 0, 0], "rotation": [0, 0, 0, 1]},
-        {"time": 1, "position": [0, 0, 0], "rotation": [0, half, 0, half]}]})  # 90 degrees about +Y
+    path = parse_camera_path(
+        {
+            "version": 1,
+            "fps": 2,
+            "keys": [
+                {"time": 0, "position": [0, 0, 0], "rotation": [0, 0, 0, 1]},
+                {"time": 1, "position": [0, 0, 0], "rotation": [0, half, 0, half]},
+            ],
+        }
+    )  # 90 degrees about +Y
     assert np.allclose(forward(camera_at(path, 0, 8, 8)), [0, 0, -1])
     assert np.allclose(forward(camera_at(path, 2, 8, 8)), [-1, 0, 0])
     middle = forward(camera_at(path, 1, 8, 8))
@@ -155,7 +179,10 @@ def test_orbit_of_an_empty_scene():
 
 
 def test_imports_without_the_compiled_core_or_image_libraries():
-    code = ("import sys, renderer.camera_path; "
-            "loaded = [m for m in ('renderer._core', 'OpenImageIO', 'trimesh', 'pxr') if m in sys.modules]; "
-            "assert not loaded, loaded")
+    code = (
+        "import sys, renderer.camera_path; "
+        "heavy = ('renderer._core', 'OpenImageIO', 'trimesh', 'pxr'); "
+        "loaded = [m for m in heavy if m in sys.modules]; "
+        "assert not loaded, loaded"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)

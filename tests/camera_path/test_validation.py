@@ -8,8 +8,15 @@ from renderer.camera_path import CameraPath, CameraPathError, parse_camera_path
 
 
 def key(time, **overrides):
-    base = {"time": time, "position": [0, 1.7, 5], "look_at": [0, 1.5, 0], "up": [0, 1, 0],
-            "fov_y": 50, "near": 0.1, "far": 500}
+    base = {
+        "time": time,
+        "position": [0, 1.7, 5],
+        "look_at": [0, 1.5, 0],
+        "up": [0, 1, 0],
+        "fov_y": 50,
+        "near": 0.1,
+        "far": 500,
+    }
     base.update(overrides)
     return base
 
@@ -57,8 +64,10 @@ def test_non_positive_near():
 
 def test_times_must_increase():
     errors, _ = errors_of(path_with([key(0), key(1), key(1), key(0.5)]))
-    assert errors == [("keys[2].time", "must be greater than keys[1].time (1)"),
-                      ("keys[3].time", "must be greater than keys[2].time (1)")]
+    assert errors == [
+        ("keys[2].time", "must be greater than keys[1].time (1)"),
+        ("keys[3].time", "must be greater than keys[2].time (1)"),
+    ]
 
 
 def test_non_finite_numbers_from_python_and_from_json_text():
@@ -74,27 +83,44 @@ def test_degenerate_look_at():
     errors, _ = errors_of(path_with([key(0, look_at=[0, 1.7, 5])]))
     assert errors == [("keys[0].look_at", "must differ from position")]
     errors, _ = errors_of(path_with([key(0, position=[0, 0, 0], look_at=[0, 3, 0], up=[0, 2, 0])]))
-    assert errors == [("keys[0].up", "must not be parallel to the view direction (look_at - position)")]
+    assert errors == [
+        ("keys[0].up", "must not be parallel to the view direction (look_at - position)")
+    ]
     errors, _ = errors_of(path_with([key(0, up=[0, 0, 0])]))
     assert errors == [("keys[0].up", "must not be zero")]
 
 
 def test_interpolation_through_the_look_at_point_is_refused():
     # Both keys are fine, but halfway the camera stands on its own look-at point.
-    keys = [key(0, position=[0, 0, 5], look_at=[0, 0, 0]), key(1, position=[0, 0, -5], look_at=[0, 0, 0])]
+    keys = [
+        key(0, position=[0, 0, 5], look_at=[0, 0, 0]),
+        key(1, position=[0, 0, -5], look_at=[0, 0, 0]),
+    ]
     errors, _ = errors_of(path_with(keys, frames=[0, 24]))
-    assert errors == [("keys", "frame 12 (time 0.5 s): the interpolated camera's look_at must differ "
-                               "from position")]
+    assert errors == [
+        (
+            "keys",
+            "frame 12 (time 0.5 s): the interpolated camera's look_at must differ from position",
+        )
+    ]
 
 
 def test_rotation_keys():
-    assert parse_camera_path(path_with([{"time": 0, "position": [0, 0, 0], "rotation": [0, 0, 0, 1]}]))
+    assert parse_camera_path(
+        path_with([{"time": 0, "position": [0, 0, 0], "rotation": [0, 0, 0, 1]}])
+    )
     errors, _ = errors_of(path_with([{"time": 0, "position": [0, 0, 0], "rotation": [0, 0, 0, 2]}]))
-    assert errors == [("keys[0].rotation", "must be a unit quaternion [x, y, z, w] (its norm is 2)")]
+    assert errors == [
+        ("keys[0].rotation", "must be a unit quaternion [x, y, z, w] (its norm is 2)")
+    ]
     errors, _ = errors_of(path_with([key(0, rotation=[0, 0, 0, 1])]))
     assert errors == [("keys[0].rotation", "give either rotation or look_at (and up), not both")]
-    errors, _ = errors_of(path_with([key(0), {"time": 1, "position": [0, 0, 0], "rotation": [0, 0, 0, 1]}]))
-    assert errors == [("keys[1].rotation", "all keys must orient the camera the same way (keys[0] gives look_at)")]
+    errors, _ = errors_of(
+        path_with([key(0), {"time": 1, "position": [0, 0, 0], "rotation": [0, 0, 0, 1]}])
+    )
+    assert errors == [
+        ("keys[1].rotation", "all keys must orient the camera the same way (keys[0] gives look_at)")
+    ]
     errors, _ = errors_of(path_with([{"time": 0, "position": [0, 0, 0]}]))
     assert errors == [("keys[0].look_at", "give look_at (and up) or rotation")]
 
@@ -103,8 +129,14 @@ def test_every_error_is_listed_at_once():
     keys = [key(0, fov_y=0), key(1, near=5, far=1, position=[1, 2]), key(2, lookat=[0, 0, 0])]
     errors, message = errors_of(path_with(keys, fps=-1, interpolation="cubic"))
     paths = [p for p, _ in errors]
-    assert paths == ["fps", "interpolation", "keys[0].fov_y", "keys[1].position[2]", "keys[1].far",
-                     "keys[2].lookat"]
+    assert paths == [
+        "fps",
+        "interpolation",
+        "keys[0].fov_y",
+        "keys[1].position[2]",
+        "keys[1].far",
+        "keys[2].lookat",
+    ]
     for p in paths:
         assert f"\n{p}: " in message
 
@@ -113,7 +145,9 @@ def test_form_of_the_path():
     errors, _ = errors_of({"version": 1})
     assert errors == [("keys", "give keys, cameras or scene_camera")]
     errors, _ = errors_of({"version": 1, "keys": [key(0)], "scene_camera": "/World/Cam"})
-    assert errors == [("scene_camera", "give only one of keys, cameras and scene_camera (keys is given)")]
+    assert errors == [
+        ("scene_camera", "give only one of keys, cameras and scene_camera (keys is given)")
+    ]
     errors, _ = errors_of({"version": 1, "keys": []})
     assert errors == [("keys", "must hold at least one key")]
     errors, _ = errors_of({"version": 2, "keys": [key(0)]})

@@ -75,11 +75,11 @@ def test_exr_refuses_bad_arrays(tmp_path):
 
 def test_png_preview_composites_over_background_in_srgb(tmp_path):
     rgba = np.zeros((2, 3, 4), dtype=np.float32)
-    rgba[0, 0] = (1.0, 0.0, 0.0, 1.0)      # opaque red
-    rgba[0, 1] = (0.0, 0.0, 0.0, 0.0)      # empty: the background
-    rgba[0, 2] = (0.5, 0.5, 0.5, 0.5)      # half-covered grey 1.0 (premultiplied)
+    rgba[0, 0] = (1.0, 0.0, 0.0, 1.0)  # opaque red
+    rgba[0, 1] = (0.0, 0.0, 0.0, 0.0)  # empty: the background
+    rgba[0, 2] = (0.5, 0.5, 0.5, 0.5)  # half-covered grey 1.0 (premultiplied)
     rgba[1, 0] = (0.5, 0.5, 0.5, 1.0)  # linear 0.5 is sRGB 0.7354
-    rgba[1, 1] = (8.0, -1.0, 0.0, 1.0)     # out of range is clipped
+    rgba[1, 1] = (8.0, -1.0, 0.0, 1.0)  # out of range is clipped
     path = tmp_path / "preview.png"
     images.write_png_preview(path, rgba, background=(0.0, 0.0, 1.0))
     spec, pixels = read_png(path)
@@ -107,8 +107,10 @@ def test_work_png_uses_one_fixed_log_scale(tmp_path):
 
 
 def test_work_exr_round_trip(tmp_path):
-    work = {"pyramid": np.arange(12, dtype=np.float32).reshape(3, 4) / 16,
-            "polygon": np.full((3, 4), 2.5, dtype=np.float32)}
+    work = {
+        "pyramid": np.arange(12, dtype=np.float32).reshape(3, 4) / 16,
+        "polygon": np.full((3, 4), 2.5, dtype=np.float32),
+    }
     images.write_work_exr(tmp_path / "w.exr", work)
     channels = images.read_exr(tmp_path / "w.exr")
     assert set(channels) == set(work)
@@ -138,8 +140,13 @@ def test_writes_replace_atomically_and_create_folders(tmp_path):
 
 
 def test_srgb8_table_matches_the_transfer_function():
-    linear = np.concatenate([np.linspace(-0.1, 1.2, 200_001), images._SRGB8_THRESHOLDS,
-                             np.nextafter(images._SRGB8_THRESHOLDS, 0)]).astype(np.float32)
+    linear = np.concatenate(
+        [
+            np.linspace(-0.1, 1.2, 200_001),
+            images._SRGB8_THRESHOLDS,
+            np.nextafter(images._SRGB8_THRESHOLDS, 0),
+        ]
+    ).astype(np.float32)
     expected = np.round(images.srgb_encode(linear.astype(np.float64)) * 255).astype(np.uint8)
     mismatches = np.count_nonzero(images.srgb8(linear) != expected)
     assert mismatches == 0

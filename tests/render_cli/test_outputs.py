@@ -13,10 +13,16 @@ from renderer.outputs import FrameImages, WindowRecord, write_outputs, write_win
 def window_result(rect, value):
     x, y, w, h = rect
     return SimpleNamespace(
-        rgba=np.full((h, w, 4), value, np.float32), z=np.full((h, w), value, np.float32),
-        prim_id=np.full((h, w), value, np.uint32), instance_id=np.full((h, w), 7, np.uint32),
-        work={"pyramid": np.full((h, w), 1.0, np.float32), "polygon": np.full((h, w), value, np.float32),
-              "cube": np.zeros((h, w), np.float32)})
+        rgba=np.full((h, w, 4), value, np.float32),
+        z=np.full((h, w), value, np.float32),
+        prim_id=np.full((h, w), value, np.uint32),
+        instance_id=np.full((h, w), 7, np.uint32),
+        work={
+            "pyramid": np.full((h, w), 1.0, np.float32),
+            "polygon": np.full((h, w), value, np.float32),
+            "cube": np.zeros((h, w), np.float32),
+        },
+    )
 
 
 def test_stitched_frame_files_and_stats(tmp_path):
@@ -25,14 +31,28 @@ def test_stitched_frame_files_and_stats(tmp_path):
     records = []
     for index, rect in enumerate(rects):
         frame.paste(rect, window_result(rect, index + 1))
-        records.append(WindowRecord(frame=5, window=index, rect=rect, start=0.1 * index,
-                                    end=0.1 * index + 0.05, render_ms=50.0,
-                                    counters={"nodes_visited": np.uint64(10 + index), "time_total_ms": 1.5}))
+        records.append(
+            WindowRecord(
+                frame=5,
+                window=index,
+                rect=rect,
+                start=0.1 * index,
+                end=0.1 * index + 0.05,
+                render_ms=50.0,
+                counters={"nodes_visited": np.uint64(10 + index), "time_total_ms": 1.5},
+            )
+        )
     stats = write_outputs(tmp_path, 5, frame, records, info={"algorithm": "hzb"})
     write_windows_json(tmp_path, records, info={"width": 6, "height": 3})
 
-    for name in ("frames/0005.exr", "frames/0005.png", "work/0005.png", "work/0005.exr",
-                 "stats/0005.json", "windows.json"):
+    for name in (
+        "frames/0005.exr",
+        "frames/0005.png",
+        "work/0005.png",
+        "work/0005.exr",
+        "stats/0005.json",
+        "windows.json",
+    ):
         assert (tmp_path / name).is_file(), name
     channels = images.read_exr(tmp_path / "frames/0005.exr")
     assert channels["id.prim"].tolist() == [[1, 1, 1, 1, 2, 2]] * 3

@@ -21,15 +21,36 @@ def read_png(path):
 @pytest.fixture(scope="module")
 def run_37(hiviz, scene_npz, camera_json, tmp_path_factory):
     out = tmp_path_factory.mktemp("out37")
-    hiviz("render", scene_npz, "--camera", camera_json, "--frames", "0-2", "--size", f"{W}x{H}",
-          "--algorithm", "hzb", "--window", 37, "--threads", 2, "-o", out)
+    hiviz(
+        "render",
+        scene_npz,
+        "--camera",
+        camera_json,
+        "--frames",
+        "0-2",
+        "--size",
+        f"{W}x{H}",
+        "--algorithm",
+        "hzb",
+        "--window",
+        37,
+        "--threads",
+        2,
+        "-o",
+        out,
+    )
     return out
 
 
 def test_render_writes_the_output_layout(run_37):
     for frame in ("0000", "0001", "0002"):
-        for name in (f"frames/{frame}.exr", f"frames/{frame}.png", f"work/{frame}.png",
-                     f"work/{frame}.exr", f"stats/{frame}.json"):
+        for name in (
+            f"frames/{frame}.exr",
+            f"frames/{frame}.png",
+            f"work/{frame}.png",
+            f"work/{frame}.exr",
+            f"stats/{frame}.json",
+        ):
             assert (run_37 / name).is_file(), name
     assert (run_37 / "windows.json").is_file()
     assert not list(run_37.rglob(".*tmp*")), "temporary files left behind"
@@ -52,7 +73,10 @@ def test_frame_exr_is_sane(run_37):
     np.testing.assert_array_equal(alpha[~hit], 0.0)
     assert (channels["R"].astype(np.float32)[hit] > 0).all()
     # The front triangle is nearer than the square it covers.
-    assert z[channels["id.prim"] == 4].max() < z[(channels["id.prim"] == 0) | (channels["id.prim"] == 1)].min()
+    assert (
+        z[channels["id.prim"] == 4].max()
+        < z[(channels["id.prim"] == 0) | (channels["id.prim"] == 1)].min()
+    )
     preview = read_png(run_37 / "frames/0001.png")
     assert preview.shape == (H, W, 3)
     background = np.round(images.srgb_encode(np.array([0.18, 0.18, 0.2])) * 255)
@@ -66,15 +90,18 @@ def test_stats_and_windows_agree(run_37):
     complexity = stats["depth_complexity"]
     for name in ("pyramid", "polygon", "cube"):
         assert complexity[name] == pytest.approx(float(work[name].astype(np.float64).mean()))
-    assert complexity["total"] == pytest.approx(complexity["pyramid"] + complexity["polygon"] + complexity["cube"])
+    assert complexity["total"] == pytest.approx(
+        complexity["pyramid"] + complexity["polygon"] + complexity["cube"]
+    )
     assert complexity["polygon"] > 0
 
     windows = json.loads((run_37 / "windows.json").read_text())["windows"]
     assert len(windows) == 3 * 6  # 80x60 in 37-pixel windows: 3 columns, 2 rows
     frame2 = [w for w in windows if w["frame"] == 2]
     assert sum(w["rect"][2] * w["rect"][3] for w in frame2) == W * H
-    assert {tuple(w["rect"]) for w in frame2} == {(x, y, min(37, W - x), min(37, H - y))
-                                                  for x in (0, 37, 74) for y in (0, 37)}
+    assert {tuple(w["rect"]) for w in frame2} == {
+        (x, y, min(37, W - x), min(37, H - y)) for x in (0, 37, 74) for y in (0, 37)
+    }
     for w in windows:
         assert w["end"] >= w["start"] and w["render_ms"] >= 0
     for name, value in stats["counters"].items():
@@ -83,20 +110,54 @@ def test_stats_and_windows_agree(run_37):
 
 
 def test_window_size_does_not_change_the_frames(hiviz, run_37, scene_npz, camera_json, tmp_path):
-    hiviz("render", scene_npz, "--camera", camera_json, "--frames", "0-2", "--size", f"{W}x{H}",
-          "--algorithm", "hzb", "--window", 512, "--threads", 1, "-o", tmp_path)
+    hiviz(
+        "render",
+        scene_npz,
+        "--camera",
+        camera_json,
+        "--frames",
+        "0-2",
+        "--size",
+        f"{W}x{H}",
+        "--algorithm",
+        "hzb",
+        "--window",
+        512,
+        "--threads",
+        1,
+        "-o",
+        tmp_path,
+    )
     for frame in ("0000", "0001", "0002"):
         whole = images.read_exr(tmp_path / f"frames/{frame}.exr")
         windowed = images.read_exr(run_37 / f"frames/{frame}.exr")
         for name, values in whole.items():
             np.testing.assert_array_equal(windowed[name], values, err_msg=f"{frame} {name}")
-        np.testing.assert_array_equal(read_png(run_37 / f"frames/{frame}.png"),
-                                      read_png(tmp_path / f"frames/{frame}.png"))
+        np.testing.assert_array_equal(
+            read_png(run_37 / f"frames/{frame}.png"), read_png(tmp_path / f"frames/{frame}.png")
+        )
 
 
-def test_zbuffer_and_no_temporal_give_the_same_frames(hiviz, run_37, scene_npz, camera_json, tmp_path):
-    hiviz("render", scene_npz, "--camera", camera_json, "--frames", "1-2", "--size", f"{W}x{H}",
-          "--algorithm", "zbuffer", "--no-temporal", "--window", 64, "-o", tmp_path)
+def test_zbuffer_and_no_temporal_give_the_same_frames(
+    hiviz, run_37, scene_npz, camera_json, tmp_path
+):
+    hiviz(
+        "render",
+        scene_npz,
+        "--camera",
+        camera_json,
+        "--frames",
+        "1-2",
+        "--size",
+        f"{W}x{H}",
+        "--algorithm",
+        "zbuffer",
+        "--no-temporal",
+        "--window",
+        64,
+        "-o",
+        tmp_path,
+    )
     assert not (tmp_path / "frames/0000.exr").exists()
     for frame in ("0001", "0002"):
         reference = images.read_exr(tmp_path / f"frames/{frame}.exr")
@@ -113,15 +174,18 @@ def test_without_a_camera_an_orbit_is_rendered(hiviz, scene_npz, tmp_path):
     assert not np.array_equal(first["Z"], second["Z"])  # the camera moves
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--size", "0x10"], "--size"),
-    (["--size", "big"], "--size"),
-    (["--frames", "5-2"], "--frames"),
-    (["--frames", "-3"], "--frames"),
-    (["--algorithm", "raytrace"], "--algorithm"),
-    (["--window", "0"], "--window"),
-    (["--samples", "3"], "--samples"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--size", "0x10"], "--size"),
+        (["--size", "big"], "--size"),
+        (["--frames", "5-2"], "--frames"),
+        (["--frames", "-3"], "--frames"),
+        (["--algorithm", "raytrace"], "--algorithm"),
+        (["--window", "0"], "--window"),
+        (["--samples", "3"], "--samples"),
+    ],
+)
 def test_bad_parameters_are_refused(hiviz, scene_npz, camera_json, tmp_path, args, message):
     result = hiviz("render", scene_npz, "--camera", camera_json, "-o", tmp_path, *args, check=False)
     assert result.returncode == 2, result.stderr
@@ -131,25 +195,46 @@ def test_bad_parameters_are_refused(hiviz, scene_npz, camera_json, tmp_path, arg
 
 def test_invalid_camera_path_names_the_field(hiviz, scene_npz, tmp_path):
     bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({"version": 1, "keys": [
-        {"time": 0, "position": [0, 0, 4], "look_at": [0, 0, 0], "fov_y": 200}]}))
+    bad.write_text(
+        json.dumps(
+            {
+                "version": 1,
+                "keys": [{"time": 0, "position": [0, 0, 4], "look_at": [0, 0, 0], "fov_y": 200}],
+            }
+        )
+    )
     result = hiviz("render", scene_npz, "--camera", bad, "-o", tmp_path / "out", check=False)
     assert result.returncode == 2
     assert "keys[0].fov_y: must be in (0, 180)" in result.stderr
 
 
 def test_office_renders_from_its_own_camera(hiviz, tmp_path):
-    result = hiviz("render", "office:1", "--frames", "3-4", "--size", "48x32", "--window", 32, "-o", tmp_path)
+    result = hiviz(
+        "render", "office:1", "--frames", "3-4", "--size", "48x32", "--window", 32, "-o", tmp_path
+    )
     assert "scene camera 'walkthrough'" in result.stderr
     channels = images.read_exr(tmp_path / "frames/0004.exr")
-    assert (channels["id.prim"] != images.NO_HIT).mean() > 0.5  # inside the building: walls everywhere
+    assert (
+        channels["id.prim"] != images.NO_HIT
+    ).mean() > 0.5  # inside the building: walls everywhere
     assert sorted(p.name for p in (tmp_path / "stats").iterdir()) == ["0003.json", "0004.json"]
 
 
 def test_scene_camera_by_name_and_unknown_names(hiviz, scene_npz, tmp_path):
     named = tmp_path / "named.json"
     named.write_text(json.dumps({"version": 1, "scene_camera": "walkthrough"}))
-    hiviz("render", "office:1", "--camera", named, "--frames", "0", "--size", "16x16", "-o", tmp_path / "a")
+    hiviz(
+        "render",
+        "office:1",
+        "--camera",
+        named,
+        "--frames",
+        "0",
+        "--size",
+        "16x16",
+        "-o",
+        tmp_path / "a",
+    )
     assert (tmp_path / "a/frames/0000.exr").is_file()
     result = hiviz("render", scene_npz, "--camera", named, "-o", tmp_path / "b", check=False)
     assert result.returncode == 2 and "no camera 'walkthrough'" in result.stderr
