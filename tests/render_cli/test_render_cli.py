@@ -238,3 +238,19 @@ def test_scene_camera_by_name_and_unknown_names(hiviz, scene_npz, tmp_path):
     assert (tmp_path / "a/frames/0000.exr").is_file()
     result = hiviz("render", scene_npz, "--camera", named, "-o", tmp_path / "b", check=False)
     assert result.returncode == 2 and "no camera 'walkthrough'" in result.stderr
+
+
+def test_supersampled_windows_stitch_exactly(hiviz, scene_npz, camera_json, tmp_path):
+    common = ["render", scene_npz, "--camera", camera_json, "--frames", "1", "--size", "50x40"]
+    hiviz(*common, "--samples", 4, "--window", 512, "-o", tmp_path / "whole")
+    hiviz(*common, "--samples", 4, "--window", 13, "-o", tmp_path / "windows")
+    hiviz(*common, "--samples", 1, "--window", 512, "-o", tmp_path / "point")
+    whole = images.read_exr(tmp_path / "whole/frames/0001.exr")
+    windowed = images.read_exr(tmp_path / "windows/frames/0001.exr")
+    for name, values in whole.items():
+        np.testing.assert_array_equal(windowed[name], values, err_msg=name)
+    # Supersampling really happened: edge pixels are partly covered.
+    alpha = whole["A"].astype(np.float32)
+    assert ((alpha > 0) & (alpha < 1)).any()
+    point_alpha = images.read_exr(tmp_path / "point/frames/0001.exr")["A"].astype(np.float32)
+    assert set(np.unique(point_alpha)) <= {0.0, 1.0}
