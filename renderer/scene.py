@@ -40,6 +40,8 @@ class Scene:
     cameras: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     name: str = ""
+    # The core's built octrees (`octree_blob()`), when the scene came from a scene pack.
+    octrees: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def triangle_count(self) -> int:
@@ -78,6 +80,9 @@ class Scene:
     def to_core(self, octrees: np.ndarray | None = None):
         """The compiled scene. `octrees` is a blob from `octree_blob()` (no rebuild) or None."""
         from renderer import _core
+
+        if octrees is None:
+            octrees = self.octrees
 
         return _core.Scene(
             prototypes=[(p.positions, p.indices, p.material_ids) for p in self.prototypes],

@@ -39,7 +39,9 @@ def load_scene_file(path: str | os.PathLike, **kwargs: Any) -> Scene:
     if path.suffix.lower() == ".pack":
         from renderer.pack import open_pack
 
-        return open_pack(path)[0]
+        scene, octrees = open_pack(path)
+        scene.octrees = octrees if octrees is not None and len(octrees) else None
+        return scene
     limits, options, sandbox = _split(kwargs)
     if sandbox:
         from renderer.ingest.sandbox import parse_in_sandbox
