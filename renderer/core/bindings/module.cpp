@@ -107,6 +107,17 @@ nb::dict build_info_dict(const BuildInfo& b) {
     return d;
 }
 
+nb::dict tiling_info_dict(const BspBuildInfo& b) {
+    nb::dict d;
+    d["fragments"] = b.fragments;
+    d["cuts"] = b.cuts;
+    d["bsp_nodes"] = b.bsp_nodes;
+    d["octree_nodes"] = b.octree_nodes;
+    d["conflict_groups"] = b.conflict_groups;
+    d["bytes"] = b.bytes;
+    return d;
+}
+
 nb::dict stats_dict(const Stats& s) {
     nb::dict d;
 #define HIVIZ_STAT(name) d[#name] = s.name
@@ -115,6 +126,8 @@ nb::dict stats_dict(const Stats& s) {
     HIVIZ_STAT(prims_front_facing); HIVIZ_STAT(prims_tested); HIVIZ_STAT(prims_tiled);
     HIVIZ_STAT(pyramid_cells_visited); HIVIZ_STAT(samples_traversed); HIVIZ_STAT(pixels_written);
     HIVIZ_STAT(cube_samples_traversed); HIVIZ_STAT(temporal_nodes_reused);
+    HIVIZ_STAT(cells_visited_cube); HIVIZ_STAT(cells_visited_polygon); HIVIZ_STAT(lazy_z_groups);
+    HIVIZ_STAT(lazy_z_cells); HIVIZ_STAT(coverage_pyramid_bytes); HIVIZ_STAT(samples);
     HIVIZ_STAT(time_clear_ms); HIVIZ_STAT(time_pass1_ms); HIVIZ_STAT(time_traverse_ms);
     HIVIZ_STAT(time_resolve_ms); HIVIZ_STAT(time_total_ms);
 #undef HIVIZ_STAT
@@ -131,13 +144,20 @@ nb::ndarray<nb::numpy, T> adopt(std::unique_ptr<T[]>& p, std::initializer_list<s
 Algorithm parse_algorithm(const std::string& name) {
     if (name == "zbuffer") return Algorithm::ZBuffer;
     if (name == "hzb") return Algorithm::HZB;
-    throw std::invalid_argument("unknown algorithm '" + name + "' (expected 'zbuffer' or 'hzb')");
+    if (name == "tiling") return Algorithm::Tiling;
+    throw std::invalid_argument("unknown algorithm '" + name + "' (expected 'zbuffer', 'hzb' or 'tiling')");
+}
+
+Filter parse_filter(const std::string& name) {
+    if (name == "box") return Filter::Box;
+    if (name == "cosine") return Filter::Cosine;
+    throw std::invalid_argument("unknown filter '" + name + "' (expected 'box' or 'cosine')");
 }
 
 nb::dict render_window(const PyScene& ps, const Camera& camera, std::tuple<int, int, int, int> window,
                        const std::string& algorithm, int samples, bool cull_backfaces, bool use_pyramid,
                        float ambient, std::tuple<float, float, float, float> background,
-                       std::shared_ptr<VisibleSet> previous) {
+                       std::shared_ptr<VisibleSet> previous, const std::string& filter, bool exact_masks) {
     RenderOptions o;
     o.algorithm = parse_algorithm(algorithm);
     int side = 0;
@@ -148,6 +168,8 @@ nb::dict render_window(const PyScene& ps, const Camera& camera, std::tuple<int, 
     o.cull_backfaces = cull_backfaces;
     o.use_pyramid = use_pyramid;
     o.ambient = ambient;
+    o.filter = parse_filter(filter);
+    o.exact_masks = exact_masks;
     std::tie(o.background[0], o.background[1], o.background[2], o.background[3]) = background;
     Window w;
     std::tie(w.x0, w.y0, w.w, w.h) = window;
@@ -221,13 +243,16 @@ NB_MODULE(_core, m) {
              },
              "All octrees as bytes, to store in a scene pack and pass back as `octrees`.")
         .def_prop_ro("build_info", [](const PyScene& ps) { return build_info_dict(ps.scene.build_info); })
+        .def_prop_ro("tiling_info", [](const PyScene& ps) { return tiling_info_dict(ps.scene.tiling.info()); },
+                     "The octrees of BSP trees and the instance order tree of the tiling algorithm.")
         .def_prop_ro("triangle_count", [](const PyScene& ps) { return ps.scene.triangle_count(); })
         .def_prop_ro("instance_count", [](const PyScene& ps) { return ps.scene.n_instances; })
         .def_prop_ro("prototype_count", [](const PyScene& ps) { return ps.scene.prototypes.size(); });
 
     m.def("render", &render_window, "scene"_a, "camera"_a, "window"_a, "algorithm"_a = "hzb", "samples"_a = 1,
           "cull_backfaces"_a = true, "use_pyramid"_a = true, "ambient"_a = 0.2f,
-          "background"_a = std::make_tuple(0.f, 0.f, 0.f, 0.f), "previous"_a = nb::none(),
+          "background"_a = std::make_tuple(0.f, 0.f, 0.f, 0.f), "previous"_a = nb::none(), "filter"_a = "box",
+          "exact_masks"_a = true,
           "Renders window (x0, y0, w, h) of the frame; releases the GIL. Returns a dict of arrays, "
           "work images, stats and the visible set.");
 }

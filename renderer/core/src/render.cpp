@@ -5,6 +5,7 @@
 #include <string>
 
 #include "algorithms.h"
+#include "tiling.h"
 #include "util/check.h"
 
 namespace hiviz {
@@ -34,6 +35,13 @@ RenderResult render(const Scene& scene, Camera camera, const Window& window, con
     RenderResult out;
     out.visible = std::make_shared<VisibleSet>();
     out.visible->scene_id = scene.scene_id;
+
+    // Tiling keeps its own per-window state (a coverage pyramid, no z-buffer): see tiling.h.
+    if (options.algorithm == Algorithm::Tiling) {
+        render_tiling(scene, camera, window, options, out);
+        out.stats.time_total_ms = ms_since(t_start);
+        return out;
+    }
 
     auto t_clear = std::chrono::steady_clock::now();
     Pipeline pipe(scene, camera, window, options);

@@ -24,7 +24,10 @@
 
 namespace hiviz {
 
-enum class Algorithm { ZBuffer, HZB };
+enum class Algorithm { ZBuffer, HZB, Tiling };
+
+// tiling: how 8 x 8 oversampled masks become pixels (tiling.h); box is the A-buffer filter.
+enum class Filter { Box, Cosine };
 
 struct RenderOptions {
     Algorithm algorithm = Algorithm::HZB;
@@ -33,6 +36,8 @@ struct RenderOptions {
     bool use_pyramid = true;    // hzb: false tiles cube faces instead (seed 4.3, Figure 8 middle row)
     float ambient = 0.2f;
     float background[4] = {0, 0, 0, 0};  // linear, premultiplied by its alpha when composited
+    Filter filter = Filter::Box;  // tiling with 64 samples
+    bool exact_masks = true;      // tiling: settle samples near edges exactly (false: table only)
 };
 
 // The octree nodes found visible in a frame: (instance << 32 | node) keys, sorted (seed 2.3).
@@ -51,6 +56,11 @@ struct Stats {
     uint64_t pixels_written = 0;     // sample writes to the z-buffer (pixels when point sampled)
     uint64_t cube_samples_traversed = 0;
     uint64_t temporal_nodes_reused = 0;  // nodes of the previous visible set rendered in pass 1
+    // tiling (seed, second paper, 9): coverage-pyramid cells visited tiling cube silhouettes and
+    // polygons, conflict groups of instances resolved by lazy z-buffering and their level-0 cells.
+    uint64_t cells_visited_cube = 0, cells_visited_polygon = 0;
+    uint64_t lazy_z_groups = 0, lazy_z_cells = 0;
+    uint64_t coverage_pyramid_bytes = 0, samples = 0;
     double time_clear_ms = 0, time_pass1_ms = 0, time_traverse_ms = 0, time_resolve_ms = 0, time_total_ms = 0;
 };
 

@@ -19,7 +19,7 @@ struct SceneBlobHeader {
     uint32_t n_prototypes;
     uint32_t n_instances;
 };
-constexpr uint32_t kSceneBlobVersion = 1;
+constexpr uint32_t kSceneBlobVersion = 2;  // 2: the tiling structures follow the octrees
 
 size_t align16(size_t n) { return (n + 15) & ~size_t(15); }
 }  // namespace
@@ -105,6 +105,7 @@ void Scene::build_octrees(const OctreeParams& params) {
     ip.leaf_size = 8;   // instances are whole octrees: fewer per leaf than primitives
     ip.merge_below = 4;
     instance_octree = Octree::build(inst, ip);
+    tiling.build(*this, BspBuildParams{});
     build_info.build_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     summarize();
 }
@@ -144,6 +145,7 @@ void Scene::serialize_octrees(std::vector<uint8_t>& out) const {
     };
     for (const Prototype& p : prototypes) put(p.octree);
     put(instance_octree);
+    tiling.serialize(out);
 }
 
 void Scene::load_octrees(const uint8_t* bytes, size_t size) {
@@ -167,6 +169,9 @@ void Scene::load_octrees(const uint8_t* bytes, size_t size) {
     };
     for (Prototype& p : prototypes) p.octree = take(p.n_triangles);
     instance_octree = take(n_instances);
+    at = align16(at);
+    HIVIZ_CHECK(at <= size, "octree data is truncated");
+    tiling.load(*this, bytes + at, size - at);
     build_info.build_seconds = 0;
     summarize();
 }

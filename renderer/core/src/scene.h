@@ -7,6 +7,7 @@
 #include <string>
 #include <vector>
 
+#include "bsp.h"
 #include "octree.h"
 #include "util/math.h"
 
@@ -40,6 +41,7 @@ struct Scene {
     uint32_t n_materials = 0;
 
     Octree instance_octree;
+    TilingStructures tiling;  // octrees of BSP trees and the instance order tree (bsp.h)
     std::vector<Box3> instance_bounds;  // world-space bounds of each instance
     BuildInfo build_info;
     uint64_t scene_id = 0;              // distinguishes scenes for visible sets

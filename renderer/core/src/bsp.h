@@ -1,0 +1,124 @@
+// Strict front-to-back order for hierarchical tiling: an octree of BSP trees per prototype
+// (seed, "Hierarchical Polygon Tiling with Coverage Masks", 5.1) and an order tree of instances.
+//
+// Octree of BSP trees (5.1): polygons are inserted into a root cube; a cube holding more than
+// `leaf_size` (30) polygons is split into octants and its polygons clipped to the three median
+// planes, so polygons live in leaves only; each leaf's polygons are organized into a BSP tree.
+// Cubes front to back, then each leaf's BSP tree front to back, is a strict visibility order.
+//
+// Fragments keep the exact coverage of their triangle. A fragment is not stored as its own
+// clipped polygon (whose snapped vertices would crack or overlap its neighbours) but as its
+// triangle plus the cuts that bound it: a cut is the segment P -> Q where a splitting plane met
+// the polygon, stored once and shared by the two pieces, which lie on its left (side 1) and its
+// right (side 0) with respect to the triangle's winding. In screen space both pieces use the
+// same projected, snapped segment with opposite orientations and the watertight fill rule, so
+// every sample of the triangle goes to exactly one fragment. Only cuts that are still edges of
+// a fragment's polygon are kept (a convex polygon is the intersection of its edges' half-planes).
+//
+// Instances (departure, see render_tiling): the core's instance octree keeps instances that
+// straddle a dividing plane in inner nodes, which is not a strict order. For tiling, instances
+// are ordered by a kd-tree whose planes separate instance bounds cleanly (every instance wholly
+// on one side); where no clean plane exists the instances of that node overlap and form a
+// conflict group, which the renderer resolves exactly with a lazy z-buffer (6.1).
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "octree.h"
+#include "util/math.h"
+
+namespace hiviz {
+
+struct BspNode {
+    uint32_t plane_prim;            // the splitting plane is this triangle's plane
+    uint32_t front, back;           // children (kNone when empty)
+    uint32_t frag_begin, frag_count;  // fragments in the plane, by primitive id
+};
+
+struct BspFragment {
+    uint32_t prim;
+    uint32_t facet_begin;  // kNone: the whole triangle; else facets[facet_begin] = count, then facets
+};
+
+// A facet is a triangle edge (0: v0 -> v1, 1: v1 -> v2, 2: v2 -> v0) or a cut and a side.
+constexpr uint32_t kFacetCutBase = 3;
+inline bool facet_is_cut(uint32_t f) { return f >= kFacetCutBase; }
+inline uint32_t facet_cut(uint32_t f) { return (f - kFacetCutBase) >> 1; }
+inline int facet_side(uint32_t f) { return int((f - kFacetCutBase) & 1); }
+
+struct BspCut {
+    float p[3], q[3];
+};
+
+template <class T>
+struct ArrayView {
+    const T* data = nullptr;
+    uint32_t size = 0;
+    const T& operator[](size_t i) const { return data[i]; }
+};
+
+// The octree of BSP trees of one prototype. Octree nodes reuse OctreeNode: for a leaf,
+// item_begin is the root of its BSP tree (kNone if empty) and item_count its fragment count.
+struct BspOctree {
+    ArrayView<OctreeNode> nodes;
+    ArrayView<BspNode> bsp;
+    ArrayView<BspFragment> fragments;
+    ArrayView<uint32_t> facets;
+    ArrayView<BspCut> cuts;
+    bool empty() const { return nodes.size == 0; }
+};
+
+struct InstanceKdNode {
+    float lo[3], hi[3];  // bounds of the node's instances
+    uint32_t axis;       // 0..2: split; kKdLeaf: a leaf
+    float split;         // instances below have hi <= split on `axis`, above have lo >= split
+    uint32_t below, above;             // children
+    uint32_t item_begin, item_count;   // a leaf's instances (more than one: a conflict group)
+};
+constexpr uint32_t kKdLeaf = 3;
+
+struct BspBuildParams {
+    uint32_t leaf_size = 30;  // seed 5.1: "a specified threshold (e.g. 30)"
+    int max_depth = 10;
+};
+
+struct BspBuildInfo {
+    uint64_t fragments = 0, cuts = 0, bsp_nodes = 0, octree_nodes = 0, conflict_groups = 0;
+    uint64_t bytes = 0;
+};
+
+struct Scene;
+
+// Owned storage for everything above, or views of a serialized blob.
+class TilingStructures {
+public:
+    void build(const Scene& scene, const BspBuildParams& params);
+    void serialize(std::vector<uint8_t>& out) const;
+    // Views `bytes` without copying; throws std::invalid_argument on a malformed blob.
+    size_t load(const Scene& scene, const uint8_t* bytes, size_t size);
+
+    const BspOctree& prototype(size_t i) const { return m_protos[i]; }
+    ArrayView<InstanceKdNode> kd_nodes() const { return m_kd; }
+    ArrayView<uint32_t> kd_items() const { return m_kd_items; }
+    const BspBuildInfo& info() const { return m_info; }
+
+private:
+    struct Owned {
+        std::vector<OctreeNode> nodes;
+        std::vector<BspNode> bsp;
+        std::vector<BspFragment> fragments;
+        std::vector<uint32_t> facets;
+        std::vector<BspCut> cuts;
+    };
+    std::vector<Owned> m_owned;
+    std::vector<InstanceKdNode> m_owned_kd;
+    std::vector<uint32_t> m_owned_kd_items;
+    std::vector<BspOctree> m_protos;
+    ArrayView<InstanceKdNode> m_kd;
+    ArrayView<uint32_t> m_kd_items;
+    BspBuildInfo m_info;
+    void summarize();
+};
+
+}  // namespace hiviz

@@ -1,0 +1,115 @@
+// Triage coverage masks and the edge-mask tables that drive hierarchical polygon tiling.
+//
+// This work is based on: N. Greene, "Hierarchical Polygon Tiling with Coverage Masks"
+// (the seed's second paper), sections 3 and 4.2.
+//
+// A cell of the coverage pyramid is a square split into 8 x 8 subcells; bit k = j * 8 + i is
+// subcell (i, j), i to the right, j down (raster space). A triage mask is the pair (C, V) of
+// covered and vacant bits; the active region is ~(C | V) (section 3, Figure 1).
+//
+// Edges are integer edge functions in global fixed-point raster space (raster.h):
+// E(X, Y) = dx (Y - py) - dy (X - px) + offset, a sample is inside when E >= 0. The offset folds
+// in the fill rule (-1 for edges that do not own their points) or, for conservative silhouettes,
+// a dilation. A square is inside an edge when E >= 0 at its four corners (E is affine, the square
+// convex), outside when E < 0 at all four, and crossed otherwise.
+//
+// Tables (section 4.2): the perimeter of the canonical square is cut into 64 intervals per side,
+// 256 in all, numbered clockwise on screen from the top-left corner: top (left to right), right
+// (top to bottom), bottom (right to left), left (bottom to top). A crossing edge enters the
+// square in one interval and leaves in another; the pair indexes a table entry. Entries are
+// stored once per unordered pair: the reversed edge is the complement (C, V) -> (V, C).
+// Each entry is built conservatively: the four endpoints of the two intervals span a
+// quadrilateral that contains every line through both intervals; subcells (or samples) touching
+// it are active (unsure); the others are on one side of every such line, read off the line
+// through the interval midpoints.
+//
+// Departure: the finest level's one-bit tables (per jitter pattern) also carry the "unsure"
+// samples, those within the quadrilateral, so they can be settled by evaluating the exact edge
+// function there ("exact" masks). The image then equals the z-buffer's at the same jittered
+// samples; the paper's pure table lookup is kept as the "table" mode (midpoint line).
+#pragma once
+
+#include <cstdint>
+
+namespace hiviz {
+
+using Mask64 = uint64_t;
+constexpr Mask64 kAllOnes = ~Mask64(0);
+constexpr int kCellSide = 8;  // subcells per side of a mask
+
+struct TriageMask {
+    Mask64 c = 0;         // covered subcells
+    Mask64 v = kAllOnes;  // vacant subcells
+};
+
+constexpr int kIntervalsPerSide = 64;
+constexpr int kPerimeterIntervals = 4 * kIntervalsPerSide;
+constexpr int kTableEntries = kPerimeterIntervals * (kPerimeterIntervals - 1) / 2;
+
+enum class EdgeClass : uint8_t { Inside, Outside, Crossing };
+
+struct EdgeCrossing {
+    EdgeClass cls;
+    uint16_t entry = 0, exit = 0;  // perimeter intervals where the line enters and leaves
+};
+
+// Corner values of E at top-left, top-right, bottom-right, bottom-left.
+inline EdgeCrossing classify_edge(int64_t e0, int64_t e1, int64_t e2, int64_t e3) {
+    const bool p0 = e0 >= 0, p1 = e1 >= 0, p2 = e2 >= 0, p3 = e3 >= 0;
+    if (p0 && p1 && p2 && p3) return {EdgeClass::Inside};
+    if (!(p0 | p1 | p2 | p3)) return {EdgeClass::Outside};
+    // Walking the perimeter clockwise on screen, inside -> outside is where the directed line
+    // enters the square, outside -> inside where it leaves (inside is E >= 0, on the line's left
+    // in the edge-function orientation). Each side has at most one transition, and there are two.
+    const int64_t e[4] = {e0, e1, e2, e3};
+    const bool p[4] = {p0, p1, p2, p3};
+    EdgeCrossing r{EdgeClass::Crossing};
+    for (int side = 0; side < 4; ++side) {
+        const int b = (side + 1) & 3;
+        if (p[side] == p[b]) continue;
+        // The zero of E between the corners: t = ea / (ea - eb), in [0, 1) since the signs differ.
+        const double t = double(e[side]) / (double(e[side]) - double(e[b]));
+        int k = int(t * kIntervalsPerSide);
+        k = k < 0 ? 0 : (k >= kIntervalsPerSide ? kIntervalsPerSide - 1 : k);
+        const uint16_t interval = uint16_t(side * kIntervalsPerSide + k);
+        if (p[side]) r.entry = interval; else r.exit = interval;
+    }
+    return r;
+}
+
+inline int table_index(int a, int b) { return b * (b - 1) / 2 + a; }  // a < b
+
+// Triage masks of an edge crossing a cell whose 8 x 8 subcells are squares (section 4.2).
+struct TriageTable {
+    TriageMask entries[kTableEntries];
+    TriageMask lookup(const EdgeCrossing& x) const {
+        if (x.entry < x.exit) return entries[table_index(x.entry, x.exit)];
+        const TriageMask& m = entries[table_index(x.exit, x.entry)];
+        return {m.v, m.c};  // the reversed edge: the complement
+    }
+};
+
+// One-bit masks of an edge crossing a cell of 64 point samples at given positions.
+struct FineEdgeMask {
+    Mask64 in;      // samples inside for every line through the two intervals
+    Mask64 unsure;  // samples within the quadrilateral: settled exactly, or by `mid`
+    Mask64 mid;     // unsure samples inside the line through the interval midpoints (table mode)
+};
+
+struct FineTable {
+    FineEdgeMask entries[kTableEntries];
+    FineEdgeMask lookup(const EdgeCrossing& x) const {
+        if (x.entry < x.exit) return entries[table_index(x.entry, x.exit)];
+        const FineEdgeMask& m = entries[table_index(x.exit, x.entry)];
+        return {~(m.in | m.unsure), m.unsure, m.unsure & ~m.mid};
+    }
+};
+
+// The tables, built on first use (thread-safe) and shared by every render.
+const TriageTable& triage_table();
+// The 64 jittered samples of pattern `pattern` (sampling.h, 8 x 8 per pixel) within a pixel.
+const FineTable& jittered_pixel_table(int pattern);
+// The 64 pixel centers of an 8 x 8 block of pixels (point sampling, section 4.5).
+const FineTable& pixel_block_table();
+
+}  // namespace hiviz

@@ -1,0 +1,1008 @@
+// Hierarchical polygon tiling (seed, second paper): see tiling.h.
+//
+// The recipe of a window: set up the coverage pyramid for the window (plus a one-pixel apron for
+// the cosine kernel); traverse the instance order tree front to back, culling nodes whose box
+// silhouette covers no vacant sample (5.2); inside each instance, its octree of BSP trees front
+// to back, cubes culled the same way, each leaf's BSP tree front to back; tile every front-facing
+// fragment into the smallest enclosing pyramid cell after its bounding box passed the visibility
+// test (4.3, 9) with tile_poly (LISTING 1); instances whose bounds overlap (a conflict group)
+// are tiled in z mode into a lazy z-buffer of the vacant samples they reach (6.1) and committed
+// as a whole; finally the background is tiled through the root mask (4.5) and pixels resolved.
+#include "tiling.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <memory>
+#include <unordered_map>
+#include <vector>
+
+#include "bsp.h"
+#include "coverage_masks.h"
+#include "coverage_pyramid.h"
+#include "filter.h"
+#include "pipeline.h"
+#include "raster.h"
+#include "sampling.h"
+#include "util/check.h"
+
+namespace hiviz {
+
+namespace {
+
+constexpr int kMaxEdges = 32;
+// As the pipeline's guard band: primitives are clipped this far beyond the frame, which keeps
+// fixed-point coordinates and edge-function products within 64 bits.
+constexpr double kGuardBandPixels = 1 << 18;
+// Relative widening of a cube before its silhouette is tiled: fragments clipped to the cube sit
+// on its faces up to float rounding.
+constexpr float kCubeSlack = 1e-4f;
+// Relative slack between the far plane and depths interpolated at samples.
+constexpr double kDepthSlack = 1e-5;
+
+double ms_since(std::chrono::steady_clock::time_point t) {
+    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
+}
+
+// E(X, Y) = dx (Y - py) - dy (X - px) + off; a sample is inside when E >= 0 (raster.h).
+struct TileEdge {
+    int64_t px, py, dx, dy, off;
+    int64_t at(int64_t X, int64_t Y) const { return dx * (Y - py) - dy * (X - px) + off; }
+};
+
+// The edge p -> q with raster.h's fill rule: it owns its points when dy < 0, or dy == 0 and dx > 0.
+TileEdge fill_rule_edge(const ScreenVertex& p, const ScreenVertex& q) {
+    TileEdge e{p.X, p.Y, q.X - p.X, q.Y - p.Y, 0};
+    const bool owns = e.dy < 0 || (e.dy == 0 && e.dx > 0);
+    e.off = owns ? 0 : -1;
+    return e;
+}
+
+enum class Mode { Tile, Probe, ZCollect };
+
+struct TilePoly {
+    int n = 0;
+    TileEdge e[kMaxEdges];
+    int64_t minX = 0, minY = 0, maxX = 0, maxY = 0;  // fixed-point bounds of the region
+    QuantColor color{};
+    float rgb[3] = {0, 0, 0};
+    uint32_t inst = kNone, prim = kNone;  // kNone: the background
+    // Depth w = 1/d in raster.h's form, so samples get the z-buffer's very values.
+    double aw = 0, A = 0, B = 0, ax = 0, ay = 0;
+    bool far_test = false;  // some samples may lie beyond the far plane
+
+    float w_at(int64_t SX, int64_t SY) const {
+        const double inv = 1.0 / double(kSubpixel);
+        return float(aw + A * (double(SX) * inv - ax) + B * (double(SY) * inv - ay));
+    }
+};
+
+struct ClipVertex {
+    double p[3];
+};
+
+bool lex_less(const ClipVertex& a, const ClipVertex& b) {
+    if (a.p[0] != b.p[0]) return a.p[0] < b.p[0];
+    if (a.p[1] != b.p[1]) return a.p[1] < b.p[1];
+    return a.p[2] < b.p[2];
+}
+
+// The point where segment ab meets the plane, from the endpoints in a canonical order (as the
+// pipeline computes it, so a clipped triangle gets the z-buffer's vertices).
+ClipVertex plane_intersection(ClipVertex a, ClipVertex b, const Plane& pl) {
+    if (lex_less(b, a)) std::swap(a, b);
+    const double da = pl.eval(a.p[0], a.p[1], a.p[2]), db = pl.eval(b.p[0], b.p[1], b.p[2]);
+    const double t = da / (da - db);
+    ClipVertex r;
+    for (int k = 0; k < 3; ++k) r.p[k] = a.p[k] + (b.p[k] - a.p[k]) * t;
+    return r;
+}
+
+// Per level-0 cell of a conflict group: the nearest fragment at each sample (6.1).
+struct ZBlock {
+    float w[64];
+    uint32_t inst[64], prim[64];
+};
+
+class Tiler {
+public:
+    Tiler(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options)
+        : m_scene(scene), m_camera(camera), m_options(options), m_window(window), m_order(center_order()) {
+        m_point = options.samples_per_side == 1;
+        m_exact = options.exact_masks;
+        const bool cosine = !m_point && options.filter == Filter::Cosine;
+        // The region tiled: the window, plus the cosine kernel's one-pixel apron (4.4).
+        const int apron = cosine ? 1 : 0;
+        m_rx0 = window.x0 - apron;
+        m_ry0 = window.y0 - apron;
+        m_rw = window.w + 2 * apron;
+        m_rh = window.h + 2 * apron;
+        // Level-0 cells: pixels, or 8 x 8 blocks of pixels aligned on the global grid (4.5), so
+        // a block's table quantization does not depend on where a window starts.
+        m_cell_px = m_point ? kCellSide : 1;
+        m_S0 = kSubpixel * m_cell_px;
+        m_fx0 = int(floor_div(m_rx0, m_cell_px));
+        m_fy0 = int(floor_div(m_ry0, m_cell_px));
+        const int fx1 = int(floor_div(m_rx0 + m_rw - 1, m_cell_px)), fy1 = int(floor_div(m_ry0 + m_rh - 1, m_cell_px));
+        m_OX = int64_t(m_fx0) * m_S0;
+        m_OY = int64_t(m_fy0) * m_S0;
+        auto initial = [this](int fx, int fy) -> Mask64 {
+            if (!m_point) return 0;
+            Mask64 m = 0;  // pixels of the block outside the window start covered
+            for (int j = 0; j < kCellSide; ++j)
+                for (int i = 0; i < kCellSide; ++i) {
+                    const int px = (m_fx0 + fx) * kCellSide + i, py = (m_fy0 + fy) * kCellSide + j;
+                    if (px < m_rx0 || px >= m_rx0 + m_rw || py < m_ry0 || py >= m_ry0 + m_rh) m |= Mask64(1) << (j * 8 + i);
+                }
+            return m;
+        };
+        m_pyr.reset(fx1 - m_fx0 + 1, fy1 - m_fy0 + 1, initial);
+        m_visits_cube.resize(m_pyr.levels());
+        m_visits_poly.resize(m_pyr.levels());
+        for (int l = 0; l < m_pyr.levels(); ++l) {
+            m_visits_cube[l].assign(size_t(m_pyr.nx(l)) * m_pyr.ny(l), 0);
+            m_visits_poly[l].assign(size_t(m_pyr.nx(l)) * m_pyr.ny(l), 0);
+        }
+        if (!m_point) m_filter.reset(cosine ? FilterKind::Cosine : FilterKind::Box, m_rx0, m_ry0, m_rw, m_rh);
+        const size_t pixels = size_t(window.w) * window.h;
+        m_inst.assign(pixels, kNone);
+        m_prim.assign(pixels, kNone);
+        m_z.assign(pixels, INFINITY);
+        m_rank.assign(pixels, 64);
+        if (m_point) m_rgba.assign(pixels * 4, 0.f);
+        m_lazy_index.assign(size_t(m_pyr.nx(0)) * m_pyr.ny(0), kNone);
+
+        // Culling planes: the region widened by two pixels; clipping planes as the pipeline's.
+        camera.frustum(m_rx0 - 2.0, m_ry0 - 2.0, m_rx0 + m_rw + 2.0, m_ry0 + m_rh + 2.0, m_cull_planes);
+        Plane guard[6];
+        camera.frustum(-kGuardBandPixels, -kGuardBandPixels, camera.width + kGuardBandPixels,
+                       camera.height + kGuardBandPixels, guard);
+        m_clip_planes[0] = guard[4];
+        for (int i = 0; i < 4; ++i) m_clip_planes[1 + i] = guard[i];
+        m_w_far = float(1.0 / camera.far_plane);
+        stats.coverage_pyramid_bytes = m_pyr.bytes();
+        stats.samples = uint64_t(m_rw) * m_rh * (m_point ? 1 : 64);
+    }
+
+    void render() {
+        const ArrayView<InstanceKdNode> kd = m_scene.tiling.kd_nodes();
+        if (kd.size) visit_kd(0);
+        // The background through the root mask (4.5): an edgeless polygon tiles every vacant sample.
+        TilePoly bg;
+        const float* b = m_options.background;
+        bg.color = quantize_color(b[0] * b[3], b[1] * b[3], b[2] * b[3], b[3]);
+        for (int k = 0; k < 3; ++k) bg.rgb[k] = b[k];
+        m_count_visits = false;
+        tile_into_pyramid(bg, Mode::Tile, m_visits_poly);
+    }
+
+    void resolve(RenderResult& out) {
+        const int W = m_window.w, H = m_window.h;
+        const size_t pixels = size_t(W) * H;
+        out.width = W;
+        out.height = H;
+        out.rgba.reset(new float[pixels * 4]);
+        out.z.reset(new float[pixels]);
+        out.prim_id.reset(new uint32_t[pixels]);
+        out.instance_id.reset(new uint32_t[pixels]);
+        out.work_polygon.reset(new float[pixels]);
+        out.work_cube.reset(new float[pixels]);
+        out.work_pyramid.reset(new float[pixels]);
+        if (m_point) std::copy(m_rgba.begin(), m_rgba.end(), out.rgba.get());
+        else m_filter.resolve(m_window.x0, m_window.y0, W, H, out.rgba.get());
+        std::copy(m_z.begin(), m_z.end(), out.z.get());
+        std::copy(m_inst.begin(), m_inst.end(), out.instance_id.get());
+        std::copy(m_prim.begin(), m_prim.end(), out.prim_id.get());
+        amortize(m_visits_cube, out.work_cube.get());
+        amortize(m_visits_poly, out.work_polygon.get());
+        for (size_t i = 0; i < pixels; ++i) out.work_pyramid[i] = out.work_cube[i] + out.work_polygon[i];
+        stats.pyramid_cells_visited = stats.cells_visited_cube + stats.cells_visited_polygon;
+    }
+
+    Stats stats;
+
+private:
+    // --- work images (seed 9, Figure 3) ---------------------------------------------------------
+
+    // A visit to a cell adds 1 / (its pixels in the window) to each of them.
+    void amortize(const std::vector<std::vector<uint32_t>>& visits, float* img) const {
+        const int W = m_window.w, H = m_window.h;
+        std::fill(img, img + size_t(W) * H, 0.f);
+        for (int l = 0; l < m_pyr.levels(); ++l) {
+            const int64_t side = int64_t(m_cell_px) << (3 * l);  // pixels per cell side
+            for (int cy = 0; cy < m_pyr.ny(l); ++cy)
+                for (int cx = 0; cx < m_pyr.nx(l); ++cx) {
+                    const uint32_t v = visits[l][size_t(cy) * m_pyr.nx(l) + cx];
+                    if (!v) continue;
+                    const int64_t gx0 = int64_t(m_fx0) * m_cell_px + cx * side, gy0 = int64_t(m_fy0) * m_cell_px + cy * side;
+                    const int x0 = int(std::max<int64_t>(gx0, m_window.x0)), x1 = int(std::min<int64_t>(gx0 + side, m_window.x0 + W));
+                    const int y0 = int(std::max<int64_t>(gy0, m_window.y0)), y1 = int(std::min<int64_t>(gy0 + side, m_window.y0 + H));
+                    if (x0 >= x1 || y0 >= y1) continue;
+                    const float add = float(v) / float(int64_t(x1 - x0) * (y1 - y0));
+                    for (int y = y0; y < y1; ++y)
+                        for (int x = x0; x < x1; ++x) img[size_t(y - m_window.y0) * W + (x - m_window.x0)] += add;
+                }
+        }
+    }
+
+    // --- traversal ------------------------------------------------------------------------------
+
+    InstanceView world_view() const {
+        InstanceView v;
+        v.cam_from_local = m_camera.view.to_float();
+        v.eye_local = {float(m_camera.position[0]), float(m_camera.position[1]), float(m_camera.position[2])};
+        return v;
+    }
+
+    InstanceView instance_view(uint32_t instance) const {
+        InstanceView v;
+        v.instance = instance;
+        v.proto = &m_scene.prototypes[m_scene.instance_prototype[instance]];
+        const AffineD m = m_camera.view * m_scene.instance_affine(instance);
+        v.cam_from_local = m.to_float();
+        const AffineD inv = m.inverse();
+        v.eye_local = {float(inv.m[3]), float(inv.m[7]), float(inv.m[11])};
+        v.mirrored = m.det() < 0;
+        return v;
+    }
+
+    void visit_kd(uint32_t index) {
+        const InstanceKdNode& n = m_scene.tiling.kd_nodes()[index];
+        Box3 box;
+        box.lo = {n.lo[0], n.lo[1], n.lo[2]};
+        box.hi = {n.hi[0], n.hi[1], n.hi[2]};
+        if (box_visibility(box, world_view()) != Visibility::Visible) return;
+        if (n.axis == kKdLeaf) {
+            const uint32_t* items = m_scene.tiling.kd_items().data + n.item_begin;
+            if (n.item_count == 1) {
+                visit_instance(items[0], Mode::Tile);
+            } else {
+                // A conflict group: no clean plane orders these instances (lazy z-buffer, 6.1).
+                ++stats.lazy_z_groups;
+                for (uint32_t k = 0; k < n.item_count; ++k) visit_instance(items[k], Mode::ZCollect);
+                commit_lazy();
+            }
+            return;
+        }
+        const float eye = float(m_camera.position[n.axis]);
+        const bool below_first = eye < n.split;
+        visit_kd(below_first ? n.below : n.above);
+        visit_kd(below_first ? n.above : n.below);
+    }
+
+    void visit_instance(uint32_t inst, Mode mode) {
+        const InstanceView view = instance_view(inst);
+        const BspOctree& tree = m_scene.tiling.prototype(m_scene.instance_prototype[inst]);
+        if (tree.empty()) return;
+        ++stats.instances_visited;
+        m_view = &view;
+        m_tree = &tree;
+        visit_cube(0, mode);
+    }
+
+    static int near_octant(const OctreeNode& n, const Vec3& eye) {
+        const Vec3 c = n.center();
+        return (eye.x > c.x ? 1 : 0) | (eye.y > c.y ? 2 : 0) | (eye.z > c.z ? 4 : 0);
+    }
+
+    void visit_cube(uint32_t index, Mode mode) {
+        const OctreeNode& n = m_tree->nodes[index];
+        const Visibility vis = box_visibility(n.box(), *m_view);
+        if (vis != Visibility::Visible) return;
+        if (n.first_child == kNone) {
+            if (n.item_begin != kNone) {
+                m_leaf_bounds_valid = m_last_silhouette_valid;
+                m_leaf_bounds = m_last_silhouette;
+                visit_bsp(n.item_begin, mode);
+            }
+            return;
+        }
+        int order[8];
+        front_to_back_octants(near_octant(n, m_view->eye_local), order);
+        for (int o : order)
+            if (uint32_t c = n.child(o); c != kNone) visit_cube(c, mode);
+    }
+
+    // BSP front to back (5.1): the eye's side of the node's plane first.
+    void visit_bsp(uint32_t index, Mode mode) {
+        const BspNode& b = m_tree->bsp[index];
+        const Prototype& p = *m_view->proto;
+        const uint32_t* idx = p.indices + 3 * size_t(b.plane_prim);
+        const Vec3 v0 = p.vertex(idx[0]), v1 = p.vertex(idx[1]), v2 = p.vertex(idx[2]);
+        const Vec3 normal = cross(v1 - v0, v2 - v0);
+        const bool eye_in_front = dot(normal, m_view->eye_local - v0) >= 0;
+        const uint32_t first = eye_in_front ? b.front : b.back, second = eye_in_front ? b.back : b.front;
+        if (first != kNone) visit_bsp(first, mode);
+        for (uint32_t k = 0; k < b.frag_count; ++k) draw_fragment(m_tree->fragments[b.frag_begin + k], mode);
+        if (second != kNone) visit_bsp(second, mode);
+    }
+
+    // --- cubes (5.2) ----------------------------------------------------------------------------
+
+    struct Bounds2 {
+        int64_t minX, minY, maxX, maxY;
+    };
+
+    // Frustum test, then the silhouette of the box tiled in probe mode: visible as soon as it
+    // covers a vacant sample. Boxes reaching the near plane (or far beyond the frame) are visible.
+    Visibility box_visibility(const Box3& box_in, const InstanceView& view) {
+        ++stats.nodes_visited;
+        m_last_silhouette_valid = false;
+        Box3 box = box_in;
+        const Vec3 e = (box.hi - box.lo) * kCubeSlack;
+        box.lo = box.lo - e;
+        box.hi = box.hi + e;
+        Vec3 c[8];
+        for (int i = 0; i < 8; ++i) c[i] = view.cam_from_local.apply(box.corner(i));
+        for (const Plane& pl : m_cull_planes) {
+            int outside = 0;
+            for (int i = 0; i < 8; ++i) outside += pl.evalf(c[i]) < 0;
+            if (outside == 8) { ++stats.nodes_culled_frustum; return Visibility::OutsideFrustum; }
+        }
+        ScreenVertex s[8];
+        for (int i = 0; i < 8; ++i) {
+            if (-double(c[i].z) <= m_camera.near_plane) return Visibility::Visible;
+            double rx, ry;
+            m_camera.project(c[i].x, c[i].y, c[i].z, rx, ry);
+            if (std::fabs(rx) > kGuardBandPixels || std::fabs(ry) > kGuardBandPixels) return Visibility::Visible;
+            s[i] = {int64_t(std::nearbyint(rx * double(kSubpixel))), int64_t(std::nearbyint(ry * double(kSubpixel))), 0};
+        }
+        // The silhouette: the convex hull of the projected corners (monotone chain).
+        std::sort(s, s + 8, [](const ScreenVertex& a, const ScreenVertex& b) { return a.X < b.X || (a.X == b.X && a.Y < b.Y); });
+        ScreenVertex h[16];
+        int k = 0;
+        auto turn = [](const ScreenVertex& o, const ScreenVertex& a, const ScreenVertex& b) {
+            return (a.X - o.X) * (b.Y - o.Y) - (a.Y - o.Y) * (b.X - o.X);
+        };
+        for (int i = 0; i < 8; ++i) {
+            while (k >= 2 && turn(h[k - 2], h[k - 1], s[i]) <= 0) --k;
+            h[k++] = s[i];
+        }
+        for (int i = 6, t = k + 1; i >= 0; --i) {
+            while (k >= t && turn(h[k - 2], h[k - 1], s[i]) <= 0) --k;
+            h[k++] = s[i];
+        }
+        const int n = k - 1;
+        if (n < 3) return Visibility::Visible;
+        TilePoly poly;
+        poly.n = n;
+        poly.minX = poly.maxX = h[0].X;
+        poly.minY = poly.maxY = h[0].Y;
+        for (int i = 0; i < n; ++i) {
+            TileEdge& e2 = poly.e[i];
+            e2 = {h[i].X, h[i].Y, h[i + 1].X - h[i].X, h[i + 1].Y - h[i].Y, 0};
+            // Inclusive and dilated by two fixed-point units: conservative against snapping.
+            e2.off = 2 * (std::llabs(e2.dx) + std::llabs(e2.dy));
+            poly.minX = std::min(poly.minX, h[i].X); poly.maxX = std::max(poly.maxX, h[i].X);
+            poly.minY = std::min(poly.minY, h[i].Y); poly.maxY = std::max(poly.maxY, h[i].Y);
+        }
+        poly.minX -= 3; poly.minY -= 3; poly.maxX += 3; poly.maxY += 3;
+        m_last_silhouette = {poly.minX, poly.minY, poly.maxX, poly.maxY};
+        m_last_silhouette_valid = true;
+        if (!overlaps_region(poly)) { ++stats.nodes_culled_frustum; return Visibility::OutsideFrustum; }
+        if (tile_into_pyramid(poly, Mode::Probe, m_visits_cube)) return Visibility::Visible;
+        ++stats.nodes_culled_occlusion;
+        return Visibility::Occluded;
+    }
+
+    // --- fragments ------------------------------------------------------------------------------
+
+    // Clips a camera-space polygon to the near plane and the guard band (as the pipeline does).
+    int clip(ClipVertex* poly, int count) const {
+        ClipVertex next[16];
+        for (const Plane& pl : m_clip_planes) {
+            bool all_in = true;
+            for (int k = 0; k < count; ++k) all_in &= pl.eval(poly[k].p[0], poly[k].p[1], poly[k].p[2]) >= 0;
+            if (all_in) continue;
+            int m = 0;
+            for (int k = 0; k < count; ++k) {
+                const ClipVertex& a = poly[k];
+                const ClipVertex& b = poly[(k + 1) % count];
+                const bool ain = pl.eval(a.p[0], a.p[1], a.p[2]) >= 0, bin = pl.eval(b.p[0], b.p[1], b.p[2]) >= 0;
+                if (ain) next[m++] = a;
+                if (ain != bin) next[m++] = plane_intersection(a, b, pl);
+            }
+            count = m;
+            if (count < 2) return 0;
+            std::copy(next, next + count, poly);
+        }
+        return count;
+    }
+
+    void project(const double p[3], ScreenVertex& v) const {
+        double rx, ry;
+        m_camera.project(p[0], p[1], p[2], rx, ry);
+        v.X = int64_t(std::nearbyint(rx * double(kSubpixel)));
+        v.Y = int64_t(std::nearbyint(ry * double(kSubpixel)));
+        v.w = 1.0 / -p[2];
+    }
+
+    // Flat Lambert with a headlight, as the pipeline shades (the same inputs give the same color).
+    Vec3 shade(const Vec3 c[3], uint32_t prim) const {
+        Vec3 n = cross(c[1] - c[0], c[2] - c[0]);
+        if (m_view->mirrored) n = n * -1.f;
+        const Vec3 centroid = (c[0] + c[1] + c[2]) * (1.f / 3.f);
+        const float nl = std::sqrt(dot(n, n)), cl = std::sqrt(dot(centroid, centroid));
+        float cosine = (nl > 0 && cl > 0) ? -dot(n, centroid) / (nl * cl) : 1.f;
+        const uint32_t m = m_view->proto->materials[prim];
+        if (m_scene.material_double_sided[m] || !m_options.cull_backfaces) cosine = std::fabs(cosine);
+        const float intensity = m_options.ambient + (1 - m_options.ambient) * std::max(cosine, 0.f);
+        const float* rgb = m_scene.material_color + 3 * size_t(m);
+        return {rgb[0] * intensity, rgb[1] * intensity, rgb[2] * intensity};
+    }
+
+    void draw_fragment(const BspFragment& f, Mode mode) {
+        ++stats.prims_considered;
+        const Prototype& p = *m_view->proto;
+        const uint32_t* idx = p.indices + 3 * size_t(f.prim);
+        const Vec3 cam[3] = {m_view->cam_from_local.apply(p.vertex(idx[0])), m_view->cam_from_local.apply(p.vertex(idx[1])),
+                             m_view->cam_from_local.apply(p.vertex(idx[2]))};
+        for (const Plane& pl : m_cull_planes)
+            if (pl.evalf(cam[0]) < 0 && pl.evalf(cam[1]) < 0 && pl.evalf(cam[2]) < 0) return;
+        ++stats.prims_in_frustum;
+        const Vec3 normal = cross(cam[1] - cam[0], cam[2] - cam[0]);
+        const float facing = dot(normal, cam[0]);
+        const bool front = m_view->mirrored ? facing > 0 : facing < 0;
+        const uint32_t material = p.materials[f.prim];
+        if (!front && m_options.cull_backfaces && !m_scene.material_double_sided[material]) return;
+        ++stats.prims_front_facing;
+
+        // The triangle clipped and projected exactly as the pipeline does.
+        ClipVertex poly[16];
+        for (int k = 0; k < 3; ++k) poly[k] = {{double(cam[k].x), double(cam[k].y), double(cam[k].z)}};
+        const int count = clip(poly, 3);
+        if (count < 3) return;
+        const bool clipped = !(count == 3 && poly[0].p[0] == cam[0].x && poly[1].p[0] == cam[1].x && poly[2].p[0] == cam[2].x &&
+                               poly[0].p[2] == cam[0].z && poly[1].p[2] == cam[1].z && poly[2].p[2] == cam[2].z &&
+                               poly[0].p[1] == cam[0].y && poly[1].p[1] == cam[1].y && poly[2].p[1] == cam[2].y);
+        ScreenVertex v[16];
+        for (int k = 0; k < count; ++k) project(poly[k].p, v[k]);
+        // Orientation on screen (twice the signed area); zero covers no sample.
+        int64_t area = 0;
+        for (int k = 0; k < count; ++k) {
+            const ScreenVertex& a = v[k];
+            const ScreenVertex& b = v[(k + 1) % count];
+            area += a.X * b.Y - a.Y * b.X;
+        }
+        const int64_t tri_area = (v[1].X - v[0].X) * (v[2].Y - v[0].Y) - (v[1].Y - v[0].Y) * (v[2].X - v[0].X);
+        if (area == 0 || (!clipped && tri_area == 0)) return;
+        const int sigma = area > 0 ? 1 : -1;
+
+        TilePoly tp;
+        tp.inst = m_view->instance;
+        tp.prim = f.prim;
+        double wmin = INFINITY, wmax = 0;
+        tp.minX = tp.maxX = v[0].X;
+        tp.minY = tp.maxY = v[0].Y;
+        for (int k = 0; k < count; ++k) {
+            tp.minX = std::min(tp.minX, v[k].X); tp.maxX = std::max(tp.maxX, v[k].X);
+            tp.minY = std::min(tp.minY, v[k].Y); tp.maxY = std::max(tp.maxY, v[k].Y);
+            wmin = std::min(wmin, v[k].w); wmax = std::max(wmax, v[k].w);
+        }
+        // Beyond the far plane the z-buffer draws nothing (per sample); tiling does the same.
+        if (wmax < double(m_w_far) * (1 - kDepthSlack)) return;
+        tp.far_test = wmin < double(m_w_far) * (1 + kDepthSlack);
+
+        // The depth plane of the (first fan) triangle, after raster.h's swap to positive area.
+        {
+            ScreenVertex a = v[0], b = v[1], c = v[2];
+            const int64_t ar = (b.X - a.X) * (c.Y - a.Y) - (b.Y - a.Y) * (c.X - a.X);
+            if (ar < 0) std::swap(b, c);
+            const double inv_unit = 1.0 / double(kSubpixel);
+            const double dx1 = double(b.X - a.X) * inv_unit, dy1 = double(b.Y - a.Y) * inv_unit;
+            const double dx2 = double(c.X - a.X) * inv_unit, dy2 = double(c.Y - a.Y) * inv_unit;
+            const double det = dx1 * dy2 - dx2 * dy1;
+            const double dw1 = b.w - a.w, dw2 = c.w - a.w;
+            tp.A = det == 0 ? 0 : (dw1 * dy2 - dw2 * dy1) / det;  // det == 0: a clipped sliver
+            tp.B = det == 0 ? 0 : (dx1 * dw2 - dx2 * dw1) / det;
+            tp.aw = a.w;
+            tp.ax = double(a.X) * inv_unit;
+            tp.ay = double(a.Y) * inv_unit;
+        }
+
+        // The region: the triangle's edges (the clipped polygon's when clipped), oriented so the
+        // inside is E >= 0, with raster.h's fill rule ...
+        auto add_edge = [&tp](const ScreenVertex& a, const ScreenVertex& b) {
+            if (tp.n < kMaxEdges) tp.e[tp.n++] = fill_rule_edge(a, b);
+        };
+        const bool whole = f.facet_begin == kNone;
+        const uint32_t* facets = whole ? nullptr : m_tree->facets.data + f.facet_begin + 1;
+        const uint32_t n_facets = whole ? 0 : m_tree->facets[f.facet_begin];
+        for (int k = 0; k < count; ++k) {
+            if (!clipped && !whole) {
+                bool is_facet = false;  // unclipped: only the triangle edges that bound the fragment
+                for (uint32_t q = 0; q < n_facets; ++q) is_facet |= facets[q] == uint32_t(k);
+                if (!is_facet) continue;
+            }
+            const ScreenVertex& a = v[k];
+            const ScreenVertex& b = v[(k + 1) % count];
+            if (sigma > 0) add_edge(a, b); else add_edge(b, a);
+        }
+        // ... and the cuts that bound the fragment: the shared snapped segment, oriented for this
+        // side, so the pieces of a triangle partition its samples exactly (bsp.h).
+        if (!whole) {
+            ClipVertex inner{};  // a point of the triangle's visible part, for cuts that are not
+            for (int k = 0; k < count; ++k)
+                for (int a = 0; a < 3; ++a) inner.p[a] += poly[k].p[a] / count;
+            for (uint32_t q = 0; q < n_facets; ++q) {
+                if (!facet_is_cut(facets[q])) continue;
+                const BspCut& cut = m_tree->cuts[facet_cut(facets[q])];
+                const int side = facet_side(facets[q]);
+                const Vec3 P = m_view->cam_from_local.apply({cut.p[0], cut.p[1], cut.p[2]});
+                const Vec3 Q = m_view->cam_from_local.apply({cut.q[0], cut.q[1], cut.q[2]});
+                ClipVertex seg[16] = {{{P.x, P.y, P.z}}, {{Q.x, Q.y, Q.z}}};
+                const int sn = clip_segment(seg);
+                ScreenVertex sp{}, sq{};
+                if (sn == 2) { project(seg[0].p, sp); project(seg[1].p, sq); }
+                if (sn != 2 || (sp.X == sq.X && sp.Y == sq.Y)) {
+                    // The cut is not seen (or seen end-on): the visible part lies on one side;
+                    // the piece on that side keeps it all, the other gets nothing.
+                    const double d1[3] = {double(Q.x) - P.x, double(Q.y) - P.y, double(Q.z) - P.z};
+                    const double d2[3] = {inner.p[0] - P.x, inner.p[1] - P.y, inner.p[2] - P.z};
+                    const double cr[3] = {d1[1] * d2[2] - d1[2] * d2[1], d1[2] * d2[0] - d1[0] * d2[2], d1[0] * d2[1] - d1[1] * d2[0]};
+                    const double s = cr[0] * normal.x + cr[1] * normal.y + cr[2] * normal.z;
+                    if ((s > 0) != (side == 1)) return;
+                    continue;
+                }
+                // Left of P -> Q in the triangle's winding is side `sigma` on screen.
+                if ((side == 1) == (sigma > 0)) add_edge(sp, sq); else add_edge(sq, sp);
+            }
+            if (m_leaf_bounds_valid) {  // a piece lies in its leaf cube
+                tp.minX = std::max(tp.minX, m_leaf_bounds.minX); tp.maxX = std::min(tp.maxX, m_leaf_bounds.maxX);
+                tp.minY = std::max(tp.minY, m_leaf_bounds.minY); tp.maxY = std::min(tp.maxY, m_leaf_bounds.maxY);
+                if (tp.minX > tp.maxX || tp.minY > tp.maxY) return;
+            }
+        }
+        if (!overlaps_region(tp)) return;
+        const Vec3 rgb = shade(cam, f.prim);
+        tp.rgb[0] = rgb.x; tp.rgb[1] = rgb.y; tp.rgb[2] = rgb.z;
+        tp.color = quantize_color(rgb.x, rgb.y, rgb.z, 1.f);
+        ++stats.prims_tiled;
+        tile_into_pyramid(tp, mode, m_visits_poly);
+    }
+
+    // Clips the segment seg[0] seg[1] to the near plane and guard band; returns 2 if some is left.
+    int clip_segment(ClipVertex* seg) const {
+        for (const Plane& pl : m_clip_planes) {
+            const bool ain = pl.eval(seg[0].p[0], seg[0].p[1], seg[0].p[2]) >= 0;
+            const bool bin = pl.eval(seg[1].p[0], seg[1].p[1], seg[1].p[2]) >= 0;
+            if (ain && bin) continue;
+            if (!ain && !bin) return 0;
+            const ClipVertex x = plane_intersection(seg[0], seg[1], pl);
+            if (ain) seg[1] = x; else seg[0] = x;
+        }
+        return 2;
+    }
+
+    bool overlaps_region(const TilePoly& tp) const {
+        const int64_t rx0 = int64_t(m_rx0) * kSubpixel, ry0 = int64_t(m_ry0) * kSubpixel;
+        const int64_t rx1 = int64_t(m_rx0 + m_rw) * kSubpixel, ry1 = int64_t(m_ry0 + m_rh) * kSubpixel;
+        return tp.maxX >= rx0 && tp.minX < rx1 && tp.maxY >= ry0 && tp.minY < ry1;
+    }
+
+    // --- into the pyramid (4.3, 9) --------------------------------------------------------------
+
+    // Tiles `tp` into the smallest pyramid cell enclosing its bounds, after the bounding-box
+    // test; in probe mode, returns whether it covers a vacant sample.
+    bool tile_into_pyramid(TilePoly& tp, Mode mode, std::vector<std::vector<uint32_t>>& visits) {
+        m_visits = &visits;
+        m_poly = &tp;
+        m_mode = mode;
+        int fxa = 0, fya = 0, fxb = m_pyr.nx(0) - 1, fyb = m_pyr.ny(0) - 1;
+        if (tp.inst != kNone || mode == Mode::Probe) {
+            fxa = int(std::clamp<int64_t>(floor_div(tp.minX - m_OX, m_S0), 0, fxb));
+            fya = int(std::clamp<int64_t>(floor_div(tp.minY - m_OY, m_S0), 0, fyb));
+            fxb = int(std::clamp<int64_t>(floor_div(tp.maxX - m_OX, m_S0), 0, fxb));
+            fyb = int(std::clamp<int64_t>(floor_div(tp.maxY - m_OY, m_S0), 0, fyb));
+        }
+        int l = 0;
+        while (l < m_pyr.root() && ((fxa >> (3 * l)) != (fxb >> (3 * l)) || (fya >> (3 * l)) != (fyb >> (3 * l)))) ++l;
+        const int cx = fxa >> (3 * l), cy = fya >> (3 * l);
+        // The path from the root: a covered ancestor hides the polygon; a vacant one means the
+        // whole enclosing cell is vacant (its masks pristine).
+        bool vacant_path = false;
+        for (int a = m_pyr.root(); a > l; --a) {
+            const int ax = fxa >> (3 * a), ay = fya >> (3 * a);
+            count_visit(a, ax, ay);
+            const int bx = (fxa >> (3 * (a - 1))) & 7, by = (fya >> (3 * (a - 1))) & 7;
+            const Mask64 bit = Mask64(1) << (by * 8 + bx);
+            const TriageMask& m = m_pyr.triage(a, ax, ay);
+            if (m.c & bit) return false;
+            if (m.v & bit) { vacant_path = true; break; }
+        }
+        if (mode == Mode::Probe && vacant_path) return true;
+        if (tp.inst != kNone && !vacant_path) {
+            ++stats.prims_tested;
+            m_rx = {fxa, fya, fxb, fyb};
+            if (!rect_visible(l, cx, cy)) return false;
+        }
+        // Edge values at the enclosing cell's top-left corner.
+        const int64_t S = m_S0 << (3 * l);
+        const int64_t X0 = m_OX + cx * S, Y0 = m_OY + cy * S;
+        int64_t E[kMaxEdges];
+        for (int i = 0; i < tp.n; ++i) E[i] = tp.e[i].at(X0, Y0);
+        const uint32_t all = tp.n == 32 ? 0xFFFFFFFFu : ((1u << tp.n) - 1);
+        const bool r = l == 0 ? tile_fine(cx, cy, all, E) : tile(l, cx, cy, all, E);
+        if (mode == Mode::Tile) m_pyr.propagate_up(l, cx, cy);
+        return r;
+    }
+
+    void count_visit(int l, int x, int y) {
+        if (!m_count_visits) return;
+        ++(*m_visits)[l][size_t(y) * m_pyr.nx(l) + x];
+        if (m_visits == &m_visits_cube) ++stats.cells_visited_cube; else ++stats.cells_visited_polygon;
+    }
+
+    // The bounding-box test (4.3): is any level-0 cell under the rectangle not covered?
+    bool rect_visible(int l, int cx, int cy) {
+        count_visit(l, cx, cy);
+        if (l == 0) return m_pyr.fine(cx, cy) != kAllOnes;
+        const int sh = 3 * (l - 1);
+        const int xa = std::max(cx * 8, m_rx.x0 >> sh), xb = std::min(cx * 8 + 7, m_rx.x1 >> sh);
+        const int ya = std::max(cy * 8, m_rx.y0 >> sh), yb = std::min(cy * 8 + 7, m_rx.y1 >> sh);
+        Mask64 rows = 0;
+        const Mask64 cols = ((Mask64(1) << (xb - xa + 1)) - 1) << (xa - cx * 8);
+        for (int y = ya; y <= yb; ++y) rows |= cols << ((y - cy * 8) * 8);
+        const TriageMask& m = m_pyr.triage(l, cx, cy);
+        if (rows & m.v) return true;
+        Mask64 active = rows & ~m.c & ~m.v;
+        while (active) {
+            const int b = __builtin_ctzll(active);
+            active &= active - 1;
+            if (rect_visible(l - 1, cx * 8 + (b & 7), cy * 8 + (b >> 3))) return true;
+        }
+        return false;
+    }
+
+    // LISTING 1, tile_poly, at a triage level l >= 1: the polygon's triage mask from its edges'
+    // table masks, the write mask W = Cv & Pc, the active mask A = ~(W | Pv | Cc), subdivision
+    // of active subcells with the edges that cross them, and propagation of their status.
+    bool tile(int l, int cx, int cy, uint32_t edges, const int64_t* E) {
+        count_visit(l, cx, cy);
+        const TilePoly& tp = *m_poly;
+        const int64_t S = m_S0 << (3 * l), sub = S >> 3;
+        const TriageTable& table = triage_table();
+        Mask64 pc = kAllOnes, pv = 0;
+        uint32_t crossing = 0;
+        for (uint32_t rest = edges; rest; rest &= rest - 1) {
+            const int i = __builtin_ctz(rest);
+            const TileEdge& e = tp.e[i];
+            const int64_t right = -e.dy * S, down = e.dx * S;
+            const EdgeCrossing x = classify_edge(E[i], E[i] + right, E[i] + right + down, E[i] + down);
+            if (x.cls == EdgeClass::Outside) return false;  // the polygon misses this cell
+            if (x.cls == EdgeClass::Inside) continue;       // the edge is dropped below here
+            const TriageMask m = table.lookup(x);
+            pc &= m.c;
+            pv |= m.v;
+            crossing |= 1u << i;
+        }
+        TriageMask& cell = m_pyr.triage(l, cx, cy);
+        Mask64 active;
+        if (mode_is(Mode::Tile)) {
+            const Mask64 w = cell.v & pc;
+            cell.c |= w;
+            cell.v &= ~w;
+            if (w) write_cells(l, cx, cy, w);
+            active = ~(cell.c | pv);
+        } else {
+            if (mode_is(Mode::Probe) && (cell.v & pc)) return true;
+            active = ~(cell.c | pv);  // z mode also descends into vacant cells: it needs depths
+        }
+        int64_t child[kMaxEdges];
+        while (active) {
+            const int b = __builtin_ctzll(active);
+            active &= active - 1;
+            const int i = b & 7, j = b >> 3;
+            for (uint32_t rest = crossing; rest; rest &= rest - 1) {
+                const int k = __builtin_ctz(rest);
+                child[k] = E[k] - tp.e[k].dy * sub * i + tp.e[k].dx * sub * j;
+            }
+            const int sx = cx * 8 + i, sy = cy * 8 + j;
+            const bool r = l == 1 ? tile_fine(sx, sy, crossing, child) : tile(l - 1, sx, sy, crossing, child);
+            if (m_mode == Mode::Probe) {
+                if (r) return true;
+                continue;
+            }
+            if (m_mode == Mode::Tile) {
+                const Mask64 bit = Mask64(1) << b;
+                if (m_pyr.cell_covered(l - 1, sx, sy)) cell.c |= bit;
+                if (!m_pyr.cell_vacant(l - 1, sx, sy)) cell.v &= ~bit;
+            }
+        }
+        return false;
+    }
+
+    bool mode_is(Mode m) const { return m_mode == m; }
+
+    // tile_poly at level 0: a one-bit mask of the cell's samples.
+    bool tile_fine(int cx, int cy, uint32_t edges, const int64_t* E) {
+        count_visit(0, cx, cy);
+        const TilePoly& tp = *m_poly;
+        Mask64& cell = m_pyr.fine(cx, cy);
+        const Mask64 vacant = ~cell;
+        if (!vacant) return false;
+        const int gx = m_fx0 + cx, gy = m_fy0 + cy;  // global pixel (or block)
+        const int pattern = m_point ? 0 : jitter_pattern(gx, gy);
+        const FineTable& table = m_point ? pixel_block_table() : jittered_pixel_table(pattern);
+        Mask64 sure = kAllOnes, possible = kAllOnes, mid = kAllOnes;
+        uint32_t crossing = 0;
+        for (uint32_t rest = edges; rest; rest &= rest - 1) {
+            const int i = __builtin_ctz(rest);
+            const TileEdge& e = tp.e[i];
+            const int64_t right = -e.dy * m_S0, down = e.dx * m_S0;
+            const EdgeCrossing x = classify_edge(E[i], E[i] + right, E[i] + right + down, E[i] + down);
+            if (x.cls == EdgeClass::Outside) return false;
+            if (x.cls == EdgeClass::Inside) continue;
+            const FineEdgeMask m = table.lookup(x);
+            sure &= m.in;
+            possible &= m.in | m.unsure;
+            mid &= m.in | m.mid;
+            crossing |= 1u << i;
+        }
+        Mask64 w;
+        const int64_t X0 = m_OX + cx * m_S0, Y0 = m_OY + cy * m_S0;
+        if (m_exact || m_mode == Mode::Probe) {
+            // Settle the unsure samples with the exact edge functions (raster.h's predicate).
+            w = vacant & sure;
+            Mask64 unsure = vacant & possible & ~sure;
+            while (unsure) {
+                const int k = __builtin_ctzll(unsure);
+                unsure &= unsure - 1;
+                int64_t SX, SY;
+                sample_position(gx, gy, pattern, k, SX, SY);
+                bool in = true;
+                for (uint32_t rest = crossing; rest && in; rest &= rest - 1) {
+                    const int i = __builtin_ctz(rest);
+                    in = E[i] - tp.e[i].dy * (SX - X0) + tp.e[i].dx * (SY - Y0) >= 0;
+                }
+                if (in) w |= Mask64(1) << k;
+            }
+        } else {
+            w = vacant & mid;  // the paper's table lookup: the midpoint line decides
+        }
+        if (tp.far_test && w) {
+            for (Mask64 rest = w; rest; rest &= rest - 1) {
+                const int k = __builtin_ctzll(rest);
+                int64_t SX, SY;
+                sample_position(gx, gy, pattern, k, SX, SY);
+                if (tp.w_at(SX, SY) < m_w_far) w &= ~(Mask64(1) << k);
+            }
+        }
+        if (!w) return false;
+        if (m_mode == Mode::Probe) return true;
+        if (m_mode == Mode::ZCollect) {
+            collect(cx, cy, gx, gy, pattern, w);
+            return false;
+        }
+        cell |= w;
+        write_samples(cx, cy, w, tp, [&](int k) {
+            int64_t SX, SY;
+            sample_position(gx, gy, pattern, k, SX, SY);
+            return tp.w_at(SX, SY);
+        });
+        return false;
+    }
+
+    // Sample k of level-0 cell (gx, gy) (global): a jittered sample of pixel (gx, gy), or the
+    // center of pixel (8 gx + i, 8 gy + j) when point sampling.
+    void sample_position(int gx, int gy, int pattern, int k, int64_t& SX, int64_t& SY) const {
+        static const SamplePattern sp(kCellSide);
+        if (m_point) {
+            SX = (int64_t(gx) * 8 + (k & 7)) * kSubpixel + kSubpixel / 2;
+            SY = (int64_t(gy) * 8 + (k >> 3)) * kSubpixel + kSubpixel / 2;
+        } else {
+            SX = int64_t(gx) * kSubpixel + sp.ox[pattern][k];
+            SY = int64_t(gy) * kSubpixel + sp.oy[pattern][k];
+        }
+    }
+
+    // Whole subcells W of cell (l, cx, cy) became the polygon's: every level-0 cell under them.
+    void write_cells(int l, int cx, int cy, Mask64 w) {
+        const TilePoly& tp = *m_poly;
+        const int sh = 3 * (l - 1);
+        while (w) {
+            const int b = __builtin_ctzll(w);
+            w &= w - 1;
+            const int x0 = (cx * 8 + (b & 7)) << sh, y0 = (cy * 8 + (b >> 3)) << sh;
+            const int x1 = std::min(x0 + (1 << sh), m_pyr.nx(0)), y1 = std::min(y0 + (1 << sh), m_pyr.ny(0));
+            for (int y = y0; y < y1; ++y)
+                for (int x = x0; x < x1; ++x) {
+                    m_pyr.fine(x, y) = kAllOnes;
+                    const int gx = m_fx0 + x, gy = m_fy0 + y;
+                    const int pattern = m_point ? 0 : jitter_pattern(gx, gy);
+                    write_samples(x, y, kAllOnes, tp, [&](int k) {
+                        int64_t SX, SY;
+                        sample_position(gx, gy, pattern, k, SX, SY);
+                        return tp.w_at(SX, SY);
+                    });
+                }
+        }
+    }
+
+    // Samples `w` of level-0 cell (cx, cy) show `tp`: filter them (A-buffer: bit count x color)
+    // or write the pixels (point sampling); the pixel's ids and depth come from its covered
+    // sample nearest the center.
+    template <class DepthAt>
+    void write_samples(int cx, int cy, Mask64 w, const TilePoly& tp, DepthAt&& depth_at) {
+        if (tp.inst != kNone) stats.pixels_written += uint64_t(__builtin_popcountll(w));
+        const int gx = m_fx0 + cx, gy = m_fy0 + cy;
+        if (m_point) {
+            const float* bg = m_options.background;
+            while (w) {
+                const int k = __builtin_ctzll(w);
+                w &= w - 1;
+                const int px = gx * 8 + (k & 7) - m_window.x0, py = gy * 8 + (k >> 3) - m_window.y0;
+                const size_t o = size_t(py) * m_window.w + px;
+                if (tp.inst == kNone) {  // the background, composited as the z-buffer's resolve does
+                    const double miss = double(bg[3]);
+                    for (int c = 0; c < 3; ++c) m_rgba[4 * o + c] = float(miss * bg[c]);
+                    m_rgba[4 * o + 3] = float(miss);
+                    continue;
+                }
+                for (int c = 0; c < 3; ++c) m_rgba[4 * o + c] = tp.rgb[c];
+                m_rgba[4 * o + 3] = 1.f;
+                m_inst[o] = tp.inst;
+                m_prim[o] = tp.prim;
+                m_z[o] = float(1.0 / double(depth_at(k)));
+            }
+            return;
+        }
+        m_filter.add(gx, gy, w, tp.color);
+        if (tp.inst == kNone) return;
+        const int px = gx - m_window.x0, py = gy - m_window.y0;
+        if (px < 0 || py < 0 || px >= m_window.w || py >= m_window.h) return;  // the apron
+        const size_t o = size_t(py) * m_window.w + px;
+        const int pattern = jitter_pattern(gx, gy);
+        const int best = m_rank[o];
+        if (!(w & m_order.closer[pattern][best])) return;
+        for (int r = 0; r < best; ++r) {
+            const int k = m_order.order[pattern][r];
+            if (!(w & (Mask64(1) << k))) continue;
+            m_rank[o] = uint8_t(r);
+            m_inst[o] = tp.inst;
+            m_prim[o] = tp.prim;
+            m_z[o] = float(1.0 / double(depth_at(k)));
+            break;
+        }
+    }
+
+    // --- lazy z-buffer of a conflict group (6.1) ------------------------------------------------
+
+    void collect(int cx, int cy, int gx, int gy, int pattern, Mask64 w) {
+        const TilePoly& tp = *m_poly;
+        const size_t cell = size_t(cy) * m_pyr.nx(0) + cx;
+        if (m_lazy_index[cell] == kNone) {
+            m_lazy_index[cell] = uint32_t(m_lazy_blocks.size());
+            m_lazy_cells.push_back(uint32_t(cell));
+            ZBlock blk;
+            std::fill(blk.w, blk.w + 64, -1.f);
+            std::fill(blk.inst, blk.inst + 64, kNone);
+            std::fill(blk.prim, blk.prim + 64, kNone);
+            m_lazy_blocks.push_back(blk);
+            ++stats.lazy_z_cells;
+        }
+        ZBlock& blk = m_lazy_blocks[m_lazy_index[cell]];
+        const uint64_t key = (uint64_t(tp.inst) << 32) | tp.prim;
+        while (w) {
+            const int k = __builtin_ctzll(w);
+            w &= w - 1;
+            int64_t SX, SY;
+            sample_position(gx, gy, pattern, k, SX, SY);
+            const float z = tp.w_at(SX, SY);
+            ++stats.samples_traversed;
+            // Nearest wins; equal depth goes to the smaller (instance, primitive), as in the pipeline.
+            if (z > blk.w[k] || (z == blk.w[k] && key < ((uint64_t(blk.inst[k]) << 32) | blk.prim[k]))) {
+                blk.w[k] = z;
+                blk.inst[k] = tp.inst;
+                blk.prim[k] = tp.prim;
+            }
+        }
+    }
+
+    // The group's nearest fragments become ordinary tiled samples: filtered, marked covered and
+    // propagated up the pyramid.
+    void commit_lazy() {
+        for (size_t n = 0; n < m_lazy_cells.size(); ++n) {
+            const uint32_t cell = m_lazy_cells[n];
+            const int cx = int(cell % uint32_t(m_pyr.nx(0))), cy = int(cell / uint32_t(m_pyr.nx(0)));
+            const ZBlock& blk = m_lazy_blocks[n];
+            Mask64 todo = 0;
+            for (int k = 0; k < 64; ++k)
+                if (blk.inst[k] != kNone) todo |= Mask64(1) << k;
+            Mask64& fine = m_pyr.fine(cx, cy);
+            fine |= todo;
+            while (todo) {
+                const int k0 = __builtin_ctzll(todo);
+                Mask64 same = 0;
+                for (Mask64 rest = todo; rest; rest &= rest - 1) {
+                    const int k = __builtin_ctzll(rest);
+                    if (blk.inst[k] == blk.inst[k0] && blk.prim[k] == blk.prim[k0]) same |= Mask64(1) << k;
+                }
+                todo &= ~same;
+                TilePoly tp;
+                tp.inst = blk.inst[k0];
+                tp.prim = blk.prim[k0];
+                set_color(tp);
+                write_samples(cx, cy, same, tp, [&](int k) { return blk.w[k]; });
+            }
+            m_pyr.propagate_up(0, cx, cy);
+            m_lazy_index[cell] = kNone;
+        }
+        m_lazy_cells.clear();
+        m_lazy_blocks.clear();
+    }
+
+    void set_color(TilePoly& tp) {
+        const InstanceView view = instance_view(tp.inst);
+        const InstanceView* saved = m_view;
+        m_view = &view;
+        const Prototype& p = *view.proto;
+        const uint32_t* idx = p.indices + 3 * size_t(tp.prim);
+        const Vec3 cam[3] = {view.cam_from_local.apply(p.vertex(idx[0])), view.cam_from_local.apply(p.vertex(idx[1])),
+                             view.cam_from_local.apply(p.vertex(idx[2]))};
+        const Vec3 rgb = shade(cam, tp.prim);
+        m_view = saved;
+        tp.rgb[0] = rgb.x; tp.rgb[1] = rgb.y; tp.rgb[2] = rgb.z;
+        tp.color = quantize_color(rgb.x, rgb.y, rgb.z, 1.f);
+    }
+
+    struct CellRect {
+        int x0, y0, x1, y1;
+    };
+
+    const Scene& m_scene;
+    const Camera& m_camera;
+    const RenderOptions& m_options;
+    Window m_window;
+    const CenterOrder& m_order;
+    bool m_point = false, m_exact = true;
+    int m_rx0 = 0, m_ry0 = 0, m_rw = 0, m_rh = 0;  // the region tiled (pixels, global)
+    int m_cell_px = 1;                           // pixels per level-0 cell side
+    int64_t m_S0 = kSubpixel;                    // fixed-point units per level-0 cell side
+    int m_fx0 = 0, m_fy0 = 0;                    // global index of level-0 cell (0, 0)
+    int64_t m_OX = 0, m_OY = 0;                  // its top-left corner, fixed point
+    CoveragePyramid m_pyr;
+    std::vector<std::vector<uint32_t>> m_visits_cube, m_visits_poly;
+    std::vector<std::vector<uint32_t>>* m_visits = nullptr;
+    bool m_count_visits = true;
+    FilterBuffer m_filter;
+    std::vector<uint32_t> m_inst, m_prim;
+    std::vector<float> m_z, m_rgba;
+    std::vector<uint8_t> m_rank;
+    Plane m_cull_planes[6];
+    Plane m_clip_planes[5];
+    float m_w_far = 0;
+
+    // Traversal state.
+    const InstanceView* m_view = nullptr;
+    const BspOctree* m_tree = nullptr;
+    Bounds2 m_last_silhouette{}, m_leaf_bounds{};
+    bool m_last_silhouette_valid = false, m_leaf_bounds_valid = false;
+    TilePoly* m_poly = nullptr;
+    Mode m_mode = Mode::Tile;
+    CellRect m_rx{};
+
+    // Lazy z-buffer blocks of the current conflict group.
+    std::vector<uint32_t> m_lazy_index, m_lazy_cells;
+    std::vector<ZBlock> m_lazy_blocks;
+};
+
+}  // namespace
+
+void render_tiling(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options,
+                   RenderResult& out) {
+    HIVIZ_CHECK(options.samples_per_side == 1 || options.samples_per_side == kCellSide,
+                "tiling renders 1 (point sampled) or 64 (8 x 8 oversampled) samples per pixel");
+    auto t0 = std::chrono::steady_clock::now();
+    Tiler tiler(scene, camera, window, options);
+    tiler.stats.time_clear_ms = ms_since(t0);
+    auto t1 = std::chrono::steady_clock::now();
+    if (scene.n_instances > 0) tiler.render();
+    tiler.stats.time_traverse_ms = ms_since(t1);
+    auto t2 = std::chrono::steady_clock::now();
+    tiler.resolve(out);
+    tiler.stats.time_resolve_ms = ms_since(t2);
+    out.stats = tiler.stats;
+}
+
+}  // namespace hiviz
