@@ -23,7 +23,8 @@ WORK_IMAGES = ("pyramid", "polygon", "cube")
 class RenderOptions:
     algorithm: Algorithm = "hzb"
     samples: int = 1  # per pixel: 1, 4, 16 or 64 (s x s jittered grid, box filtered)
-    filter: Literal["box", "cosine"] = "box"  # tiling only
+    filter: Literal["box", "cosine"] = "box"  # tiling with 64 samples: A-buffer box or cosine hump
+    exact_masks: bool = True  # tiling: settle samples near edges exactly (False: the paper's tables)
     temporal: bool = True  # hzb: seed 2.3, carry the visible set from frame to frame
     cull_backfaces: bool = True  # never for double-sided materials
     use_pyramid: bool = True  # hzb without the pyramid tiles cube faces (seed Figure 8, middle row)
@@ -48,15 +49,14 @@ def render_window(core_scene, camera: Camera, window: tuple[int, int, int, int],
     """Render window (x0, y0, w, h) of `camera`'s frame. Releases the GIL while rendering."""
     from renderer import _core
 
-    if options.algorithm == "tiling":
-        raise ValueError("the tiling algorithm is not available in this build yet")
     if not (options.algorithm == "hzb" and options.temporal):
         previous = None
     raw = _core.render(
         core_scene, camera.to_core(), tuple(int(v) for v in window), algorithm=options.algorithm,
         samples=int(options.samples), cull_backfaces=options.cull_backfaces,
         use_pyramid=options.use_pyramid, ambient=float(options.ambient),
-        background=tuple(float(v) for v in options.background), previous=previous)
+        background=tuple(float(v) for v in options.background), previous=previous,
+        filter=options.filter, exact_masks=options.exact_masks)
     return WindowResult(tuple(window), raw["rgba"], raw["z"], raw["prim_id"], raw["instance_id"],
                         dict(raw["work"]), dict(raw["stats"]), raw["visible"])
 

@@ -13,7 +13,9 @@
 // right (side 0) with respect to the triangle's winding. In screen space both pieces use the
 // same projected, snapped segment with opposite orientations and the watertight fill rule, so
 // every sample of the triangle goes to exactly one fragment. Only cuts that are still edges of
-// a fragment's polygon are kept (a convex polygon is the intersection of its edges' half-planes).
+// a fragment's polygon are kept (a convex polygon is the intersection of its edges' half-planes);
+// the renderer always adds the triangle's own edges, so a piece never reaches outside its
+// triangle even where the snapped cuts of a sliver are not quite the 3D ones.
 //
 // Instances (departure, see render_tiling): the core's instance octree keeps instances that
 // straddle a dividing plane in inner nodes, which is not a strict order. For tiling, instances

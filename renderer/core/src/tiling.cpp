@@ -70,6 +70,7 @@ struct TilePoly {
     // Depth w = 1/d in raster.h's form, so samples get the z-buffer's very values.
     double aw = 0, A = 0, B = 0, ax = 0, ay = 0;
     bool far_test = false;  // some samples may lie beyond the far plane
+    uint32_t exact_edges = ~0u;  // edges whose unsure samples are settled exactly (else: table)
 
     float w_at(int64_t SX, int64_t SY) const {
         const double inv = 1.0 / double(kSubpixel);
@@ -500,8 +501,9 @@ private:
             tp.ay = double(a.Y) * inv_unit;
         }
 
-        // The region: the triangle's edges (the clipped polygon's when clipped), oriented so the
-        // inside is E >= 0, with raster.h's fill rule ...
+        // The region: all of the triangle's edges (the clipped polygon's when clipped), oriented
+        // so the inside is E >= 0, with raster.h's fill rule. Every piece keeps them: a piece's
+        // snapped cuts alone could reach past a sliver triangle's far edge ...
         auto add_edge = [&tp](const ScreenVertex& a, const ScreenVertex& b) {
             if (tp.n < kMaxEdges) tp.e[tp.n++] = fill_rule_edge(a, b);
         };
@@ -509,15 +511,13 @@ private:
         const uint32_t* facets = whole ? nullptr : m_tree->facets.data + f.facet_begin + 1;
         const uint32_t n_facets = whole ? 0 : m_tree->facets[f.facet_begin];
         for (int k = 0; k < count; ++k) {
-            if (!clipped && !whole) {
-                bool is_facet = false;  // unclipped: only the triangle edges that bound the fragment
-                for (uint32_t q = 0; q < n_facets; ++q) is_facet |= facets[q] == uint32_t(k);
-                if (!is_facet) continue;
-            }
             const ScreenVertex& a = v[k];
             const ScreenVertex& b = v[(k + 1) % count];
             if (sigma > 0) add_edge(a, b); else add_edge(b, a);
         }
+        // In table mode only real edges are quantized: cuts inside a triangle are settled
+        // exactly, or the two pieces' quantizations could leave a crack between them.
+        tp.exact_edges = m_exact ? ~0u : ~((1u << tp.n) - 1);
         // ... and the cuts that bound the fragment: the shared snapped segment, oriented for this
         // side, so the pieces of a triangle partition its samples exactly (bsp.h).
         if (!whole) {
@@ -724,8 +724,8 @@ private:
         const int gx = m_fx0 + cx, gy = m_fy0 + cy;  // global pixel (or block)
         const int pattern = m_point ? 0 : jitter_pattern(gx, gy);
         const FineTable& table = m_point ? pixel_block_table() : jittered_pixel_table(pattern);
-        Mask64 sure = kAllOnes, possible = kAllOnes, mid = kAllOnes;
-        uint32_t crossing = 0;
+        Mask64 sure = kAllOnes, possible = kAllOnes;
+        uint32_t settle = 0;  // crossing edges settled exactly at their unsure samples
         for (uint32_t rest = edges; rest; rest &= rest - 1) {
             const int i = __builtin_ctz(rest);
             const TileEdge& e = tp.e[i];
@@ -734,31 +734,31 @@ private:
             if (x.cls == EdgeClass::Outside) return false;
             if (x.cls == EdgeClass::Inside) continue;
             const FineEdgeMask m = table.lookup(x);
-            sure &= m.in;
-            possible &= m.in | m.unsure;
-            mid &= m.in | m.mid;
-            crossing |= 1u << i;
-        }
-        Mask64 w;
-        const int64_t X0 = m_OX + cx * m_S0, Y0 = m_OY + cy * m_S0;
-        if (m_exact || m_mode == Mode::Probe) {
-            // Settle the unsure samples with the exact edge functions (raster.h's predicate).
-            w = vacant & sure;
-            Mask64 unsure = vacant & possible & ~sure;
-            while (unsure) {
-                const int k = __builtin_ctzll(unsure);
-                unsure &= unsure - 1;
-                int64_t SX, SY;
-                sample_position(gx, gy, pattern, k, SX, SY);
-                bool in = true;
-                for (uint32_t rest = crossing; rest && in; rest &= rest - 1) {
-                    const int i = __builtin_ctz(rest);
-                    in = E[i] - tp.e[i].dy * (SX - X0) + tp.e[i].dx * (SY - Y0) >= 0;
-                }
-                if (in) w |= Mask64(1) << k;
+            if (m_exact || (tp.exact_edges >> i & 1)) {
+                sure &= m.in;
+                possible &= m.in | m.unsure;
+                settle |= 1u << i;
+            } else {
+                // The paper's table lookup: the line through the interval midpoints decides.
+                sure &= m.in | m.mid;
+                possible &= m.in | m.mid;
             }
-        } else {
-            w = vacant & mid;  // the paper's table lookup: the midpoint line decides
+        }
+        const int64_t X0 = m_OX + cx * m_S0, Y0 = m_OY + cy * m_S0;
+        // Settle the unsure samples with the exact edge functions (raster.h's predicate).
+        Mask64 w = vacant & sure;
+        Mask64 unsure = vacant & possible & ~sure;
+        while (unsure) {
+            const int k = __builtin_ctzll(unsure);
+            unsure &= unsure - 1;
+            int64_t SX, SY;
+            sample_position(gx, gy, pattern, k, SX, SY);
+            bool in = true;
+            for (uint32_t rest = settle; rest && in; rest &= rest - 1) {
+                const int i = __builtin_ctz(rest);
+                in = E[i] - tp.e[i].dy * (SX - X0) + tp.e[i].dx * (SY - Y0) >= 0;
+            }
+            if (in) w |= Mask64(1) << k;
         }
         if (tp.far_test && w) {
             for (Mask64 rest = w; rest; rest &= rest - 1) {

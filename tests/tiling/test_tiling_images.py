@@ -1,0 +1,103 @@
+"""Tiling against the z-buffer at the same samples: box-filtered 64 samples and point sampled."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from renderer.render import RenderOptions, render_frame
+
+SCENES = ["crossing_scene", "instanced_scene"]
+
+
+def frame(scene, camera, **options):
+    return render_frame(scene.to_core(), camera, RenderOptions(**options))
+
+
+@pytest.mark.parametrize("scene_name", SCENES)
+def test_box_filtered_tiling_matches_zbuffer_at_64_samples(scene_name, camera, request):
+    scene = request.getfixturevalue(scene_name)
+    core = scene.to_core()
+    from renderer.render import render_frame as rf
+    ref = rf(core, camera, RenderOptions(algorithm="zbuffer", samples=64))
+    got = rf(core, camera, RenderOptions(algorithm="tiling", samples=64, filter="box"))
+    assert ref.rgba[..., 3].max() == 1.0 and ref.rgba[..., 3].min() < 1.0  # something and background
+    diff = np.abs(got.rgba.astype(np.float64) - ref.rgba)
+    for c in range(4):
+        assert (diff[..., c] <= 2 / 255).mean() >= 0.999, f"channel {c}"
+        assert diff[..., c].mean() < 0.1 / 255, f"channel {c}"
+    assert np.isfinite(got.rgba).all()
+    # Same coverage everywhere: alpha is a sample count, quantization-free.
+    assert np.abs(got.rgba[..., 3] - ref.rgba[..., 3]).max() < 1e-6
+
+
+@pytest.mark.parametrize("scene_name", SCENES)
+def test_point_sampled_tiling_sees_the_zbuffers_primitives(scene_name, camera, request):
+    scene = request.getfixturevalue(scene_name)
+    core = scene.to_core()
+    ref = render_frame(core, camera, RenderOptions(algorithm="zbuffer", samples=1))
+    got = render_frame(core, camera, RenderOptions(algorithm="tiling", samples=1))
+    same = (got.prim_id == ref.prim_id) & (got.instance_id == ref.instance_id)
+    # Exact masks: the rasterizer's own predicate decides every sample near an edge. Differences
+    # may remain only where fragments of the BSP meet interpenetrating surfaces (depth rounding).
+    assert (~same).mean() <= 0.002
+    hit = ref.prim_id != 0xFFFFFFFF
+    assert np.array_equal(got.rgba[same & hit], ref.rgba[same & hit])
+    assert np.array_equal(got.z[same & hit], ref.z[same & hit])
+
+
+def dilate(mask: np.ndarray, radius: int) -> np.ndarray:
+    h, w = mask.shape
+    pad = np.pad(mask, radius)
+    out = np.zeros((h, w), bool)
+    for dy in range(2 * radius + 1):
+        for dx in range(2 * radius + 1):
+            out |= pad[dy:dy + h, dx:dx + w]
+    return out
+
+
+def edge_pixels(ids: np.ndarray, radius: int) -> np.ndarray:
+    """Pixels within `radius` pixels of a change of primitive in `ids`."""
+    h, w = ids.shape
+    pad = np.pad(ids, radius, mode="edge")
+    near = np.zeros((h, w), bool)
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            near |= pad[radius + dy:radius + dy + h, radius + dx:radius + dx + w] != ids
+    return near
+
+
+def test_table_masks_differ_only_near_edges_and_rarely(crossing_scene, camera):
+    """The paper's pure table lookup (64 intervals a side of an 8 x 8 pixel block) quantizes an
+    edge to 1/8 pixel: a pixel center within that of an edge may change sides, nothing else."""
+    core = crossing_scene.to_core()
+    ref = render_frame(core, camera, RenderOptions(algorithm="zbuffer", samples=1))
+    got = render_frame(core, camera, RenderOptions(algorithm="tiling", samples=1, exact_masks=False))
+    ids = ref.prim_id.astype(np.int64) | (ref.instance_id.astype(np.int64) << 32)
+    gids = got.prim_id.astype(np.int64) | (got.instance_id.astype(np.int64) << 32)
+    differ = gids != ids
+    # Edges: where the point-sampled primitive changes, or an edge crosses a pixel at 64 samples
+    # (tips of slivers that no pixel center hits).
+    fine = render_frame(core, camera, RenderOptions(algorithm="zbuffer", samples=64))
+    crossed = (fine.rgba[..., 3] > 0) & (fine.rgba[..., 3] < 1)
+    near_edge = edge_pixels(ids, 1) | dilate(crossed, 1)
+    assert differ.any()  # quantization does show at this size
+    assert not (differ & ~near_edge).any()
+    rate = differ.sum() / near_edge.sum()
+    assert rate < 0.15, rate  # measured about 0.05: an edge pixel's center within 1/16 pixel
+
+
+def test_cosine_filter_is_normalized_and_smooths(crossing_scene, camera):
+    core = crossing_scene.to_core()
+    box = render_frame(core, camera, RenderOptions(algorithm="tiling", samples=64, filter="box"))
+    cos = render_frame(core, camera, RenderOptions(algorithm="tiling", samples=64, filter="cosine"))
+    assert np.isfinite(cos.rgba).all() and cos.rgba.min() >= 0
+    assert cos.rgba[..., 3].max() <= 1 + 1e-6
+    # Far from any edge both filters give the flat color; near edges the cosine kernel blurs.
+    ids = box.prim_id.astype(np.int64)
+    flat = ~edge_pixels(ids, 2) & (ids != 0xFFFFFFFF)
+    assert flat.sum() > 100
+    assert np.abs(cos.rgba[flat] - box.rgba[flat]).max() < 1e-3
+    assert np.abs(cos.rgba - box.rgba).max() > 0.05
+    # Same ids and depth: they do not depend on the filter.
+    assert np.array_equal(cos.prim_id, box.prim_id) and np.array_equal(cos.z, box.z)
