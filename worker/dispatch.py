@@ -130,21 +130,38 @@ class Farm:
         return self.enqueue_pending(job_id)
 
     def retry_failed(self, job_id: str) -> int:
-        """Run the failed tasks (only those) of a failed job again."""
-        tasks = self.state.tasks(job_id)
-        failed = [tid for tid, t in tasks.items() if t.get("state") == "failed"]
-        if not failed or not self.state.set_job_state(job_id, "running", expect=("failed",), reason=""):
+        """Run again what a failed job left undone (failed tasks and those it cancelled); windows
+        already stored are kept, so a render task resumes at its first missing frame."""
+        state = self.state
+        tasks = state.tasks(job_id)
+        undone = {tid: t for tid, t in tasks.items() if t.get("state") in ("failed", "cancelled")}
+        if not undone or not state.set_job_state(job_id, "running", expect=("failed",), reason=""):
             return 0
-        p = self.state.r.pipeline()
-        for tid in failed:
-            p.hset(self.state.task_key(job_id, tid), mapping={"state": "pending", "token": "",
-                                                               "attempts": 0, "reason": ""})
-            p.delete(self.state._k(job_id, f"failures:{tid}"))
-        p.delete(self.state._k(job_id, "worker-fails"))
+        p = state.r.pipeline()
+        for tid, t in undone.items():
+            # Assemblies wait for their frame again; the reconciler's rule promotes ready ones.
+            again = "pending" if t.get("kind") == "render" else "waiting"
+            p.hset(state.task_key(job_id, tid), mapping={"state": again, "token": "", "attempts": 0,
+                                                          "reason": ""})
+            p.delete(state._k(job_id, f"failures:{tid}"))
+        p.delete(state._k(job_id, "worker-fails"))
         p.execute()
         self.mark_active(job_id)
         self._write_state(job_id, "running")
+        self.promote_ready(job_id)
         return self.enqueue_pending(job_id)
+
+    def promote_ready(self, job_id: str) -> None:
+        """Waiting assemblies whose frame is complete (and the finish task, when all frames are
+        assembled) become pending."""
+        state = self.state
+        plan = state.plan(job_id)
+        assembled = state.assembled(job_id)
+        for f in plan.frames:
+            if f not in assembled and len(state.frames_stored(job_id, f)) == len(plan.windows):
+                state._assembly_ready(job_id, assemble_task_id(f))
+        if len(assembled) == len(plan.frames):
+            state._assembly_ready(job_id, FINISH_TASK)
 
     def enqueue_pending(self, job_id: str) -> int:
         tasks = self.state.tasks(job_id)

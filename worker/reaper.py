@@ -30,7 +30,7 @@ from rq.scheduler import RQScheduler
 from worker.dispatch import ALL_QUEUES, Farm
 from worker.planner import Plan
 from worker.spec import JobSpec
-from worker.state import FINISH_TASK, TERMINAL, assemble_task_id, new_token
+from worker.state import TERMINAL, new_token
 from worker.storage import JobStore, Storage
 
 log = logging.getLogger("hiviz.reaper")
@@ -122,6 +122,7 @@ def requeue_lost(farm: Farm, job_id: str) -> int:
     state = farm.state
     if state.job_state(job_id) not in ("queued", "running"):
         return 0
+    farm.promote_ready(job_id)  # a frame whose last window's note was lost mid-way
     tasks = state.tasks(job_id)
     live = set(state.live_workers())
     count = 0
@@ -132,48 +133,51 @@ def requeue_lost(farm: Farm, job_id: str) -> int:
             count += bool(farm.enqueue(job_id, task_id))
             continue
         if st == "waiting":
-            _promote_if_ready(farm, job_id, task_id, tasks)
             continue
         if st != "queued" or now - float(task.get("queued_at") or 0) < QUEUED_GRACE_S:
             continue
         token = task.get("token", "")
-        if _rq_job_alive(farm, token, live):
+        alive, failure = _rq_job_alive(farm, token, live)
+        if alive:
             continue
         fresh = new_token(job_id, task_id)
-        if state.release(job_id, task_id, token, "queued", new_token=fresh):
-            farm.push(job_id, task_id, fresh)
-            count += 1
-            log.warning("re-enqueued %s/%s: RQ lost job %s", job_id, task_id, token)
+        if failure:
+            # RQ ran it and gave up before our task code could record why (it failed inside
+            # rq itself): count it, so the farm's bound on attempts applies.
+            outcome = state.record_failure(job_id, task_id, token, "rq", failure, lost=False,
+                                           max_attempts=farm.settings.max_attempts,
+                                           requeue_token=fresh)
+            if outcome == "failed":
+                farm._write_state(job_id, "failed")
+                farm.mark_inactive(job_id)
+            if outcome != "requeued":
+                continue
+        elif not state.release(job_id, task_id, token, "queued", new_token=fresh):
+            continue
+        farm.push(job_id, task_id, fresh)
+        count += 1
+        log.warning("re-enqueued %s/%s: RQ lost or failed job %s", job_id, task_id, token)
     return count
 
 
-def _promote_if_ready(farm: Farm, job_id: str, task_id: str, tasks: dict) -> None:
-    state = farm.state
-    if task_id == FINISH_TASK:
-        if len(state.assembled(job_id)) == len(state.plan(job_id).frames):
-            if state._assembly_ready(job_id, FINISH_TASK):
-                farm.finish_due(job_id)
-        return
-    frame = int(task_id[1:])
-    stored = state.frames_stored(job_id, frame)
-    if len(stored) == int(state.job(job_id)["windows_per_frame"]):
-        if state._assembly_ready(job_id, assemble_task_id(frame)):
-            farm.assembly_due(job_id, frame)
-
-
-def _rq_job_alive(farm: Farm, token: str, live_workers: set[str]) -> bool:
+def _rq_job_alive(farm: Farm, token: str, live_workers: set[str]) -> tuple[bool, str]:
+    """Whether RQ still has the job on its way; if it failed, why (else "")."""
     if not token:
-        return False
+        return False, ""
     try:
         job = Job.fetch(token, connection=farm.rq)
     except NoSuchJobError:
-        return False
+        return False, ""
     status = job.get_status(refresh=False)
+    if status == JobStatus.FAILED:
+        result = job.latest_result()
+        text = (result.exc_string or "").strip().splitlines() if result else []
+        return False, text[-1] if text else "failed in rq"
     if status not in LIVE_RQ_STATES:
-        return False
+        return False, ""
     if status == JobStatus.STARTED and job.worker_name and job.worker_name not in live_workers:
-        return False  # its worker died between dequeue and claim
-    return True
+        return False, ""  # its worker died between dequeue and claim
+    return True, ""
 
 
 class Maintenance(threading.Thread):
@@ -187,7 +191,7 @@ class Maintenance(threading.Thread):
         self.current_task = current_task
         self.stopping = threading.Event()
         self.scheduler = RQScheduler([Queue(q, connection=self.farm.rq) for q in ALL_QUEUES],
-                                     connection=self.farm.rq)
+                                     connection=self.farm.rq, logging_level="WARNING")
         self.info = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()}
 
     def beat(self) -> None:

@@ -40,7 +40,7 @@ EVENTS_MAXLEN = 20_000
 
 
 def new_token(job_id: str, task_id: str) -> str:
-    return f"hiviz.{job_id}.{task_id}.{uuid.uuid4().hex[:8]}"
+    return f"hiviz_{job_id}_{task_id}_{uuid.uuid4().hex[:8]}"  # RQ ids: letters, digits, _ and -
 
 
 def assemble_task_id(frame: int) -> str:

@@ -49,6 +49,7 @@ def run_task(job_id: str, task_id: str, token: str) -> str:
         return verdict
     kind = state.task(job_id, task_id).get("kind")
     try:
+        limit_memory(farm.settings.task_memory_mb)
         if kind == "render":
             return _render(farm, job_id, task_id, token, worker)
         if kind == "assemble":
@@ -66,11 +67,30 @@ def run_task(job_id: str, task_id: str, token: str) -> str:
         return f"failed: {reason}"
 
 
+def limit_memory(cap_mb: int) -> None:
+    """Cap this work horse's data segment at its current size plus `cap_mb` (RLIMIT_DATA counts
+    private writable memory: heap and anonymous maps, not the memory-mapped scene pack). An
+    allocation past it raises MemoryError, in Python and in the core (std::bad_alloc)."""
+    import resource
+
+    with open("/proc/self/status") as f:
+        data = next((int(line.split()[1]) * 1024 for line in f if line.startswith("VmData:")), 0)
+    hard = resource.getrlimit(resource.RLIMIT_DATA)[1]
+    limit = data + cap_mb * 2**20
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    resource.setrlimit(resource.RLIMIT_DATA, (limit, hard))
+
+
 def describe_failure(exc: BaseException, farm: Farm) -> tuple[str, bool]:
     from rq.timeouts import JobTimeoutException
 
     if isinstance(exc, JobTimeoutException):
-        return f"wall-clock limit of {farm.settings.task_timeout} s exceeded", True
+        from rq import get_current_job
+
+        job = get_current_job()
+        limit = job.timeout if job is not None and job.timeout else farm.settings.task_timeout
+        return f"wall-clock limit of {limit} s exceeded", True
     if isinstance(exc, MemoryError):
         return f"memory limit of {farm.settings.task_memory_mb} MiB exceeded", True
     if isinstance(exc, ResourceLimitExceeded):

@@ -25,7 +25,6 @@ from __future__ import annotations
 import ctypes
 import logging
 import os
-import resource
 import signal
 import socket
 import sys
@@ -42,6 +41,7 @@ from worker.settings import FarmSettings, get_settings
 
 log = logging.getLogger("hiviz.worker")
 HARD_LIMIT_GRACE_S = 5.0
+BACKSTOP_SLACK_MB = 128
 PR_SET_PDEATHSIG = 1
 
 
@@ -80,14 +80,6 @@ def preload() -> None:
         log.warning("compiled core not importable: %s", exc)
 
 
-def _data_size_bytes() -> int:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmData:"):
-                return int(line.split()[1]) * 1024
-    return 0
-
-
 class FarmWorker(Worker):
     def __init__(self, *args, settings: FarmSettings | None = None, **kwargs):
         kwargs.setdefault("job_monitoring_interval", 1)
@@ -112,6 +104,7 @@ class FarmWorker(Worker):
 
     def request_stop(self, signum, frame):
         # Warm shutdown: let the horse hand its task back at the next frame boundary.
+        self._stop_requested = True  # even if rq swallows StopRequested during its maintenance
         if self.horse_pid:
             try:
                 os.kill(self.horse_pid, signal.SIGUSR1)
@@ -156,11 +149,6 @@ class FarmWorker(Worker):
 
     def main_work_horse(self, job, queue):
         _die_with_parent()
-        limit = _data_size_bytes() + self.settings.task_memory_mb * 1024 * 1024
-        try:
-            resource.setrlimit(resource.RLIMIT_DATA, (limit, resource.getrlimit(resource.RLIMIT_DATA)[1]))
-        except (ValueError, OSError) as exc:
-            log.warning("could not set the memory limit: %s", exc)
         from worker import tasks
 
         signal.signal(signal.SIGUSR1, lambda *_: tasks.STOP_REQUESTED.set())
@@ -182,7 +170,9 @@ class FarmWorker(Worker):
                 uss = psutil.Process(self.horse_pid).memory_full_info().uss
             except (psutil.NoSuchProcess, psutil.AccessDenied):
                 return
-            cap = self.settings.task_memory_mb * 1024 * 1024
+            # The horse's own RLIMIT_DATA (set by the task) is the cap; this is the backstop for
+            # memory it does not count, with slack for pages copied-on-write from the parent.
+            cap = self.settings.task_memory_mb * 2**20 * 1.5 + BACKSTOP_SLACK_MB * 2**20
             if uss > cap:
                 self._kill_reason = (f"memory limit of {self.settings.task_memory_mb} MiB exceeded "
                                      f"({uss / 2**20:.0f} MiB private)")

@@ -1,0 +1,222 @@
+"""Jobs on a real farm: a real redis-server and worker processes.
+
+What a user sees: a job's frames equal the local render and the whole-frame render bit for bit;
+cancel, pause, resume and retry do what they say; broken jobs fail with the reason and stop.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from pathlib import Path
+
+import pytest
+import redis
+
+from renderer.outputs import FrameImages, write_outputs
+from renderer.pack import write_pack
+from renderer.render import render_frame
+from renderer.scenes import load_scene_spec
+from tests.farm.conftest import wait_for
+from tests.farm.helpers import assert_same_frames, job_json, reference, state_of, wait_job, windows_done
+from worker.client import submit_and_follow
+from worker.dispatch import ALL_QUEUES
+from worker.spec import JobSpec
+from worker.windows import camera_for, camera_path_of, render_options
+from worker.workerproc import RedisPolicyError, check_redis_policy
+
+# Slow enough per task (about 1 s) that a job can be caught mid-way.
+SLOW = dict(scene="office:3", width=128, height=128, samples=64, window=64)
+
+
+def storage_root(harness) -> Path:
+    return Path(harness.storage_url[len("file://"):])
+
+
+def test_two_workers_render_a_scene_pack_bit_identical_to_local_and_whole_frames(harness, tmp_path):
+    scene = load_scene_spec("office:2")
+    core = scene.to_core()
+    pack = write_pack(scene, tmp_path / "office2.hvpack", core.octree_blob())
+    (storage_root(harness) / "scenes").mkdir(parents=True)
+    (storage_root(harness) / "scenes" / "office2.hvpack").write_bytes(pack.read_bytes())
+    for _ in range(2):
+        harness.start_worker()
+    harness.wait_workers_alive()
+
+    spec = JobSpec(scene="scenes/office2.hvpack", frames=(0, 11), width=64, height=64, window=32, chunk=3)
+    out = tmp_path / "out"
+    job = submit_and_follow(spec, harness.redis_url, out, progress=False, timeout=120)
+    assert job["state"] == "finished"
+    assert set(job["timing"]["workers"]) == {"w1", "w2"}  # both workers took tasks
+
+    local = reference(spec.model_copy(update={"scene": str(pack)}), tmp_path)
+    assert_same_frames(out, local, range(12))
+    # And the whole frame, rendered in one piece by the core, written by the same writer.
+    whole = tmp_path / "whole"
+    path = camera_path_of(spec, scene)
+    for f in range(12):
+        result = render_frame(core, camera_for(path, f, 64, 64), render_options(spec))
+        write_outputs(whole, f, FrameImages.of(result), [])
+    assert_same_frames(out, whole, range(12))
+
+    for name in ("windows.json", "job.json", "report.html", "archive.zip", "stats/0011.json",
+                 "work/0000.png", "work/0000.exr", "frames/0005.png"):
+        assert (out / name).exists(), name
+    assert not (out / "parts").exists()
+
+
+def test_report_has_a_heatmap_cell_per_window_and_nothing_remote(harness, tmp_path):
+    harness.start_worker()
+    spec = JobSpec(scene="office:1", frames=(0, 2), width=96, height=64, window=32, chunk=3)
+    out = tmp_path / "out"
+    submit_and_follow(spec, harness.redis_url, out, progress=False, timeout=60)
+    html = (out / "report.html").read_text()
+    # 6 windows per frame, 3 frames, and the across-the-shot map: one rect per window in each.
+    assert html.count("data-window=") == 6 * 3 + 6
+    assert html.count('src="data:image/png;base64,') == 2 * 3  # previews and work images
+    assert not re.search(r'(src|href)="(https?:)?//', html)
+
+
+def test_cancel_stops_queued_and_running_tasks(harness, tmp_path):
+    for _ in range(2):
+        harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    spec = JobSpec(**SLOW, frames=(0, 47), chunk=4)
+    job_id = farm.submit(spec)
+    state = farm.state
+    wait_for(lambda: windows_done(state, job_id) >= 4, 60, "first windows", harness)
+    assert farm.cancel(job_id)
+    wait_for(lambda: not state.running(job_id), 10, "running tasks to stop", harness)
+    done = windows_done(state, job_id)
+    time.sleep(1.5)
+    assert windows_done(state, job_id) == done  # nothing renders after cancel
+    assert done < 4 * 48
+    assert state.job_state(job_id) == "cancelled"
+    rq = redis.Redis.from_url(harness.redis_url)
+    assert sum(rq.llen(f"rq:queue:{q}") for q in ALL_QUEUES) == 0
+    assert job_json(storage_root(harness), job_id)["state"] == "cancelled"
+
+
+def test_pause_holds_the_job_and_resume_finishes_it_identically(harness, tmp_path):
+    for _ in range(2):
+        harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    spec = JobSpec(**SLOW, frames=(0, 23), chunk=4)
+    job_id = farm.submit(spec)
+    state = farm.state
+    wait_for(lambda: windows_done(state, job_id) >= 2, 60, "first windows", harness)
+    assert farm.pause(job_id)
+    wait_for(lambda: not state.running(job_id), 10, "running tasks to pause", harness)
+    held = windows_done(state, job_id)
+    time.sleep(1.5)
+    assert windows_done(state, job_id) == held and state.job_state(job_id) == "paused"
+    assert held < 4 * 24
+    assert farm.resume(job_id) > 0
+    assert wait_job(state, job_id, 120, harness) == "finished"
+    out = storage_root(harness) / "jobs" / job_id
+    assert_same_frames(out, reference(spec, tmp_path), range(24))
+
+
+def test_retry_runs_only_what_a_failed_job_left_undone(harness, tmp_path):
+    for _ in range(2):
+        harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    spec = JobSpec(scene="office:2", frames=(0, 11), width=64, height=64, window=32, chunk=6)
+    job_id = "retrytest"
+    # A file where frame 8's parts folder must go: every window of frame 8 fails to store.
+    blocker = storage_root(harness) / "jobs" / job_id / "parts" / "0008"
+    blocker.parent.mkdir(parents=True)
+    blocker.write_text("in the way")
+    farm.submit(spec, job_id=job_id)
+    state = farm.state
+    assert wait_job(state, job_id, 60, harness) == "failed"
+    assert "0008" in state.job(job_id)["reason"]
+    stored_before = {f: state.frames_stored(job_id, f) for f in (6, 7)}
+    before = state.tasks(job_id)
+    done_before = {tid: t["started_at"] for tid, t in before.items() if t["state"] == "done"}
+    assert any(tid.startswith("a") for tid in done_before)  # frames 0-5 were assembled
+
+    blocker.unlink()
+    t_retry = time.time() - float(state.job(job_id)["created_at"])
+    assert farm.retry_failed(job_id) > 0
+    assert wait_job(state, job_id, 60, harness) == "finished"
+    after = state.tasks(job_id)
+    for tid, started in done_before.items():
+        assert after[tid]["started_at"] == started, f"{tid} ran again"
+    # Windows of frames 6 and 7 stored before the failure are not rendered again.
+    out = storage_root(harness) / "jobs" / job_id
+    records = json.loads((out / "windows.json").read_text())["windows"]
+    kept = [r for r in records if r["frame"] in (6, 7) and f"w{r['window']:04d}" in stored_before[r["frame"]]]
+    assert kept and all(r["start"] < t_retry for r in kept)
+    assert all(r["start"] > t_retry for r in records if r["frame"] == 8)
+    assert_same_frames(out, reference(spec, tmp_path), range(12))
+
+
+def test_a_broken_scene_fails_the_job_with_the_reason_and_stops(harness):
+    (storage_root(harness) / "scenes").mkdir(parents=True)
+    (storage_root(harness) / "scenes" / "broken.hvpack").write_bytes(b"this is not a scene pack" * 10)
+    for _ in range(2):
+        harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    job_id = farm.submit(JobSpec(scene="scenes/broken.hvpack", frames=(0, 3), width=64, height=64,
+                                 window=32, chunk=4))
+    state = farm.state
+    assert wait_job(state, job_id, 60, harness) == "failed"
+    reason = state.job(job_id)["reason"]
+    assert "pack" in reason.lower(), reason
+    attempts = sum(len(state.failures(job_id, tid)) for tid in state.tasks(job_id))
+    assert attempts <= 4 * farm.settings.max_attempts
+    time.sleep(2)  # and nothing keeps retrying
+    assert attempts == sum(len(state.failures(job_id, tid)) for tid in state.tasks(job_id))
+    assert not state.running(job_id)
+
+
+def test_memory_cap_fails_the_task_with_the_reason_and_the_worker_keeps_serving(harness):
+    worker = harness.start_worker(HIVIZ_TASK_MEMORY_MB="24")
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    big = farm.submit(JobSpec(scene="office:3", frames=(0, 0), width=256, height=256, window=256,
+                              samples=64))
+    state = farm.state
+    assert wait_job(state, big, 60, harness) == "failed"
+    assert "memory limit of 24 MiB exceeded" in state.job(big)["reason"]
+    small = farm.submit(JobSpec(scene="office:1", frames=(0, 0), width=64, height=64, window=32))
+    assert wait_job(state, small, 60, harness) == "finished", state.job(small)["reason"]
+    assert worker.proc.poll() is None
+
+
+def test_wall_clock_cap_fails_the_task_with_the_reason(harness):
+    harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm(task_timeout=1)  # tasks are enqueued with a 1 s limit
+    job_id = farm.submit(JobSpec(**SLOW, frames=(0, 47), chunk=48))
+    assert wait_job(farm.state, job_id, 60, harness) == "failed"
+    assert "wall-clock limit of 1 s exceeded" in farm.state.job(job_id)["reason"]
+
+
+def test_worker_refuses_a_redis_that_may_evict(redis_url, harness):
+    conn = redis.Redis.from_url(redis_url)
+    conn.config_set("maxmemory-policy", "allkeys-lru")
+    try:
+        with pytest.raises(RedisPolicyError, match="noeviction"):
+            check_redis_policy(conn)
+        worker = harness.start_worker()
+        assert worker.proc.wait(30) == 2
+        assert "noeviction" in worker.log.read_text()
+    finally:
+        conn.config_set("maxmemory-policy", "noeviction")
+
+
+def test_invalid_specs_are_refused_before_anything_is_queued(redis_url):
+    from pydantic import ValidationError
+
+    for bad in ({"window": 16}, {"frames": [9, 3]}, {"width": 0}, {"algorithm": "raycast"}):
+        with pytest.raises(ValidationError):
+            JobSpec.model_validate({"scene": "office:1", "frames": [0, 3], **bad})
+    rq = redis.Redis.from_url(redis_url)
+    assert not rq.keys("hiviz:job:*") and not rq.keys("rq:queue:*")
