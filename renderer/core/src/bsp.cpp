@@ -34,8 +34,8 @@ enum class Side { Front, Back, Coplanar, Split };
 // Splits `in` by the plane n.x = d (front: n.x > d). A split records one cut, the segment where
 // the plane meets the polygon, directed as the front piece runs along it; the front piece lies
 // on its left (side 1) in the triangle's winding, the back piece on its right (side 0).
-Side split(const BuildPoly& in, D3 n, double d, double eps, BuildPoly& front, BuildPoly& back,
-           std::vector<BspCut>& cuts) {
+Side split(const BuildPoly& in, D3 n, double d, double eps, D3 tri_normal, double tri_size, BuildPoly& front,
+           BuildPoly& back, std::vector<BspCut>& cuts) {
     const size_t nv = in.v.size();
     std::vector<double> dist(nv);
     std::vector<int> cls(nv);
@@ -71,17 +71,32 @@ Side split(const BuildPoly& in, D3 n, double d, double eps, BuildPoly& front, Bu
             }
         }
     }
-    BspCut cut{};
+    double cut_length = 0;
+    D3 mid{0, 0, 0};
     for (size_t i = 0; i < front.v.size(); ++i) {
         if (front.src[i] != cut_front) continue;
         const D3 p = front.v[i], q = front.v[(i + 1) % front.v.size()];
-        cut = {{float(p.x), float(p.y), float(p.z)}, {float(q.x), float(q.y), float(q.z)}};
+        cut_length = std::sqrt(dot(q - p, q - p));
+        mid = (p + q) * 0.5;
+    }
+    // The stored cut is the line where the two planes meet, not the (possibly tiny) segment:
+    // centered on the segment, along cross(n_plane, n_triangle), which points so that the front
+    // piece lies on its left, and as long as the triangle, so its direction survives rounding.
+    D3 t = cross(n, tri_normal);
+    const double tl = std::sqrt(dot(t, t));
+    t = tl > 0 ? t * (tri_size / tl) : t;
+    const D3 p = mid - t, q = mid + t;
+    const BspCut cut{{float(p.x), float(p.y), float(p.z)}, {float(q.x), float(q.y), float(q.z)}};
+    const bool degenerate = front.v.size() < 3 || back.v.size() < 3 || !(cut_length > eps) || !(tl > 1e-9);
+    if (degenerate) {
+        double reach_front = 0, reach_back = 0;
+        for (size_t i = 0; i < nv; ++i) {
+            reach_front = std::max(reach_front, dist[i]);
+            reach_back = std::max(reach_back, -dist[i]);
+        }
+        return reach_front >= reach_back ? Side::Front : Side::Back;
     }
     cuts.push_back(cut);
-    // Pieces that clipping reduced below a triangle cover nothing: drop them (the polygon is
-    // too thin to have an interior on that side).
-    if (front.v.size() < 3) return Side::Back;
-    if (back.v.size() < 3) return Side::Front;
     return Side::Split;
 }
 
@@ -97,6 +112,7 @@ public:
         const Prototype& p = m_proto;
         m_normal.resize(p.n_triangles);
         m_offset.resize(p.n_triangles);
+        m_size.resize(p.n_triangles);
         std::vector<BuildPoly> polys;
         Box3 all;
         for (uint32_t t = 0; t < p.n_triangles; ++t) {
@@ -111,6 +127,10 @@ public:
             n = n * (1 / len);
             m_normal[t] = n;
             m_offset[t] = dot(n, v[0]);
+            for (int k = 0; k < 3; ++k) {
+                const D3 e = v[(k + 1) % 3] - v[k];
+                m_size[t] = std::max(m_size[t], std::sqrt(dot(e, e)));
+            }
             polys.push_back({t, {v[0], v[1], v[2]}, {0, 1, 2}});
             for (auto& x : v) all.extend(Vec3(float(x.x), float(x.y), float(x.z)));
         }
@@ -146,7 +166,7 @@ private:
                 std::vector<BuildPoly> in = std::move(lists[o]), lo, hi;
                 for (BuildPoly& poly : in) {
                     BuildPoly f, b;
-                    switch (split(poly, n, center[a], eps, f, b, m_cuts)) {
+                    switch (split(poly, n, center[a], eps, m_normal[poly.prim], m_size[poly.prim], f, b, m_cuts)) {
                         case Side::Front: case Side::Coplanar: hi.push_back(std::move(poly)); break;
                         case Side::Back: lo.push_back(std::move(poly)); break;
                         case Side::Split: hi.push_back(std::move(f)); lo.push_back(std::move(b)); break;
@@ -203,7 +223,7 @@ private:
         std::vector<BuildPoly> coplanar, front, back;
         for (BuildPoly& q : polys) {
             BuildPoly f, b;
-            switch (split(q, m_normal[plane], m_offset[plane], eps, f, b, m_cuts)) {
+            switch (split(q, m_normal[plane], m_offset[plane], eps, m_normal[q.prim], m_size[q.prim], f, b, m_cuts)) {
                 case Side::Coplanar: coplanar.push_back(std::move(q)); break;
                 case Side::Front: front.push_back(std::move(q)); break;
                 case Side::Back: back.push_back(std::move(q)); break;
@@ -249,6 +269,7 @@ private:
     std::vector<BspCut>& m_cuts;
     std::vector<D3> m_normal;
     std::vector<double> m_offset;
+    std::vector<double> m_size;  // longest edge of each triangle
 };
 
 // The instance order tree: clean axis-aligned separations of instance bounds.

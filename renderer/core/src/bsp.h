@@ -8,9 +8,11 @@
 //
 // Fragments keep the exact coverage of their triangle. A fragment is not stored as its own
 // clipped polygon (whose snapped vertices would crack or overlap its neighbours) but as its
-// triangle plus the cuts that bound it: a cut is the segment P -> Q where a splitting plane met
-// the polygon, stored once and shared by the two pieces, which lie on its left (side 1) and its
-// right (side 0) with respect to the triangle's winding. In screen space both pieces use the
+// triangle plus the cuts that bound it: a cut is the line where a splitting plane meets the
+// triangle's plane, stored once as a segment P -> Q (centered where the plane met the polygon,
+// as long as the triangle, so its direction is exact even when the plane grazes a corner) and
+// shared by the two pieces, which lie on its left (side 1) and right (side 0) with respect to
+// the triangle's winding. In screen space both pieces use the
 // same projected, snapped segment with opposite orientations and the watertight fill rule, so
 // every sample of the triangle goes to exactly one fragment. Only cuts that are still edges of
 // a fragment's polygon are kept (a convex polygon is the intersection of its edges' half-planes);

@@ -532,11 +532,29 @@ private:
                 const Vec3 Q = m_view->cam_from_local.apply({cut.q[0], cut.q[1], cut.q[2]});
                 ClipVertex seg[16] = {{{P.x, P.y, P.z}}, {{Q.x, Q.y, Q.z}}};
                 const int sn = clip_segment(seg);
+                // The cut's line on screen: through P snapped, along the direction of the projected
+                // segment in double precision, drawn a fixed length so that a short (or end-on)
+                // cut still has a well-defined line. Both pieces compute it from the same record.
                 ScreenVertex sp{}, sq{};
-                if (sn == 2) { project(seg[0].p, sp); project(seg[1].p, sq); }
-                if (sn != 2 || (sp.X == sq.X && sp.Y == sq.Y)) {
-                    // The cut is not seen (or seen end-on): the visible part lies on one side;
-                    // the piece on that side keeps it all, the other gets nothing.
+                bool seen = sn == 2;
+                if (seen) {
+                    double px, py, qx, qy;
+                    m_camera.project(seg[0].p[0], seg[0].p[1], seg[0].p[2], px, py);
+                    m_camera.project(seg[1].p[0], seg[1].p[1], seg[1].p[2], qx, qy);
+                    const double dx = qx - px, dy = qy - py, len = std::sqrt(dx * dx + dy * dy);
+                    seen = len > 0;
+                    if (seen) {
+                        project(seg[0].p, sp);
+                        constexpr double kCutLength = 1 << 16;  // fixed-point units
+                        sq = sp;
+                        sq.X += int64_t(std::nearbyint(dx / len * kCutLength));
+                        sq.Y += int64_t(std::nearbyint(dy / len * kCutLength));
+                    }
+                }
+                if (!seen) {
+                    // The cut is not seen at all (behind the near plane, or projecting to a
+                    // point): the visible part lies on one side; that piece keeps it, the other
+                    // gets nothing.
                     const double d1[3] = {double(Q.x) - P.x, double(Q.y) - P.y, double(Q.z) - P.z};
                     const double d2[3] = {inner.p[0] - P.x, inner.p[1] - P.y, inner.p[2] - P.z};
                     const double cr[3] = {d1[1] * d2[2] - d1[2] * d2[1], d1[2] * d2[0] - d1[0] * d2[2], d1[0] * d2[1] - d1[1] * d2[0]};
