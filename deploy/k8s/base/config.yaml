@@ -1,0 +1,14 @@
+# Farm settings shared by the API and the workers (HIVIZ_* fields of worker/settings.py).
+# HIVIZ_REDIS_URL is set in each Deployment: it carries the password from the Secret.
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: hiviz-config
+data:
+  HIVIZ_STORAGE_URL: file:///data
+  HIVIZ_CACHE_DIR: /cache
+  # The longest a task may run; the worker Deployment's terminationGracePeriodSeconds is above it.
+  HIVIZ_TASK_TIMEOUT: "1800"
+  # Per-task memory cap of a work horse, under the worker container's memory limit, so a task
+  # past it fails with that reason instead of the kernel killing the whole worker.
+  HIVIZ_TASK_MEMORY_MB: "2048"
