@@ -10,17 +10,12 @@ from renderer.render import RenderOptions, render_frame
 SCENES = ["crossing_scene", "instanced_scene"]
 
 
-def frame(scene, camera, **options):
-    return render_frame(scene.to_core(), camera, RenderOptions(**options))
-
-
 @pytest.mark.parametrize("scene_name", SCENES)
 def test_box_filtered_tiling_matches_zbuffer_at_64_samples(scene_name, camera, request):
     scene = request.getfixturevalue(scene_name)
     core = scene.to_core()
-    from renderer.render import render_frame as rf
-    ref = rf(core, camera, RenderOptions(algorithm="zbuffer", samples=64))
-    got = rf(core, camera, RenderOptions(algorithm="tiling", samples=64, filter="box"))
+    ref = render_frame(core, camera, RenderOptions(algorithm="zbuffer", samples=64))
+    got = render_frame(core, camera, RenderOptions(algorithm="tiling", samples=64, filter="box"))
     assert ref.rgba[..., 3].max() == 1.0 and ref.rgba[..., 3].min() < 1.0  # something and background
     diff = np.abs(got.rgba.astype(np.float64) - ref.rgba)
     for c in range(4):

@@ -621,7 +621,9 @@ private:
         bool vacant_path = false;
         for (int a = m_pyr.root(); a > l; --a) {
             const int ax = fxa >> (3 * a), ay = fya >> (3 * a);
-            count_visit(a, ax, ay);
+            // Reading the ancestors' masks on the way down is counted apart from the cells the
+            // seed counts (tiling starts at the smallest enclosing cell, 4.3).
+            if (m_count_visits) ++stats.cells_visited_path;
             const int bx = (fxa >> (3 * (a - 1))) & 7, by = (fya >> (3 * (a - 1))) & 7;
             const Mask64 bit = Mask64(1) << (by * 8 + bx);
             const TriageMask& m = m_pyr.triage(a, ax, ay);
