@@ -43,7 +43,8 @@ LIVE_RQ_STATES = {JobStatus.QUEUED, JobStatus.STARTED, JobStatus.SCHEDULED, JobS
 def reap(farm: Farm) -> int:
     """Re-enqueue running tasks whose worker is gone. Returns how many."""
     state = farm.state
-    live = set(state.live_workers())
+    live = state.live_workers()
+    ttl = farm.settings.heartbeat_ttl
     count = 0
     for job_id in state.active_jobs():
         for task_id in state.running(job_id):
@@ -51,19 +52,29 @@ def reap(farm: Farm) -> int:
             if task.get("state") != "running":
                 state.r.srem(state._k(job_id, "running"), task_id)
                 continue
-            dead = task.get("worker", "")
-            if dead in live:
+            owner = task.get("worker", "")
+            if owner not in live:
+                why = f"worker {owner} lost (no heartbeat for {ttl:g} s)"
+            elif _still_running(live[owner], job_id, task_id, task, ttl):
                 continue
+            else:  # alive, but its horse died without a word (Redis was away, say)
+                why = f"worker {owner} no longer runs it"
             fresh = new_token(job_id, task_id)
-            ttl = farm.settings.heartbeat_ttl
             outcome = state.record_failure(
-                job_id, task_id, task["token"], dead, f"worker {dead} lost (no heartbeat for {ttl:g} s)",
+                job_id, task_id, task["token"], owner, why,
                 max_attempts=farm.settings.max_attempts, lost=True, requeue_token=fresh)
             if outcome == "requeued":
                 farm.push(job_id, task_id, fresh, at_front=True)
                 count += 1
-                log.warning("reaped %s/%s from lost worker %s", job_id, task_id, dead)
+                log.warning("reaped %s/%s: %s", job_id, task_id, why)
     return count
+
+
+def _still_running(beat: dict, job_id: str, task_id: str, task: dict, ttl: float) -> bool:
+    """Does the worker's heartbeat say it runs this task? A claim just made may not show yet."""
+    if beat.get("job") == job_id and beat.get("task") == task_id:
+        return True
+    return time.time() - float(task.get("started_at") or 0) < ttl
 
 
 def move_due_retries(farm: Farm, scheduler: RQScheduler) -> None:
@@ -122,6 +133,7 @@ def requeue_lost(farm: Farm, job_id: str) -> int:
     state = farm.state
     if state.job_state(job_id) not in ("queued", "running"):
         return 0
+    _sync_stored_windows(farm, job_id)
     farm.promote_ready(job_id)  # a frame whose last window's note was lost mid-way
     tasks = state.tasks(job_id)
     live = set(state.live_workers())
@@ -158,6 +170,24 @@ def requeue_lost(farm: Farm, job_id: str) -> int:
         count += 1
         log.warning("re-enqueued %s/%s: RQ lost or failed job %s", job_id, task_id, token)
     return count
+
+
+def _sync_stored_windows(farm: Farm, job_id: str) -> None:
+    """Windows in storage that Redis forgot (the last second before a restart, with AOF
+    everysec): note them again, so their frames can be assembled."""
+    state = farm.state
+    plan = state.plan(job_id)
+    store = farm.store(job_id, (state.job(job_id) or {}).get("storage_url"))
+    assembled = state.assembled(job_id)
+    for f in plan.frames:
+        if f in assembled:
+            continue
+        noted = state.frames_stored(job_id, f)
+        if len(noted) == len(plan.windows):
+            continue
+        missing = store.parts_done(f) - noted
+        if missing:
+            state.r.sadd(state._k(job_id, f"frame:{f}"), *missing)
 
 
 def _rq_job_alive(farm: Farm, token: str, live_workers: set[str]) -> tuple[bool, str]:

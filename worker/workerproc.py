@@ -102,6 +102,17 @@ class FarmWorker(Worker):
         finally:
             self.maintenance.stop()
 
+    def unsubscribe(self):
+        """rq joins its pub/sub thread without a timeout, and with redis-py 8 that thread can sit
+        in get_message for its full 60 s sleep once unsubscribed: bound the wait (it is a daemon)."""
+        if self.pubsub_thread:
+            self.pubsub_thread.stop(timeout=0.5)
+            try:
+                self.pubsub.unsubscribe()
+                self.pubsub.close()
+            except redis.exceptions.RedisError:
+                pass
+
     def request_stop(self, signum, frame):
         # Warm shutdown: let the horse hand its task back at the next frame boundary.
         self._stop_requested = True  # even if rq swallows StopRequested during its maintenance
@@ -120,6 +131,17 @@ class FarmWorker(Worker):
         self._warm_scene(job_id)
         try:
             super().execute_job(job, queue)
+        except redis.exceptions.ConnectionError as exc:  # BusyLoadingError too: Redis restarting
+            # rq would quit its loop here. Let the horse finish (its task records what it can;
+            # the reaper and reconciler mend the rest), wait for Redis, and keep serving.
+            log.warning("Redis lost during task %s/%s (%s); waiting for it", job_id, task_id, exc)
+            if self.horse_pid:
+                try:
+                    os.waitpid(self.horse_pid, 0)
+                except ChildProcessError:
+                    pass
+                self._horse_pid = 0
+            wait_for_redis(self.connection)
         finally:
             self._current = None
 
@@ -199,7 +221,8 @@ class FarmWorker(Worker):
             if outcome != "retry":
                 job.retries_left = 0  # failed for good, or stale: RQ must not run it again
             else:
-                job.retry_intervals = []  # at once: the task did nothing wrong
+                job.retry_intervals = [0]  # at once, first in line: the task did nothing wrong
+                job.enqueue_at_front_on_retry = True
             if outcome == "failed":
                 from worker.dispatch import Farm
 
@@ -207,6 +230,18 @@ class FarmWorker(Worker):
                 farm._write_state(job_id, "failed")
                 farm.mark_inactive(job_id)
         super().handle_work_horse_killed(job, retpid, ret_val, rusage)
+
+
+def wait_for_redis(conn: redis.Redis, timeout: float | None = None) -> None:
+    deadline = None if timeout is None else time.monotonic() + timeout
+    while True:
+        try:
+            conn.ping()
+            return
+        except redis.exceptions.ConnectionError:  # refused, or still loading its AOF
+            if deadline is not None and time.monotonic() > deadline:
+                raise
+            time.sleep(0.5)
 
 
 def _die_with_parent() -> None:
@@ -232,9 +267,17 @@ def run_worker(queues: list[str] | None = None, redis_url: str | None = None, na
 
         Farm(url, settings).register_storage()
     preload()
-    worker = FarmWorker(queues or ALL_QUEUES, connection=conn, settings=settings,
-                        name=name or f"{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:4]}")
-    return worker.work(burst=burst, logging_level=log_level, with_scheduler=False)
+    name = name or f"{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:4]}"
+    while True:
+        worker = FarmWorker(queues or ALL_QUEUES, connection=conn, settings=settings, name=name)
+        worked = worker.work(burst=burst, logging_level=log_level, with_scheduler=False)
+        if burst or worker._stop_requested:
+            return worked
+        # rq's loop ends on errors it does not handle (a Redis restart at the wrong moment):
+        # a farm worker is not lost for that; wait for Redis and serve again.
+        log.warning("worker loop ended unexpectedly; restarting it")
+        time.sleep(1.0)
+        wait_for_redis(conn)
 
 
 def main(argv: list[str] | None = None) -> int:

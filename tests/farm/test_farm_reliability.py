@@ -1,0 +1,128 @@
+"""Losing workers, work horses and Redis mid-job: the job still completes, identically.
+
+Workers are killed with real signals; Redis is a real redis-server restarted (AOF on) or flushed.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+from tests.farm.conftest import wait_for
+from tests.farm.helpers import assert_same_frames, reference, wait_job, windows_done
+from worker.spec import JobSpec
+
+# About 1 s per task (two windows of 64 x 64 at 64 samples over 12 frames): long enough to be
+# caught mid-task.
+SLOW = JobSpec(scene="office:3", frames=(0, 23), width=128, height=64, samples=64, window=64, chunk=12)
+BOUND_S = 60.0
+
+
+def job_dir(harness, job_id: str) -> Path:
+    return Path(harness.storage_url[len("file://"):]) / "jobs" / job_id
+
+
+def running_on(state, job_id: str, worker: str) -> str | None:
+    """A task of the job that `worker` is running and has already stored a frame of."""
+    for tid in state.running(job_id):
+        task = state.task(job_id, tid)
+        if task.get("worker") != worker or not tid.startswith("r"):
+            continue
+        plan = state.plan(job_id)
+        t = plan.task(tid)
+        key = plan.windows[t.window].key
+        if key in state.frames_stored(job_id, t.frames[0]):
+            return tid
+    return None
+
+
+def test_sigkilled_worker_task_runs_again_elsewhere_within_the_bound(harness, tmp_path):
+    victim, survivor = harness.start_worker(), harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    job_id = farm.submit(SLOW)
+    state = farm.state
+    tid = wait_for(lambda: running_on(state, job_id, victim.name), 60, "a task mid-way on w1", harness,
+                   interval=0.02)
+    os.kill(victim.proc.pid, signal.SIGKILL)  # its work horse dies with it (PDEATHSIG)
+    killed_at = time.time()
+    victim.proc.wait(10)
+    # The task goes back on the queue, and another worker picks it up, well within the bound.
+    wait_for(lambda: state.task(job_id, tid).get("worker") == survivor.name or
+             state.task(job_id, tid).get("state") == "done", BOUND_S, "the task on w2", harness)
+    picked_up = float(state.task(job_id, tid)["started_at"])
+    assert picked_up - killed_at < BOUND_S
+    lost = [f for f in state.failures(job_id, tid) if f["lost"]]
+    assert lost and lost[0]["worker"] == victim.name and "lost" in lost[0]["reason"]
+    assert wait_job(state, job_id, 120, harness) == "finished"
+    assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
+
+
+def test_killed_work_horse_is_retried_at_once(harness, tmp_path):
+    worker = harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    job_id = farm.submit(SLOW)
+    state = farm.state
+    tid = wait_for(lambda: running_on(state, job_id, worker.name), 60, "a task mid-way", harness,
+                   interval=0.02)
+    horses = worker.horse_pids()
+    assert horses
+    os.kill(horses[0], signal.SIGKILL)  # as the OOM killer would
+    killed_at = time.time()
+    wait_for(lambda: state.failures(job_id, tid), 10, "the failure to be recorded", harness)
+    failure = state.failures(job_id, tid)[0]
+    assert "work horse died" in failure["reason"] and "SIGKILL" in failure["reason"]
+    # Retried at once (no backoff), by the same worker, which keeps serving.
+    wait_for(lambda: state.task(job_id, tid).get("state") in ("running", "done") and
+             float(state.task(job_id, tid)["started_at"]) > killed_at, 5, "the retry", harness)
+    assert wait_job(state, job_id, 120, harness) == "finished"
+    assert worker.proc.poll() is None
+    assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
+
+
+def test_redis_restart_mid_job_loses_nothing(harness, redis_server, tmp_path):
+    for _ in range(2):
+        harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    job_id = farm.submit(SLOW)
+    state = farm.state
+    wait_for(lambda: windows_done(state, job_id) >= 3, 60, "first windows", harness)
+    redis_server.restart()  # SIGTERM: the append-only file is flushed; then read back
+    assert wait_job(state, job_id, 120, harness) == "finished"
+    assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
+
+
+def test_job_redis_lost_entirely_is_rebuilt_from_its_manifest(harness, redis_url, tmp_path):
+    import redis
+
+    for _ in range(2):
+        harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    job_id = farm.submit(SLOW)
+    state = farm.state
+    wait_for(lambda: len(state.assembled(job_id)) >= 1, 60, "a first frame", harness)
+    redis.Redis.from_url(redis_url).flushall()  # every key gone: queues, farm state, workers
+    # The reconciler finds the job in storage (active/, job.json, plan.json, parts, timing).
+    wait_for(lambda: state.job_exists(job_id), 30, "the job rebuilt", harness)
+    assert wait_job(state, job_id, 120, harness) == "finished"
+    assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
+
+
+def test_sigterm_hands_the_task_back_and_the_worker_exits(harness, tmp_path):
+    leaving, staying = harness.start_worker(), harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    job_id = farm.submit(SLOW)
+    state = farm.state
+    tid = wait_for(lambda: running_on(state, job_id, leaving.name), 60, "a task mid-way on w1",
+                   harness, interval=0.02)
+    leaving.proc.send_signal(signal.SIGTERM)
+    assert leaving.proc.wait(15) == 0  # at the next frame boundary, not after the whole chunk
+    assert not [f for f in state.failures(job_id, tid)]  # handed back, not failed
+    assert wait_job(state, job_id, 120, harness) == "finished"
+    assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
