@@ -50,20 +50,29 @@ def frame_info(spec: JobSpec, plan: Plan) -> dict[str, Any]:
 
 
 def write_frame(store: JobStore, spec: JobSpec, plan: Plan, frame: int,
-                parts: Sequence[WindowPart], t0: float) -> dict[str, Any]:
-    """Stitch a frame and publish its files; its timing file, written last, marks it done."""
+                parts: Sequence[WindowPart], t0: float) -> dict[str, float]:
+    """Stitch a frame and publish its files; its timing file, written last, marks it done.
+
+    Returns where the time went, in ms: stitch, encode (the image and stats writers, which a
+    whole-frame render pays too) and publish (renames or uploads into storage)."""
+    clock = time.perf_counter()
     parts = sorted(parts, key=lambda p: p.window)
     images = stitch(plan, parts)
     records = [window_record(p, t0) for p in parts]
     wanted = {pattern.format(n=frame_name(frame)) for out in spec.outputs for pattern in OUTPUT_FILES[out]}
+    timings = {"frame": frame, "stitch_ms": (time.perf_counter() - clock) * 1000}
     with store.storage.staging_dir() as tmp:
-        stats = write_outputs(tmp, frame, images, records, frame_info(spec, plan))
+        clock = time.perf_counter()
+        write_outputs(tmp, frame, images, records, frame_info(spec, plan))
+        timings["encode_ms"] = (time.perf_counter() - clock) * 1000
+        clock = time.perf_counter()
         for path in list(tmp.rglob("*")):
             if path.is_file() and path.relative_to(tmp).as_posix() not in wanted:
                 path.unlink()
         store.storage.publish_tree(tmp, once=True)
     store.write_timing(frame, [r.to_json() for r in records])
-    return stats
+    timings["publish_ms"] = (time.perf_counter() - clock) * 1000
+    return timings
 
 
 def load_records(store: JobStore, frames: Iterable[int]) -> list[WindowRecord]:
@@ -74,6 +83,12 @@ def load_records(store: JobStore, frames: Iterable[int]) -> list[WindowRecord]:
                                         r["end"], r["render_ms"], r.get("counters", {}),
                                         r.get("worker", "")))
     return records
+
+
+def assembly_summary(assembly: Sequence[dict]) -> dict[str, float]:
+    keys = ("read_ms", "stitch_ms", "encode_ms", "publish_ms")
+    return {"frames": len(assembly),
+            **{k.replace("_ms", "_s"): sum(a.get(k, 0.0) for a in assembly) / 1000 for k in keys}}
 
 
 def timing_summary(records: Sequence[WindowRecord], wall_s: float) -> dict[str, Any]:
@@ -95,13 +110,14 @@ def timing_summary(records: Sequence[WindowRecord], wall_s: float) -> dict[str, 
 
 
 def finish_job(store: JobStore, spec: JobSpec, plan: Plan, job: dict[str, Any],
-               t0: float, report: bool = True) -> dict[str, Any]:
+               t0: float, report: bool = True, assembly: Sequence[dict] = ()) -> dict[str, Any]:
     """windows.json, job.json (final), report.html and archive.zip of a finished job."""
     from worker.report import write_report
 
     records = load_records(store, plan.frames)
     wall_s = time.time() - t0
     summary = timing_summary(records, wall_s)
+    summary["assembly"] = assembly_summary(assembly)
     job_json = {**job, "spec": spec.to_json(), "state": "finished", "plan": {
         "window_size": plan.window_size, "windows": len(plan.windows), "frames": len(plan.frames),
         "tasks": len(plan.tasks), "chunk": spec.chunk}, "timing": summary}

@@ -61,6 +61,7 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
 
     parts: dict[int, list[WindowPart]] = defaultdict(list)
     written = 0
+    assembly: list[dict] = []
     bar = _progress(len(plan.frames), progress)
     spec_json = spec.model_dump_json()
     plan_json = plan.to_json()
@@ -73,7 +74,8 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
                     for part in future.result():
                         parts[part.frame].append(part)
                         if len(parts[part.frame]) == len(plan.windows):
-                            write_frame(store, spec, plan, part.frame, parts.pop(part.frame), t0)
+                            assembly.append(write_frame(store, spec, plan, part.frame,
+                                                        parts.pop(part.frame), t0))
                             written += 1
                             bar.advance(written)
     finally:
@@ -81,7 +83,7 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
         _POOL_SCENE = None
     record = {"id": out.name, "created_at": t0, "started_at": t0, "finished_at": time.time(),
               "mode": "local", "processes": processes}
-    return finish_job(store, spec, plan, record, t0, report=report)
+    return finish_job(store, spec, plan, record, t0, report=report, assembly=assembly)
 
 
 class _progress:

@@ -236,5 +236,7 @@ class JobStore:
                     top = rel.split("/", 1)[0]
                     if top in ("parts", ".staging") or rel == "archive.zip" or "/.tmp-" in f"/{rel}":
                         continue
-                    zf.writestr(rel, self.storage.read_bytes(rel))
+                    # EXR and PNG are compressed already: store them, deflate the text.
+                    packed = zipfile.ZIP_STORED if rel.endswith((".exr", ".png")) else zipfile.ZIP_DEFLATED
+                    zf.writestr(rel, self.storage.read_bytes(rel), compress_type=packed)
             self.storage.put_file(zpath, "archive.zip")

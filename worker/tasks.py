@@ -8,6 +8,7 @@ Callable directly in tests: it needs only Redis and storage.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import socket
@@ -172,8 +173,11 @@ def _assemble(farm: Farm, job_id: str, task_id: str, token: str) -> str:
     state = farm.state
     job, spec, plan, store = _context(farm, job_id)
     frame = int(task_id[1:])
+    clock = time.perf_counter()
     parts = [WindowPart.from_stored(*store.read_part(frame, w.key)) for w in plan.windows]
-    write_frame(store, spec, plan, frame, parts, float(job["created_at"]))
+    read_ms = (time.perf_counter() - clock) * 1000
+    timings = write_frame(store, spec, plan, frame, parts, float(job["created_at"]))
+    state.r.hset(state._k(job_id, "assembly"), str(frame), json.dumps({**timings, "read_ms": read_ms}))
     state.complete(job_id, task_id, token)
     last = state.frame_assembled(job_id, frame)
     store.drop_parts(frame)
@@ -189,7 +193,8 @@ def _finish(farm: Farm, job_id: str, token: str) -> str:
               "created_at": float(job["created_at"]),
               "started_at": float(job["started_at"] or job["created_at"]),
               "finished_at": time.time()}
-    finish_job(store, spec, plan, record, float(job["created_at"]))
+    assembly = [json.loads(v) for v in state.r.hvals(state._k(job_id, "assembly"))]
+    finish_job(store, spec, plan, record, float(job["created_at"]), assembly=assembly)
     store.storage.delete("parts")
     state.complete(job_id, FINISH_TASK, token)
     state.set_job_state(job_id, "finished")

@@ -1,0 +1,135 @@
+"""Farm benchmark: one 48-frame 512 x 512 office job with 1 and with 2 worker processes.
+
+    .venv/bin/python bench/farm.py [--scene office:6] [--samples 16] [--frames 48] [--json out.json]
+
+Starts its own redis-server (AOF on, noeviction) and storage in a temporary folder, runs the job
+with one worker and then with two (fresh job ids, same spec), and reports from job.json and
+windows.json:
+- throughput: frames per second of wall time (submit to finished), and the 2 : 1 ratio;
+- farm overhead: worker time not spent rendering windows, i.e. workers x wall - sum of window
+  render times, split into frame assembly (reading parts, stitching, publishing) and encoding
+  (EXR/PNG/stats writers, which a whole-frame render pays too) and the rest (queueing, forks,
+  task bookkeeping, part writes, idle tail), as a share of the sum of window render times;
+- agreement of windows.json with the wall time: its first start to last end span against the
+  job's wall time, and the sum of render times over workers against it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from worker.dispatch import Farm  # noqa: E402
+from worker.redis_server import RedisServer  # noqa: E402
+from worker.settings import FarmSettings  # noqa: E402
+from worker.spec import JobSpec  # noqa: E402
+from worker.state import FarmState  # noqa: E402
+
+
+def run(spec: JobSpec, workers: int, server: RedisServer, storage_url: str, tmp: Path) -> dict:
+    env = {**os.environ, "HIVIZ_REDIS_URL": server.url, "HIVIZ_STORAGE_URL": storage_url,
+           "HIVIZ_CACHE_DIR": str(tmp / "cache")}
+    procs = [subprocess.Popen([sys.executable, "-m", "worker.workerproc", "--url", server.url,
+                               "--name", f"bench{workers}-{i + 1}"], env=env, cwd=ROOT,
+                              stdout=open(tmp / f"worker{workers}-{i}.log", "w"), stderr=subprocess.STDOUT)
+             for i in range(workers)]
+    try:
+        state = FarmState.from_url(server.url)
+        deadline = time.monotonic() + 60
+        while len(state.live_workers()) < workers:
+            if time.monotonic() > deadline:
+                raise RuntimeError("workers did not start")
+            time.sleep(0.1)
+        farm = Farm(server.url, FarmSettings(redis_url=server.url, storage_url=storage_url))
+        job_id = farm.submit(spec, workers=workers)
+        while state.job_state(job_id) not in ("finished", "failed", "cancelled"):
+            time.sleep(0.2)
+        if state.job_state(job_id) != "finished":
+            raise RuntimeError(f"job {job_id} {state.job_state(job_id)}: {state.job(job_id)['reason']}")
+        store = farm.store(job_id)
+        job = store.storage.read_json("job.json")
+        windows = store.storage.read_json("windows.json")["windows"]
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.wait(30)
+    return metrics(job, windows, workers)
+
+
+def metrics(job: dict, windows: list[dict], workers: int) -> dict:
+    wall = job["finished_at"] - job["created_at"]
+    render_s = sum(w["render_ms"] for w in windows) / 1000
+    asm = job["timing"]["assembly"]
+    assembly_s = asm["read_s"] + asm["stitch_s"] + asm["publish_s"]
+    encode_s = asm["encode_s"]
+    overhead_s = workers * wall - render_s
+    span = max(w["end"] for w in windows) - min(w["start"] for w in windows)
+    within, between = [], []  # gaps between one window render and the next on the same worker
+    for name in {w["worker"] for w in windows}:
+        mine = sorted((w for w in windows if w["worker"] == name), key=lambda w: w["start"])
+        for a, b in zip(mine, mine[1:]):
+            same_task = a["window"] == b["window"] and b["frame"] == a["frame"] + 1
+            (within if same_task else between).append(1000 * (b["start"] - a["end"]))
+    return {
+        "workers": workers, "frames": job["plan"]["frames"], "windows_per_frame": job["plan"]["windows"],
+        "tasks": job["plan"]["tasks"], "wall_s": wall, "frames_per_s": job["plan"]["frames"] / wall,
+        "render_s": render_s, "overhead_s": overhead_s, "overhead_pct": 100 * overhead_s / render_s,
+        "assembly_s": assembly_s, "encode_s": encode_s,
+        "rest_s": overhead_s - assembly_s - encode_s,
+        "farm_overhead_pct": 100 * (overhead_s - encode_s) / render_s,
+        "windows_span_s": span, "render_s_per_worker": render_s / workers,
+        "first_window_start_s": min(w["start"] for w in windows),
+        "gap_within_task_ms": sum(within) / max(1, len(within)),
+        "gap_between_tasks_ms": sum(between) / max(1, len(between)),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scene", default="office:6")
+    ap.add_argument("--frames", type=int, default=48)
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--samples", type=int, default=16)
+    ap.add_argument("--window", default="128")
+    ap.add_argument("--chunk", type=int, default=8)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    window = args.window if args.window == "auto" else int(args.window)
+    spec = JobSpec(scene=args.scene, frames=(0, args.frames - 1), width=args.size, height=args.size,
+                   samples=args.samples, window=window, chunk=args.chunk)
+    with tempfile.TemporaryDirectory(prefix="hiviz-bench-") as tmp_name:
+        tmp = Path(tmp_name)
+        server = RedisServer(tmp / "redis").start()
+        try:
+            results = [run(spec, n, server, (tmp / "storage").as_uri(), tmp) for n in (1, 2)]
+        finally:
+            server.stop()
+    one, two = results
+    summary = {"spec": spec.to_json(), "runs": results,
+               "throughput_ratio": two["frames_per_s"] / one["frames_per_s"]}
+    print(json.dumps(summary, indent=1))
+    print()
+    print("| workers | wall s | frames/s | sum of window renders s | overhead % (all) | "
+          "assembly s | encoding s | rest s | farm overhead % (excl. encoding) | windows.json span s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in results:
+        print(f"| {r['workers']} | {r['wall_s']:.2f} | {r['frames_per_s']:.3f} | {r['render_s']:.2f} | "
+              f"{r['overhead_pct']:.1f} | {r['assembly_s']:.2f} | {r['encode_s']:.2f} | {r['rest_s']:.2f} | "
+              f"{r['farm_overhead_pct']:.1f} | {r['windows_span_s']:.2f} |")
+    print(f"\nthroughput 2 workers / 1 worker: {summary['throughput_ratio']:.2f}x")
+    if args.json:
+        args.json.write_text(json.dumps(summary, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,43 @@
+"""`hiviz up`: a one-machine farm that renders a job and stops cleanly on Ctrl-C."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import psutil
+
+from tests.farm.conftest import wait_for
+from worker.client import submit_and_follow
+from worker.redis_server import free_port
+from worker.spec import JobSpec
+
+
+def test_hiviz_up_runs_a_farm_and_ctrl_c_stops_all_of_it(tmp_path):
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("HIVIZ_")}
+    log = open(tmp_path / "up.log", "w")
+    up = subprocess.Popen([sys.executable, "-c", "from api.cli import main; main()", "up", "--workers", "2",
+                           "--redis-port", str(port), "--data", str(tmp_path / "farm")],
+                          env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        wait_for(lambda: "farm up" in (tmp_path / "up.log").read_text(), 60, "the banner")
+        children = psutil.Process(up.pid).children(recursive=True)
+        assert len([c for c in children if "workerproc" in " ".join(c.cmdline())]) == 2
+        assert any("redis-server" in c.name() for c in children)
+        url = f"redis://127.0.0.1:{port}/0"
+        # The client finds the farm's storage through Redis: no HIVIZ_STORAGE_URL needed.
+        spec = JobSpec(scene="office:1", frames=(0, 1), width=64, height=64, window=32)
+        job = submit_and_follow(spec, url, tmp_path / "out", progress=False, timeout=60)
+        assert job["state"] == "finished" and (tmp_path / "out" / "frames" / "0001.exr").exists()
+    finally:
+        os.killpg(up.pid, signal.SIGINT)  # Ctrl-C
+        code = up.wait(60)
+    assert code == 0, (tmp_path / "up.log").read_text()
+    time.sleep(0.2)
+    assert all(not c.is_running() or c.status() == psutil.STATUS_ZOMBIE for c in children)
+    assert "stopped" in (tmp_path / "up.log").read_text()
+    assert (tmp_path / "farm" / "redis" / "appendonlydir").exists()  # AOF on
