@@ -6,6 +6,7 @@ columns are the camera's right, up and backward directions in world space).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,9 +44,16 @@ class Camera:
         return Camera(self.position, self.rotation, self.fov_y, self.near, self.far, width, height)
 
     def to_core(self):
-        from renderer import _core
+        """The core's camera (cached: every window of a frame shares one)."""
+        return _core_camera(self)
 
-        return _core.Camera(
+
+@functools.lru_cache(maxsize=256)
+def _core_camera(camera: "Camera"):
+    from renderer import _core
+
+    self = camera
+    return _core.Camera(
             position=np.asarray(self.position, dtype=np.float64),
             rotation=np.asarray(self.rotation, dtype=np.float64).reshape(3, 3),
             fov_y=float(self.fov_y), near=float(self.near), far=float(self.far),

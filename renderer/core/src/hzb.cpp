@@ -63,8 +63,9 @@ public:
                 // Nodes are tested too: one hidden by what pass 1 drew so far stays hidden, and
                 // pass 2 skips it as drawn (culling is conservative, so the image is unchanged).
                 const OctreeNode& n = tree.nodes()[node];
-                if (m_pipe.use_pyramid() && m_pipe.box_visibility(n.tight(), view, true) != Visibility::Visible) continue;
-                draw_items(view, n, m_pipe.use_pyramid());
+                bool inside = false;
+                if (m_pipe.use_pyramid() && m_pipe.box_visibility(n.tight(), n.reach(), view, true, inside) != Visibility::Visible) continue;
+                draw_items(view, n, m_pipe.use_pyramid(), inside);
             }
         }
         if (!m_pipe.use_pyramid()) m_pipe.rebuild_pyramid();
@@ -74,24 +75,25 @@ public:
         const Octree& tree = m_pipe.scene.instance_octree;
         if (tree.empty()) return;
         InstanceView world = m_pipe.world_view();
-        visit_instance_node(tree, 0, world);
+        visit_instance_node(tree, 0, world, false);
     }
 
 private:
-    void visit_instance_node(const Octree& tree, uint32_t index, const InstanceView& world) {
+    void visit_instance_node(const Octree& tree, uint32_t index, const InstanceView& world, bool inside) {
         const OctreeNode& n = tree.nodes()[index];
-        if (m_pipe.box_visibility(n.tight(), world, true) != Visibility::Visible) return;
+        if (m_pipe.box_visibility(n.tight(), n.reach(), world, true, inside) != Visibility::Visible) return;
         for (uint32_t k = 0; k < n.item_count; ++k) {
             const uint32_t inst = tree.items()[n.item_begin + k];
-            if (m_pipe.first_instance_visit(inst)) visit_instance(inst);  // it may sit in several nodes
+            if (m_pipe.first_instance_visit(inst)) visit_instance(inst, inside);  // it may sit in several nodes
         }
         int order[8];
         front_to_back_octants(near_octant(n, world.eye_local), order);
         for (int o : order)
-            if (uint32_t c = n.child(o); c != kNone) visit_instance_node(tree, c, world);
+            if (uint32_t c = n.child(o); c != kNone) visit_instance_node(tree, c, world, inside);
     }
 
-    void visit_instance(uint32_t inst) {
+    // `inside`: the instance's bounds lie inside the window's frustum (so do all its nodes).
+    void visit_instance(uint32_t inst, bool inside) {
         InstanceView view = m_pipe.instance_view(inst);
         const Octree& tree = view.proto->octree;
         if (tree.empty()) return;
@@ -103,25 +105,25 @@ private:
             m_prev_lo = lo;
             m_prev_hi = hi;
         }
-        visit_node(view, tree, 0);
+        visit_node(view, tree, 0, inside);
     }
 
-    void visit_node(const InstanceView& view, const Octree& tree, uint32_t index) {
+    void visit_node(const InstanceView& view, const Octree& tree, uint32_t index, bool inside) {
         const OctreeNode& n = tree.nodes()[index];
-        if (m_pipe.box_visibility(n.tight(), view, true) != Visibility::Visible) return;
+        if (m_pipe.box_visibility(n.tight(), n.reach(), view, true, inside) != Visibility::Visible) return;
         if (n.item_count) {
             const uint64_t key = (uint64_t(view.instance) << 32) | index;
             m_visible.keys.push_back(key);
             bool drawn_in_pass1 = m_prev && std::binary_search(m_prev_lo, m_prev_hi, key);
-            if (!drawn_in_pass1) draw_items(view, n, m_pipe.use_pyramid());
+            if (!drawn_in_pass1) draw_items(view, n, m_pipe.use_pyramid(), inside);
         }
         int order[8];
         front_to_back_octants(near_octant(n, view.eye_local), order);
         for (int o : order)
-            if (uint32_t c = n.child(o); c != kNone) visit_node(view, tree, c);
+            if (uint32_t c = n.child(o); c != kNone) visit_node(view, tree, c, inside);
     }
 
-    void draw_items(const InstanceView& view, const OctreeNode& n, bool test) {
+    void draw_items(const InstanceView& view, const OctreeNode& n, bool test, bool inside) {
         const Prototype& p = *view.proto;
         const uint32_t* items = p.octree.items() + n.item_begin;
         for (uint32_t k = 0; k < n.item_count; ++k) {
@@ -130,7 +132,7 @@ private:
             const uint32_t* idx = p.indices + 3 * size_t(t);
             const Vec3 cam[3] = {view.cam_from_local.apply(p.vertex(idx[0])), view.cam_from_local.apply(p.vertex(idx[1])),
                                  view.cam_from_local.apply(p.vertex(idx[2]))};
-            m_pipe.draw_triangle(view, t, cam, test, true);
+            m_pipe.draw_triangle(view, t, cam, test, true, inside);
         }
     }
 

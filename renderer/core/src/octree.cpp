@@ -18,7 +18,7 @@ struct TempNode {
     std::vector<uint32_t> items;
     std::unique_ptr<TempNode> child[8];
     uint32_t subtree_items = 0;
-    Box3 tight;
+    Box3 tight, reach;
 };
 
 Box3 cube_box(const double lo[3], double size) {
@@ -97,18 +97,24 @@ public:
         tighten(node);
     }
 
-    // The node's items' bounds clipped to its cube, with its children's tight bounds.
+    // The subtree's bounds: items clipped to the cube (tight) and whole (reach), with the children's.
     void tighten(TempNode& node) const {
         const Box3 cube = cube_box(node.lo, node.size);
-        node.tight = Box3{};
+        node.tight = node.reach = Box3{};
         for (uint32_t item : node.items) {
             Box3 b = m_items.bounds(item);
+            node.reach.extend(b);
             b.lo = vmax(b.lo, cube.lo);
             b.hi = vmin(b.hi, cube.hi);
             node.tight.extend(b);
         }
-        for (auto& c : node.child) if (c) node.tight.extend(c->tight);
+        for (auto& c : node.child) {
+            if (!c) continue;
+            node.tight.extend(c->tight);
+            node.reach.extend(c->reach);
+        }
         if (node.tight.empty()) node.tight = cube;
+        if (node.reach.empty()) node.reach = cube;
     }
 
 private:
@@ -126,7 +132,7 @@ struct BlobHeader {
     uint32_t node_count;
     uint32_t item_count;
 };
-constexpr uint32_t kBlobVersion = 2;  // 2: tight node bounds
+constexpr uint32_t kBlobVersion = 3;  // 2: tight node bounds, 3: and reach bounds
 
 }  // namespace
 
@@ -153,7 +159,10 @@ Octree Octree::build(const OctreeItems& items, const OctreeParams& params) {
         OctreeNode n{};
         for (int a = 0; a < 3; ++a) n.lo[a] = float(t->lo[a]);
         n.size = float(t->size);
-        for (int a = 0; a < 3; ++a) { n.tight_lo[a] = t->tight.lo[a]; n.tight_hi[a] = t->tight.hi[a]; }
+        for (int a = 0; a < 3; ++a) {
+            n.tight_lo[a] = t->tight.lo[a]; n.tight_hi[a] = t->tight.hi[a];
+            n.reach_lo[a] = t->reach.lo[a]; n.reach_hi[a] = t->reach.hi[a];
+        }
         n.item_begin = uint32_t(tree.m_owned_items.size());
         n.item_count = uint32_t(t->items.size());
         tree.m_owned_items.insert(tree.m_owned_items.end(), t->items.begin(), t->items.end());
@@ -217,7 +226,8 @@ Octree Octree::view(const uint8_t* bytes, size_t size, uint32_t item_limit) {
         }
         HIVIZ_CHECK(std::isfinite(n.size) && n.size > 0, "octree blob: bad node size");
         for (int a = 0; a < 3; ++a)
-            HIVIZ_CHECK(std::isfinite(n.tight_lo[a]) && std::isfinite(n.tight_hi[a]) && std::isfinite(n.lo[a]),
+            HIVIZ_CHECK(std::isfinite(n.tight_lo[a]) && std::isfinite(n.tight_hi[a]) && std::isfinite(n.lo[a]) &&
+                            std::isfinite(n.reach_lo[a]) && std::isfinite(n.reach_hi[a]),
                         "octree blob: bad node bounds");
     }
     for (uint32_t i = 0; i < t.m_item_count; ++i)

@@ -28,11 +28,15 @@ struct OctreeNode {
     uint32_t item_count;
     uint8_t child_mask;    // bit o set when octant o (x | y << 1 | z << 2) has a child
     uint8_t pad[3];
-    // Tight bounds of what the subtree draws, within the cube. Departure from the seed, which
-    // tests the cube itself: cubes of architectural models are mostly empty space, and the
-    // tight box culls the same subtree earlier (the cube still decides the octant order).
+    // Tight bounds of what the subtree draws, clipped to the cube (for culling; a straddler's
+    // parts outside the cube are culled with the other cubes that hold it), and the bounds of
+    // all it draws, unclipped (to know the whole subtree is inside the frustum). Departure from
+    // the seed, which tests the cube itself: cubes of architectural models are mostly empty
+    // space, and the tight box culls the same subtree earlier. The cube decides octant order.
     float tight_lo[3];
     float tight_hi[3];
+    float reach_lo[3];
+    float reach_hi[3];
 
     // Index of the child in octant o, or kNone.
     uint32_t child(int o) const {
@@ -42,8 +46,9 @@ struct OctreeNode {
     Vec3 center() const { return {lo[0] + 0.5f * size, lo[1] + 0.5f * size, lo[2] + 0.5f * size}; }
     Box3 box() const { Box3 b; b.lo = {lo[0], lo[1], lo[2]}; b.hi = {lo[0] + size, lo[1] + size, lo[2] + size}; return b; }
     Box3 tight() const { Box3 b; b.lo = {tight_lo[0], tight_lo[1], tight_lo[2]}; b.hi = {tight_hi[0], tight_hi[1], tight_hi[2]}; return b; }
+    Box3 reach() const { Box3 b; b.lo = {reach_lo[0], reach_lo[1], reach_lo[2]}; b.hi = {reach_hi[0], reach_hi[1], reach_hi[2]}; return b; }
 };
-static_assert(sizeof(OctreeNode) == 56);
+static_assert(sizeof(OctreeNode) == 80);
 
 struct OctreeParams {
     uint32_t leaf_size = 32;

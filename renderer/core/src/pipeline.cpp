@@ -103,20 +103,41 @@ void Pipeline::project(const double p[3], ScreenVertex& v) const {
 
 // --- cubes -----------------------------------------------------------------------------------
 
-Visibility Pipeline::box_visibility(const Box3& box, const InstanceView& view, bool occlusion) {
+bool Pipeline::box_inside_frustum(const Box3& box, const InstanceView& view) const {
+    for (int i = 0; i < 8; ++i) {
+        const Vec3 c = view.cam_from_local.apply(box.corner(i));
+        for (const Plane& pl : m_window_planes)
+            if (!(pl.evalf(c) > 1e-3f * (std::fabs(c.z) + 1.f))) return false;  // a margin for float noise
+    }
+    return true;
+}
+
+Visibility Pipeline::box_visibility(const Box3& box, const Box3& reach, const InstanceView& view, bool occlusion,
+                                    bool& inside) {
     ++stats.nodes_visited;
     Vec3 c[8];
     for (int i = 0; i < 8; ++i) c[i] = view.cam_from_local.apply(box.corner(i));
-    // Completely outside one plane of the (widened) window frustum: outside.
-    for (const Plane& pl : m_window_planes) {
-        int out = 0;
-        for (int i = 0; i < 8; ++i) out += pl.evalf(c[i]) < 0;
-        if (out == 8) { ++stats.nodes_culled_frustum; return Visibility::OutsideFrustum; }
+    if (!inside) {
+        // Completely outside one plane of the (widened) window frustum: outside.
+        bool all_in = true;
+        for (const Plane& pl : m_window_planes) {
+            int out = 0, in = 0;
+            for (int i = 0; i < 8; ++i) {
+                const float e = pl.evalf(c[i]);
+                out += e < 0;
+                in += e > 1e-3f * (std::fabs(c[i].z) + 1.f);
+            }
+            if (out == 8) { ++stats.nodes_culled_frustum; return Visibility::OutsideFrustum; }
+            all_in &= in == 8;
+        }
+        // The box inside is necessary for what it stands for to be inside; then check that.
+        inside = all_in && box_inside_frustum(reach, view);
     }
     if (!occlusion) return Visibility::Visible;
     // The viewpoint inside the cube, or the cube meeting the near plane: visible (seed 2.1.1).
-    for (int i = 0; i < 8; ++i)
-        if (-c[i].z <= camera.near_plane) return Visibility::Visible;
+    if (!inside)
+        for (int i = 0; i < 8; ++i)
+            if (-c[i].z <= camera.near_plane) return Visibility::Visible;
 
     bool any_face_in_window = false;
     for (int axis = 0; axis < 3; ++axis) {
@@ -216,10 +237,12 @@ bool Pipeline::clip_and_project(const Vec3 cam[3], ScreenVertex* out, int& n) {
     return true;
 }
 
-void Pipeline::draw_triangle(const InstanceView& view, uint32_t prim, const Vec3 cam[3], bool test, bool propagate) {
+void Pipeline::draw_triangle(const InstanceView& view, uint32_t prim, const Vec3 cam[3], bool test, bool propagate,
+                             bool inside) {
     ++stats.prims_considered;
-    for (const Plane& pl : m_window_planes)
-        if (pl.evalf(cam[0]) < 0 && pl.evalf(cam[1]) < 0 && pl.evalf(cam[2]) < 0) return;
+    if (!inside)
+        for (const Plane& pl : m_window_planes)
+            if (pl.evalf(cam[0]) < 0 && pl.evalf(cam[1]) < 0 && pl.evalf(cam[2]) < 0) return;
     ++stats.prims_in_frustum;
 
     // Facing, in camera space where the eye is the origin.
@@ -231,8 +254,15 @@ void Pipeline::draw_triangle(const InstanceView& view, uint32_t prim, const Vec3
     ++stats.prims_front_facing;
 
     ScreenVertex v[9];
-    int count = 0;
-    if (!clip_and_project(cam, v, count)) return;
+    int count = 3;
+    if (inside) {  // in front of the near plane and within the guard band: nothing to clip
+        for (int k = 0; k < 3; ++k) {
+            const double p[3] = {cam[k].x, cam[k].y, cam[k].z};
+            project(p, v[k]);
+        }
+    } else if (!clip_and_project(cam, v, count)) {
+        return;
+    }
     int64_t minX = INT64_MAX, minY = INT64_MAX, maxX = INT64_MIN, maxY = INT64_MIN;
     double wmax = 0;
     for (int k = 0; k < count; ++k) {
@@ -361,29 +391,34 @@ void Pipeline::resolve(RenderResult& out) {
         }
     }
     // Pyramid work: each cell consulted adds 1 / (its area in samples) to every sample it
-    // covers (seed 4.3); cells on the right and bottom edges cover fewer samples.
-    std::fill(out.work_pyramid.get(), out.work_pyramid.get() + pixels, 0.f);
-    std::vector<float> per_sample;
-    for (int l = 0; l < m_pyramid.level_count(); ++l) {
+    // covers (seed 4.3); cells on the right and bottom edges cover fewer samples. Pushed down
+    // level by level: total(cell) = own share + total(parent), so the cost is the pyramid's size.
+    const int levels = m_pyramid.level_count();
+    std::vector<float> below, here;
+    for (int l = levels - 1; l >= 0; --l) {
         const std::vector<uint32_t>& v = m_pyramid.visits(l);
         const int lw = m_pyramid.level_width(l), lh = int(v.size()) / lw;
-        per_sample.assign(v.size(), 0.f);
-        bool any = false;
+        here.assign(v.size(), 0.f);
+        const int pw = l + 1 < levels ? m_pyramid.level_width(l + 1) : 1;
         for (int cy = 0; cy < lh; ++cy) {
             for (int cx = 0; cx < lw; ++cx) {
-                const uint32_t c = v[size_t(cy) * lw + cx];
-                if (!c) continue;
-                any = true;
-                const int cw = std::min((cx + 1) << l, m_sw) - (cx << l), chh = std::min((cy + 1) << l, m_sh) - (cy << l);
-                per_sample[size_t(cy) * lw + cx] = float(c) / float(cw * chh);
+                float t = below.empty() ? 0.f : below[size_t(cy >> 1) * pw + (cx >> 1)];
+                if (const uint32_t c = v[size_t(cy) * lw + cx]) {
+                    const int cw = std::min((cx + 1) << l, m_sw) - (cx << l);
+                    const int chh = std::min((cy + 1) << l, m_sh) - (cy << l);
+                    t += float(c) / float(cw * chh);
+                }
+                here[size_t(cy) * lw + cx] = t;
             }
         }
-        if (!any) continue;
-        for (int y = 0; y < m_sh; ++y) {
-            const float* row = per_sample.data() + size_t(y >> l) * lw;
-            float* dst = out.work_pyramid.get() + size_t(y >> m_shift) * W;
-            for (int x = 0; x < m_sw; ++x) dst[x >> m_shift] += row[x >> l];
-        }
+        std::swap(below, here);
+    }
+    // `below` is now per sample: sum each pixel's samples.
+    std::fill(out.work_pyramid.get(), out.work_pyramid.get() + pixels, 0.f);
+    for (int y = 0; y < m_sh; ++y) {
+        const float* row = below.data() + size_t(y) * m_sw;
+        float* dst = out.work_pyramid.get() + size_t(y >> m_shift) * W;
+        for (int x = 0; x < m_sw; ++x) dst[x >> m_shift] += row[x];
     }
 }
 

@@ -34,14 +34,20 @@ public:
     InstanceView instance_view(uint32_t instance);
     // The camera-space view of world space itself (for the instance octree).
     InstanceView world_view();
+    bool box_inside_frustum(const Box3& box, const InstanceView& view) const;
 
     // Frustum, near plane and (when `occlusion`) the z-pyramid or cube-face test of a box in
-    // the view's local space.
-    Visibility box_visibility(const Box3& local_box, const InstanceView& view, bool occlusion);
+    // the view's local space. `inside` says everything the box stands for is known to lie inside
+    // the window's frustum (skip those tests); it is set when `reach` (the bounds of all that is
+    // drawn from the box, a superset of it) turns out to be wholly inside.
+    Visibility box_visibility(const Box3& local_box, const Box3& reach, const InstanceView& view, bool occlusion,
+                              bool& inside);
 
     // One primitive through the pipeline. `test` applies the z-pyramid test before scan
-    // conversion, `propagate` keeps the pyramid up to date after writes.
-    void draw_triangle(const InstanceView& view, uint32_t prim, const Vec3 cam[3], bool test, bool propagate);
+    // conversion, `propagate` keeps the pyramid up to date after writes; `inside` (the primitive
+    // lies in a box wholly inside the window's frustum) skips frustum tests and clipping.
+    void draw_triangle(const InstanceView& view, uint32_t prim, const Vec3 cam[3], bool test, bool propagate,
+                       bool inside = false);
 
     // Mailbox of the seed's 2.1.3 ("frame-number mailboxes"), stamped per instance visit: true
     // the first time `prim` is seen in this visit. The scene is shared read-only between

@@ -15,14 +15,15 @@ void render_zbuffer(Pipeline& pipe) {
         const Prototype& p = *view.proto;
         if (p.n_triangles == 0) continue;
         ++pipe.stats.instances_visited;
-        if (pipe.box_visibility(p.bounds, view, false) == Visibility::OutsideFrustum) continue;
+        bool inside = false;
+        if (pipe.box_visibility(p.bounds, p.bounds, view, false, inside) == Visibility::OutsideFrustum) continue;
         // Transform each vertex once per instance, then run the triangles.
         cam.resize(p.n_vertices);
         for (uint32_t v = 0; v < p.n_vertices; ++v) cam[v] = view.cam_from_local.apply(p.vertex(v));
         for (uint32_t t = 0; t < p.n_triangles; ++t) {
             const uint32_t* idx = p.indices + 3 * size_t(t);
             const Vec3 tri[3] = {cam[idx[0]], cam[idx[1]], cam[idx[2]]};
-            pipe.draw_triangle(view, t, tri, false, false);
+            pipe.draw_triangle(view, t, tri, false, false, inside);
         }
     }
 }
