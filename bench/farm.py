@@ -17,6 +17,7 @@ windows.json:
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import subprocess
@@ -28,19 +29,20 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from worker.dispatch import Farm  # noqa: E402
-from worker.redis_server import RedisServer  # noqa: E402
-from worker.settings import FarmSettings  # noqa: E402
-from worker.spec import JobSpec  # noqa: E402
-from worker.state import FarmState  # noqa: E402
+from worker.dispatch import Farm
+from worker.redis_server import RedisServer
+from worker.settings import FarmSettings
+from worker.spec import JobSpec
+from worker.state import FarmState
 
 
 def run(spec: JobSpec, workers: int, server: RedisServer, storage_url: str, tmp: Path) -> dict:
     env = {**os.environ, "HIVIZ_REDIS_URL": server.url, "HIVIZ_STORAGE_URL": storage_url,
            "HIVIZ_CACHE_DIR": str(tmp / "cache")}
+    logs = [open(tmp / f"worker{workers}-{i}.log", "w") for i in range(workers)]  # noqa: SIM115
     procs = [subprocess.Popen([sys.executable, "-m", "worker.workerproc", "--url", server.url,
                                "--name", f"bench{workers}-{i + 1}"], env=env, cwd=ROOT,
-                              stdout=open(tmp / f"worker{workers}-{i}.log", "w"), stderr=subprocess.STDOUT)
+                              stdout=logs[i], stderr=subprocess.STDOUT)
              for i in range(workers)]
     try:
         state = FarmState.from_url(server.url)
@@ -63,6 +65,8 @@ def run(spec: JobSpec, workers: int, server: RedisServer, storage_url: str, tmp:
             p.terminate()
         for p in procs:
             p.wait(30)
+        for f in logs:
+            f.close()
     return metrics(job, windows, workers)
 
 
@@ -77,7 +81,7 @@ def metrics(job: dict, windows: list[dict], workers: int) -> dict:
     within, between = [], []  # gaps between one window render and the next on the same worker
     for name in {w["worker"] for w in windows}:
         mine = sorted((w for w in windows if w["worker"] == name), key=lambda w: w["start"])
-        for a, b in zip(mine, mine[1:]):
+        for a, b in itertools.pairwise(mine):
             same_task = a["window"] == b["window"] and b["frame"] == a["frame"] + 1
             (within if same_task else between).append(1000 * (b["start"] - a["end"]))
     return {

@@ -12,7 +12,6 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 from renderer.outputs import FrameImages, WindowRecord, write_outputs, write_windows_json
-
 from worker.planner import Plan
 from worker.spec import JobSpec
 from worker.storage import JobStore, frame_name

@@ -14,6 +14,7 @@ from collections.abc import Iterable
 
 import redis
 from rq import Queue, Retry
+from rq.exceptions import InvalidJobOperation, NoSuchJobError
 from rq.job import Job
 
 from worker.planner import Plan, plan_job
@@ -182,8 +183,8 @@ class Farm:
         for token in tokens:
             try:
                 Job.fetch(token, connection=self.rq).cancel()
-            except Exception:  # already gone or running: the token fence makes it a no-op
-                pass
+            except (NoSuchJobError, InvalidJobOperation):
+                continue  # already gone or running: the token fence makes it a no-op
 
     def _write_state(self, job_id: str, state: str) -> None:
         store = self.store(job_id)

@@ -62,7 +62,7 @@ class Plan:
         }
 
     @staticmethod
-    def from_json(data: dict) -> "Plan":
+    def from_json(data: dict) -> Plan:
         return Plan(
             width=data["width"], height=data["height"], apron=data["apron"],
             window_size=data["window_size"],

@@ -93,7 +93,7 @@ class JobSpec(BaseModel):
         return value
 
     @model_validator(mode="after")
-    def _frames_known(self) -> "JobSpec":
+    def _frames_known(self) -> JobSpec:
         if self.frames is None and self.camera_frame_range() is None:
             raise ValueError("give `frames` (first, last): the camera path does not say which frames")
         return self

@@ -59,7 +59,7 @@ class FarmState:
             connection_class=source.connection_class, **kwargs))
 
     @staticmethod
-    def from_url(url: str) -> "FarmState":
+    def from_url(url: str) -> FarmState:
         return FarmState(redis.Redis.from_url(url))
 
     # -- keys ------------------------------------------------------------------------------

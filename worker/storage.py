@@ -50,7 +50,7 @@ class Storage:
         self.local = isinstance(self.fs, LocalFileSystem)
         self.options = options or {}
 
-    def child(self, rel: str) -> "Storage":
+    def child(self, rel: str) -> Storage:
         sub = Storage.__new__(Storage)
         sub.url, sub.fs, sub.local, sub.options = self.url, self.fs, self.local, self.options
         sub.root = self.path(rel)
@@ -183,11 +183,11 @@ class JobStore:
         self.storage = storage
 
     @staticmethod
-    def for_job(storage_url: str, job_id: str, options: dict | None = None) -> "JobStore":
+    def for_job(storage_url: str, job_id: str, options: dict | None = None) -> JobStore:
         return JobStore(Storage(storage_url, options).child(f"jobs/{job_id}"))
 
     @staticmethod
-    def at(url_or_path: str | Path, options: dict | None = None) -> "JobStore":
+    def at(url_or_path: str | Path, options: dict | None = None) -> JobStore:
         return JobStore(Storage(str(url_or_path), options))
 
     # -- window parts ----------------------------------------------------------------------

@@ -51,7 +51,7 @@ class WindowPart:
                 "render_ms": self.render_ms, "worker": self.worker, **self.extra}
 
     @staticmethod
-    def from_stored(arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> "WindowPart":
+    def from_stored(arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> WindowPart:
         work = {k[len("work."):]: v for k, v in arrays.items() if k.startswith("work.")}
         return WindowPart(meta["frame"], meta["window"], tuple(meta["rect"]),
                           *(arrays[name] for name in ARRAY_NAMES), work=work,

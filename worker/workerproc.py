@@ -69,9 +69,9 @@ def preload() -> None:
     import numpy  # noqa: F401
     import OpenImageIO  # noqa: F401
 
-    import renderer.camera_path  # noqa: F401
-    import renderer.outputs  # noqa: F401
-    import worker.assemble  # noqa: F401
+    import renderer.camera_path
+    import renderer.outputs
+    import worker.assemble
     import worker.tasks  # noqa: F401
     try:
         import renderer.render  # noqa: F401
@@ -162,7 +162,7 @@ class FarmWorker(Worker):
                 spec = JobSpec.model_validate_json(raw)
                 SCENES.get(spec.scene, Storage(storage_url, self.settings.storage_options),
                            self.settings.cache_dir)
-        except Exception as exc:  # the horse will load it again and fail with the reason
+        except Exception as exc:  # noqa: BLE001 (the horse loads it again and fails with the reason)
             log.warning("could not preload the scene of job %s: %s", job_id, exc)
 
     def fork_work_horse(self, job, queue):

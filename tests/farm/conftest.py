@@ -86,7 +86,7 @@ class FarmHarness:
         log = self.tmp / f"{name}.log"
         proc = subprocess.Popen(
             [sys.executable, "-m", "worker.workerproc", "--url", self.redis_url, "--name", name],
-            env={**self.env, **env}, stdout=open(log, "w"), stderr=subprocess.STDOUT,
+            env={**self.env, **env}, stdout=open(log, "w"), stderr=subprocess.STDOUT,  # noqa: SIM115
             start_new_session=True)
         worker = WorkerProc(proc, name, log)
         self.workers.append(worker)

@@ -19,7 +19,13 @@ from renderer.pack import write_pack
 from renderer.render import render_frame
 from renderer.scenes import load_scene_spec
 from tests.farm.conftest import wait_for
-from tests.farm.helpers import assert_same_frames, job_json, reference, state_of, wait_job, windows_done
+from tests.farm.helpers import (
+    assert_same_frames,
+    job_json,
+    reference,
+    wait_job,
+    windows_done,
+)
 from worker.client import submit_and_follow
 from worker.dispatch import ALL_QUEUES
 from worker.spec import JobSpec
@@ -27,7 +33,7 @@ from worker.windows import camera_for, camera_path_of, render_options
 from worker.workerproc import RedisPolicyError, check_redis_policy
 
 # Slow enough per task (about 1 s) that a job can be caught mid-way.
-SLOW = dict(scene="office:3", width=128, height=128, samples=64, window=64)
+SLOW = {"scene": "office:3", "width": 128, "height": 128, "samples": 64, "window": 64}
 
 
 def storage_root(harness) -> Path:

@@ -114,7 +114,8 @@ def test_job_redis_lost_entirely_is_rebuilt_from_its_manifest(harness, redis_url
 
 
 def test_sigterm_hands_the_task_back_and_the_worker_exits(harness, tmp_path):
-    leaving, staying = harness.start_worker(), harness.start_worker()
+    leaving = harness.start_worker()
+    harness.start_worker()  # takes the task handed back
     harness.wait_workers_alive()
     farm = harness.farm()
     job_id = farm.submit(SLOW)

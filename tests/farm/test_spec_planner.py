@@ -71,7 +71,7 @@ def test_tasks_cover_every_window_of_every_frame_once():
     assert frame_chunks(list(range(3, 13)), 4) == [(3, 4, 5, 6), (7, 8, 9, 10), (11, 12)]
     pairs = [(t.window, f) for t in plan.tasks for f in t.frames]
     assert sorted(pairs) == sorted((w.index, f) for w in plan.windows for f in range(3, 13))
-    assert len(set(t.id for t in plan.tasks)) == len(plan.tasks)
+    assert len({t.id for t in plan.tasks}) == len(plan.tasks)
 
 
 def test_recut_splits_expensive_windows_but_keeps_32():
