@@ -246,10 +246,12 @@ class FarmState:
                 return "banned", None, None
             fields = {"state": "running", "worker": worker, "started_at": time.time(),
                       "attempts": int(task.get("attempts") or 0) + 1}
+            seen["job"] = job_state
             return "ok", fields, lambda p: p.sadd(running_key, task_id)
 
+        seen: dict[str, str | None] = {}
         verdict = self._task_cas(job_id, task_id, decide)
-        if verdict == "ok":
+        if verdict == "ok" and seen.get("job") == "queued":
             self.set_job_state(job_id, "running", expect=("queued",))
         return verdict
 
@@ -330,21 +332,25 @@ class FarmState:
         return {k: int(v) for k, v in self.r.hgetall(self._k(job_id, "worker-fails")).items()}
 
     # -- frames ----------------------------------------------------------------------------
-    def window_stored(self, job_id: str, frame: int, window_key: str, record: dict) -> bool:
-        """Note a stored window; True when this call completed the frame (its assembly is due)."""
+    def window_stored(self, job_id: str, frame: int, window_key: str,
+                      record: dict) -> tuple[bool, str | None]:
+        """Note a stored window (one round trip). Returns whether this call completed the frame
+        (its assembly is due) and the job's state (so the task can stop when it changed)."""
         fkey = self._k(job_id, f"frame:{frame}")
         jkey = self.job_key(job_id)
         p = self.r.pipeline(transaction=True)
         p.sadd(fkey, window_key)
         p.scard(fkey)
-        p.hget(jkey, "windows_per_frame")
-        added, count, total = p.execute()
-        if added:
-            self.event(job_id, "window", frame=frame, window=window_key, worker=record.get("worker", ""),
-                       ms=record.get("render_ms", 0.0))
+        p.hmget(jkey, ["windows_per_frame", "state"])
+        p.xadd(self._k(job_id, "events"), {"type": "window", "data": json.dumps({
+            "frame": frame, "window": window_key, "worker": record.get("worker", ""),
+            "ms": record.get("render_ms", 0.0)})}, maxlen=EVENTS_MAXLEN, approximate=True)
+        _added, count, (total, job_state), _ = p.execute()
         # Several callers may see the frame full; moving the assembly task from waiting to
         # pending is a CAS, so exactly one of them gets to enqueue it.
-        return int(count) == int(total) and self._assembly_ready(job_id, assemble_task_id(frame))
+        due = total is not None and int(count) == int(total) and \
+            self._assembly_ready(job_id, assemble_task_id(frame))
+        return due, job_state
 
     def _assembly_ready(self, job_id: str, task_id: str) -> bool:
         def decide(task, job_state):

@@ -5,7 +5,7 @@ Layout under one prefix per job (`<storage>/jobs/<id>/`, or the OUT/ folder of a
     job.json  plan.json  windows.json  archive.zip  report.html
     frames/<frame>.exr  frames/<frame>.png  work/<frame>.png  work/<frame>.exr  stats/<frame>.json
     timing/<frame>.json          per-window timings of one frame (merged into windows.json)
-    parts/<frame>/<window>.npz   a rendered window, until its frame is assembled
+    parts/<frame>/<window>.part  a rendered window, until its frame is assembled
 
 Every write goes to a temporary name first and is then renamed into place, so a reader (or a
 retried task) never sees half a file. Results that are a pure function of the job (window parts,
@@ -17,7 +17,6 @@ followed by a copy.
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import shutil
@@ -34,10 +33,40 @@ import numpy as np
 from fsspec.implementations.local import LocalFileSystem
 
 FRAME_DIGITS = 4
+# A window part: magic, header length, JSON header (array table + metadata), raw arrays. Cheaper
+# than .npz, whose zip CRC runs over every byte of a part that lives only until assembly.
+PART_SUFFIX = ".part"
+PART_MAGIC = b"HVPART1\0"
 
 
 def frame_name(frame: int) -> str:
     return f"{frame:0{FRAME_DIGITS}d}"
+
+
+def pack_part(arrays: dict[str, np.ndarray], meta: dict) -> bytes:
+    table, chunks, offset = {}, [], 0
+    for name, array in arrays.items():
+        data = np.ascontiguousarray(array)
+        table[name] = {"dtype": data.dtype.str, "shape": list(data.shape), "offset": offset}
+        chunks.append(data.tobytes())
+        offset += data.nbytes
+    header = json.dumps({"arrays": table, "meta": meta}).encode()
+    return b"".join([PART_MAGIC, len(header).to_bytes(8, "little"), header, *chunks])
+
+
+def unpack_part(blob: bytes) -> tuple[dict[str, np.ndarray], dict]:
+    if blob[:8] != PART_MAGIC:
+        raise ValueError("not a window part (bad magic)")
+    length = int.from_bytes(blob[8:16], "little")
+    header = json.loads(blob[16:16 + length])
+    base = 16 + length
+    arrays = {}
+    for name, entry in header["arrays"].items():
+        dtype = np.dtype(entry["dtype"])
+        count = int(np.prod(entry["shape"], dtype=np.int64))
+        start = base + entry["offset"]
+        arrays[name] = np.frombuffer(blob, dtype, count, start).reshape(entry["shape"])
+    return arrays, header["meta"]
 
 
 class Storage:
@@ -193,24 +222,20 @@ class JobStore:
     # -- window parts ----------------------------------------------------------------------
     @staticmethod
     def part_name(frame: int, window_key: str) -> str:
-        return f"parts/{frame_name(frame)}/{window_key}.npz"
+        return f"parts/{frame_name(frame)}/{window_key}{PART_SUFFIX}"
 
     def write_part(self, frame: int, window_key: str, arrays: dict[str, np.ndarray],
                    meta: dict) -> bool:
         """Store a rendered window once; a duplicate of a result already there is dropped."""
-        buf = io.BytesIO()
-        np.savez(buf, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
-        return self.storage.write_bytes(self.part_name(frame, window_key), buf.getvalue(), once=True)
+        return self.storage.write_bytes(self.part_name(frame, window_key), pack_part(arrays, meta),
+                                        once=True)
 
     def read_part(self, frame: int, window_key: str) -> tuple[dict[str, np.ndarray], dict]:
-        with np.load(io.BytesIO(self.storage.read_bytes(self.part_name(frame, window_key)))) as npz:
-            arrays = {k: npz[k] for k in npz.files if k != "meta"}
-            meta = json.loads(npz["meta"].tobytes())
-        return arrays, meta
+        return unpack_part(self.storage.read_bytes(self.part_name(frame, window_key)))
 
     def parts_done(self, frame: int) -> set[str]:
-        return {name[:-4] for name in self.storage.listdir(f"parts/{frame_name(frame)}")
-                if name.endswith(".npz") and not name.startswith(".")}
+        return {name[:-len(PART_SUFFIX)] for name in self.storage.listdir(f"parts/{frame_name(frame)}")
+                if name.endswith(PART_SUFFIX) and not name.startswith(".")}
 
     def drop_parts(self, frame: int) -> None:
         self.storage.delete(f"parts/{frame_name(frame)}")

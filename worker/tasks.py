@@ -137,21 +137,21 @@ def _render(farm: Farm, job_id: str, task_id: str, token: str, worker: str) -> s
     stored = {f for f, has in zip(task.frames, p.execute()) if has}
     loaded = SCENES.get(spec.scene, Storage(job["storage_url"], farm.settings.storage_options),
                         farm.settings.cache_dir)
-    stop = {"why": ""}
+    stop = {"why": "", "job": job.get("state")}
 
     def should_stop(frame: int) -> bool:
+        # The job's state as of the last window stored: one round trip per frame, not two.
         if STOP_REQUESTED.is_set():
             stop["why"] = "shutdown"
-        else:
-            job_state = state.job_state(job_id)
-            if job_state in ("cancelled", "failed", "paused"):
-                stop["why"] = job_state
+        elif stop["job"] in ("cancelled", "failed", "paused"):
+            stop["why"] = stop["job"]
         return bool(stop["why"])
 
     for part in render_window_frames(loaded, spec, plan, window, task.frames, worker=worker,
                                      skip=stored.__contains__, should_stop=should_stop):
         store.write_part(part.frame, window.key, part.arrays(), part.meta())
-        if state.window_stored(job_id, part.frame, window.key, part.meta()):
+        due, stop["job"] = state.window_stored(job_id, part.frame, window.key, part.meta())
+        if due:
             farm.assembly_due(job_id, part.frame)
     why = stop["why"]
     if why == "shutdown":

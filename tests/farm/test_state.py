@@ -35,10 +35,10 @@ def test_only_the_current_token_claims(redis_url):
 def test_frame_assembly_is_due_exactly_once(redis_url):
     state, plan = make_job(redis_url)
     keys = [w.key for w in plan.windows]
-    assert not state.window_stored("j1", 0, keys[0], {})
-    assert not state.window_stored("j1", 0, keys[0], {})  # retried window: counted once
-    assert state.window_stored("j1", 0, keys[1], {})
-    assert not state.window_stored("j1", 0, keys[1], {})  # a late duplicate does not re-trigger
+    assert state.window_stored("j1", 0, keys[0], {}) == (False, "queued")
+    assert not state.window_stored("j1", 0, keys[0], {})[0]  # retried window: counted once
+    assert state.window_stored("j1", 0, keys[1], {})[0]
+    assert not state.window_stored("j1", 0, keys[1], {})[0]  # a late duplicate does not re-trigger
     assert state.task("j1", assemble_task_id(0))["state"] == "pending"
     assert not state.frame_assembled("j1", 0)
     assert state.frame_assembled("j1", 1)

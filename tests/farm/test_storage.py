@@ -19,7 +19,7 @@ def test_write_once_keeps_the_first_result(tmp_path):
     assert meta["worker"] == "a" and (arrays["rgba"] == 1).all()
     assert store.parts_done(3) == {"w0001"}
     # No temporary files are left behind, and nothing half-written is visible.
-    assert [p.name for p in (tmp_path / "parts" / "0003").iterdir()] == ["w0001.npz"]
+    assert [p.name for p in (tmp_path / "parts" / "0003").iterdir()] == ["w0001.part"]
 
 
 def test_plain_writes_replace_and_archive_skips_parts(tmp_path):

@@ -1,0 +1,40 @@
+"""`render_local`: the farm's planner and assembler over a local pool, equal to whole frames."""
+
+from __future__ import annotations
+
+import json
+
+from renderer.outputs import FrameImages, write_outputs
+from renderer.render import render_frame
+from tests.farm.helpers import assert_same_frames
+from worker.local import render_local
+from worker.scenes import load_scene
+from worker.spec import JobSpec
+from worker.windows import camera_for, camera_path_of, render_options
+
+
+def test_cosine_hump_windows_with_apron_stitch_into_the_whole_frame(tmp_path):
+    # Partial edge windows (96 x 80 in windows of 32) and a filter that reaches past each window.
+    spec = JobSpec(scene="office:2", frames=(0, 1), width=96, height=80, window=32,
+                   algorithm="tiling", filter="cosine-hump")
+    job = render_local(spec, tmp_path / "out", progress=False, processes=2)
+    loaded = load_scene(spec.scene, None, tmp_path / "cache")
+    path = camera_path_of(spec, loaded.scene)
+    for f in spec.frame_list():
+        whole = render_frame(loaded.core, camera_for(path, f, 96, 80), render_options(spec))
+        write_outputs(tmp_path / "whole", f, FrameImages.of(whole), [])
+    assert_same_frames(tmp_path / "out", tmp_path / "whole", spec.frame_list())
+    windows = json.loads((tmp_path / "out" / "windows.json").read_text())["windows"]
+    assert len(windows) == 2 * 9 and {tuple(w["rect"]) for w in windows if w["frame"] == 0} >= {
+        (64, 64, 32, 16)}  # the bottom-right partial window
+    assert job["timing"]["windows"] == 18 and (tmp_path / "out" / "report.html").exists()
+
+
+def test_a_second_run_into_the_same_folder_replaces_the_first(tmp_path):
+    first = JobSpec(scene="office:1", frames=(0, 2), width=64, height=64, window=32)
+    render_local(first, tmp_path / "out", progress=False, processes=1, report=False)
+    second = first.model_copy(update={"frames": (0, 0), "samples": 4})
+    render_local(second, tmp_path / "out", progress=False, processes=1, report=False)
+    assert sorted(p.name for p in (tmp_path / "out" / "frames").iterdir()) == ["0000.exr", "0000.png"]
+    stats = json.loads((tmp_path / "out" / "stats" / "0000.json").read_text())
+    assert stats["samples"] == 4
