@@ -9,7 +9,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -22,12 +22,12 @@ def register(app: typer.Typer) -> None:
 
 
 def worker(
-    queues: Annotated[Optional[list[str]], typer.Option(
+    queues: Annotated[list[str] | None, typer.Option(
         "--queues", "-q", help="queues to serve, in priority order (default: hiviz-high, "
         "hiviz-normal, hiviz-low)")] = None,
-    url: Annotated[Optional[str], typer.Option(
+    url: Annotated[str | None, typer.Option(
         "--url", help="Redis URL (default: HIVIZ_REDIS_URL, else redis://127.0.0.1:6379/0)")] = None,
-    name: Annotated[Optional[str], typer.Option(help="worker name (default: host.pid.xxxx)")] = None,
+    name: Annotated[str | None, typer.Option(help="worker name (default: host.pid.xxxx)")] = None,
     burst: Annotated[bool, typer.Option(help="exit when the queues are empty")] = False,
 ) -> None:
     """Run one farm worker: renders, assembles and finishes tasks from the queues."""
@@ -45,8 +45,10 @@ def up(
     port: Annotated[int, typer.Option(help="API port (when the API is installed)")] = 8000,
     redis_port: Annotated[int, typer.Option(help="redis-server port")] = 6379,
     data: Annotated[Path, typer.Option(help="folder for Redis data and (by default) results")] = Path("hiviz-data"),
-    storage: Annotated[Optional[str], typer.Option(
+    storage: Annotated[str | None, typer.Option(
         help="results storage URL (default: HIVIZ_STORAGE_URL, else DATA/storage)")] = None,
+    no_auth: Annotated[bool, typer.Option(
+        "--no-auth", help="single-user mode without tokens (the API binds to 127.0.0.1 only)")] = False,
 ) -> None:
     """A one-machine farm: redis-server (AOF on, noeviction), N workers and the API. Ctrl-C stops it."""
     from worker.dispatch import Farm
@@ -60,7 +62,10 @@ def up(
     except RuntimeError as exc:
         typer.echo(f"hiviz up: {exc}", err=True)
         raise typer.Exit(1)
-    env = {**os.environ, "HIVIZ_REDIS_URL": server.url, "HIVIZ_STORAGE_URL": storage_url}
+    env = {**os.environ, "HIVIZ_REDIS_URL": server.url, "HIVIZ_STORAGE_URL": storage_url,
+           "HIVIZ_HOST": "127.0.0.1", "HIVIZ_PORT": str(port)}
+    if no_auth:
+        env["HIVIZ_NO_AUTH"] = "1"
     os.environ.update({"HIVIZ_REDIS_URL": server.url, "HIVIZ_STORAGE_URL": storage_url})
     from worker.settings import get_settings
 
@@ -87,6 +92,8 @@ def up(
                                      "--port", str(port)], env=env, start_new_session=True)
             children.append(("api", proc))
             api_line = f"API: http://127.0.0.1:{port}/"
+            if no_auth:
+                api_line += " (NO AUTH: single-user mode, loopback only)"
         typer.echo(f"hiviz farm up: Redis {server.url} (data {server.data_dir}), {workers} workers, "
                    f"storage {storage_url}; {api_line}. Ctrl-C stops it.")
         while not stopping["now"]:
