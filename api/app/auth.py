@@ -1,0 +1,40 @@
+"""Who is asking: a bearer token, looked up by its hash, names the tenant.
+
+Browsers cannot put a header on a page load, an <img> or an EventSource, so the dashboard's login
+stores the token in an HttpOnly, SameSite=Strict cookie, and the cookie is honoured for safe
+methods, and for others only with the `X-Hiviz-Dashboard` header, which a cross-site form cannot
+send and a cross-origin script cannot either without a CORS preflight (off by default). With
+`no_auth` every request is the single local tenant.
+"""
+
+from __future__ import annotations
+
+from fastapi import Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from api.app.context import Context
+from api.app.errors import Unauthorized
+from api.app.settings import LOCAL_TENANT
+
+COOKIE = "hiviz_token"
+SAFE_METHODS = frozenset({"GET", "HEAD"})
+CSRF_HEADER = "x-hiviz-dashboard"
+bearer = HTTPBearer(auto_error=False, description="a token from `hiviz token create`")
+
+
+def tenant_for(request: Request, ctx: Context,
+               credentials: HTTPAuthorizationCredentials | None) -> str:
+    if ctx.settings.no_auth:
+        return LOCAL_TENANT
+    token = credentials.credentials if credentials else None
+    if token is None and (request.method in SAFE_METHODS or request.headers.get(CSRF_HEADER)):
+        token = request.cookies.get(COOKIE)
+    if not token:
+        raise Unauthorized("send `Authorization: Bearer <token>` (create one with "
+                           "`hiviz token create --tenant NAME`)",
+                           headers={"WWW-Authenticate": 'Bearer realm="hiviz"'})
+    tenant = ctx.records.tenant_of(token)
+    if tenant is None:
+        raise Unauthorized("unknown or revoked token",
+                           headers={"WWW-Authenticate": 'Bearer realm="hiviz", error="invalid_token"'})
+    return tenant

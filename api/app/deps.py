@@ -1,0 +1,32 @@
+"""Dependencies, declared once as Annotated aliases and used by every router."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials
+
+from api.app.auth import bearer, tenant_for
+from api.app.context import Context
+from api.app.settings import ApiSettings
+
+
+def get_context(request: Request) -> Context:
+    return request.app.state.ctx
+
+
+def get_settings(request: Request) -> ApiSettings:
+    return request.app.state.ctx.settings
+
+
+CtxDep = Annotated[Context, Depends(get_context)]
+SettingsDep = Annotated[ApiSettings, Depends(get_settings)]
+
+
+def get_tenant(request: Request, ctx: CtxDep,
+               credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> str:
+    return tenant_for(request, ctx, credentials)
+
+
+TenantDep = Annotated[str, Depends(get_tenant)]

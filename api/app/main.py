@@ -1,0 +1,65 @@
+"""The app factory: `create_app(settings)` wires settings, Redis, routers and error handlers."""
+
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import HTMLResponse
+from fastapi.staticfiles import StaticFiles
+
+from api.app.context import Context
+from api.app.errors import NotFound, all_problem_types, register_error_handlers
+from api.app.metrics import FarmMetrics
+from api.app.routers import dashboard, events, health, jobs, results, scenes, workers
+from api.app.settings import ApiSettings
+
+log = logging.getLogger("hiviz.api")
+STATIC = __import__("pathlib").Path(__file__).resolve().parent.parent / "static"
+
+DESCRIPTION = """Upload scenes, submit animation jobs to the hiviz render farm, follow them live
+and download their frames, depth-complexity images and per-window timings.
+
+Authenticate with `Authorization: Bearer <token>` (`hiviz token create --tenant NAME`). Errors are
+`application/problem+json` (RFC 9457); each `type` is described under `/problems/`."""
+
+
+def create_app(settings: ApiSettings | None = None) -> FastAPI:
+    settings = settings or ApiSettings()
+    ctx = Context(settings)
+    ctx.metrics = FarmMetrics(ctx)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        if settings.no_auth:
+            log.warning("hiviz API in single-user mode: no authentication, loopback only")
+        yield
+        await ctx.aclose()
+
+    app = FastAPI(title="hiviz", version="1", description=DESCRIPTION, lifespan=lifespan,
+                  max_body_size=settings.max_json_bytes,
+                  openapi_tags=[{"name": t} for t in (
+                      "scenes", "jobs", "results", "events", "workers", "health", "dashboard")])
+    app.state.ctx = ctx
+    register_error_handlers(app)
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
+                           allow_methods=["*"], allow_headers=["*"],
+                           expose_headers=["Location", "Retry-After", "ETag", "Content-Range"])
+    for module in (scenes, jobs, results, events, workers, health, dashboard):
+        app.include_router(module.router)
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+
+    problems = {cls.slug: cls for cls in all_problem_types()}
+
+    @app.get("/problems/{slug}", response_class=HTMLResponse, include_in_schema=False)
+    def problem_type(slug: str) -> str:
+        cls = problems.get(slug)
+        if cls is None:
+            raise NotFound(f"no problem type {slug}")
+        return (f"<!doctype html><title>{cls.title}</title><h1>{cls.title}</h1>"
+                f"<p>HTTP {cls.status}. {(cls.__doc__ or '').strip()}</p>")
+
+    return app

@@ -1,0 +1,58 @@
+"""`GET /v1/jobs/{id}/events`: the job's event stream as server-sent events, in order.
+
+Events are the farm's own (worker.state `job:<id>:events`): `window` (a window of a frame is
+stored: frame, window, worker, ms), `frame` (a frame is assembled), `task` (a task failed or was
+retried) and `job` (state changes). Each SSE id is the Redis stream id, so a client that
+reconnects with `Last-Event-ID` continues where it was; a new one gets the job's history first.
+The stream ends after the job's terminal state.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import AsyncIterator
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Header, Query
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from starlette.concurrency import run_in_threadpool
+
+from api.app.deps import CtxDep, TenantDep
+from api.app.jobs import owned_job
+from api.app.schemas import Problem
+from worker.state import TERMINAL, FarmState
+
+router = APIRouter(prefix="/v1/jobs/{job_id}", tags=["events"])
+STREAM_ID = r"^[0-9]{1,20}-[0-9]{1,20}$"
+
+
+async def _owned(job_id: str, ctx: CtxDep, tenant: TenantDep) -> dict[str, Any]:
+    return await run_in_threadpool(owned_job, ctx, tenant, job_id)
+
+
+@router.get("/events", response_class=EventSourceResponse,
+            responses={404: {"model": Problem}},
+            summary="Live events of a job (server-sent events)")
+async def job_events(
+    job_id: str, ctx: CtxDep, job: Annotated[dict, Depends(_owned)],
+    last_event_id: Annotated[str | None, Header(pattern=STREAM_ID)] = None,
+    after: Annotated[str | None, Query(
+        pattern=STREAM_ID, description="start after this event id (as Last-Event-ID does)")] = None,
+) -> AsyncIterator[ServerSentEvent]:
+    cursor = last_event_id or after or "0-0"
+    key = f"{FarmState.job_key(job_id)}:events"
+    ended = job["state"] in TERMINAL
+    while True:
+        got = await ctx.aio.xread({key: cursor}, count=500, block=ctx.settings.sse_poll_ms)
+        entries = [e for _stream, es in got or [] for e in es]
+        for eid, fields in entries:
+            cursor = eid
+            data = json.loads(fields.get("data") or "{}")
+            yield ServerSentEvent(id=eid, event=fields.get("type", "message"), data=data)
+            if fields.get("type") == "job" and data.get("state") in TERMINAL:
+                ended = True
+        if entries:
+            continue
+        state = await ctx.aio.hget(FarmState.job_key(job_id), "state")
+        if state is None or (ended and state in TERMINAL):
+            return

@@ -1,0 +1,128 @@
+"""Scenes: uploaded bundles, content-addressed by SHA-256, ingested once by an RQ task.
+
+Storage layout (beside the farm's jobs/): `uploads/<sha>.<ext>` (the bundle as received),
+`scenes/<sha>.hvpack` (the scene pack a job renders) and `scenes/<sha>.json` (its summary). A
+tenant's scene is a record naming a blob; two tenants uploading the same bytes get two scene ids
+and one pack.
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+
+from rq import Queue, Retry
+from rq.exceptions import NoSuchJobError
+from rq.job import Job, JobStatus
+
+from api.app.context import Context
+from api.app.errors import Conflict, NotFound
+from api.app.schemas import SceneOut, SceneSummary
+from api.app.uploads import Upload
+from worker.dispatch import QUEUES
+
+INGEST_TASK = "api.tasks.ingest_scene"
+INGEST_QUEUE = QUEUES["high"]
+
+
+def pack_ref(sha: str) -> str:
+    """A job spec's `scene` for an uploaded scene: relative to the farm's storage."""
+    return f"scenes/{sha}.hvpack"
+
+
+def upload_ref(sha: str, suffix: str) -> str:
+    return f"uploads/{sha}{suffix}"
+
+
+def scene_out(ctx: Context, scene: dict[str, str]) -> SceneOut:
+    blob = ctx.records.blob(scene["sha"])
+    state = blob.get("state", "failed")
+    if state == "ingesting":
+        state = _notice_lost_ingest(ctx, scene["sha"], blob)
+        blob = ctx.records.blob(scene["sha"])
+    summary = json.loads(blob["summary"]) if blob.get("summary") else None
+    return SceneOut(
+        id=scene["id"], filename=scene["filename"], state=state,
+        code=blob.get("code") or None, reason=blob.get("reason") or None, sha256=scene["sha"],
+        bytes=int(blob.get("bytes") or 0), created_at=float(scene["created_at"]),
+        summary=SceneSummary.model_validate(summary) if summary else None)
+
+
+def _notice_lost_ingest(ctx: Context, sha: str, blob: dict[str, str]) -> str:
+    """An ingest task that RQ gave up on (its worker died twice) fails the scene with why."""
+    rq_id = blob.get("rq_id")
+    if not rq_id:
+        return "ingesting"
+    try:
+        job = Job.fetch(rq_id, connection=ctx.rq)
+        status = job.get_status(refresh=False)
+    except NoSuchJobError:
+        status, job = None, None
+    if status in (JobStatus.FAILED, JobStatus.STOPPED, JobStatus.CANCELED) or status is None:
+        # The task marks the blob itself when it runs to the end; re-read to avoid a race.
+        if ctx.records.blob(sha).get("state") != "ingesting":
+            return ctx.records.blob(sha)["state"]
+        last = ""
+        if job is not None and job.latest_result() is not None:
+            last = (job.latest_result().exc_string or "").strip().splitlines()[-1:] or [""]
+            last = last[0]
+        ctx.records.set_blob(sha, state="failed", code="ingest_failed",
+                             reason=f"the ingest task was lost ({status or 'gone'}) {last}".strip())
+        return "failed"
+    return "ingesting"
+
+
+def add_upload(ctx: Context, tenant: str, upload: Upload) -> tuple[dict[str, str], bool]:
+    """Store the bundle once and queue its ingest; returns the tenant's scene and whether it is
+    new to the tenant."""
+    existing = ctx.records.scene_for_sha(tenant, upload.sha256)
+    if existing:
+        scene = ctx.records.scene(tenant, existing)
+        if scene:
+            return scene, False
+    if ctx.records.claim_blob(upload.sha256, upload.suffix, upload.size):
+        try:
+            ctx.storage().put_file(upload.path, upload_ref(upload.sha256, upload.suffix), once=True)
+            enqueue_ingest(ctx, upload.sha256, upload.suffix)
+        except Exception:
+            ctx.records.drop_blob(upload.sha256)  # let the next upload try again
+            raise
+    scene_id, created = ctx.records.add_scene(tenant, upload.sha256, upload.filename)
+    return ctx.records.scene(tenant, scene_id), created
+
+
+def enqueue_ingest(ctx: Context, sha: str, suffix: str) -> None:
+    rq_id = f"hiviz_ingest_{sha[:32]}_{secrets.token_hex(4)}"
+    ctx.records.set_blob(sha, rq_id=rq_id)
+    Queue(INGEST_QUEUE, connection=ctx.rq).enqueue(
+        INGEST_TASK, job_id=rq_id, job_timeout=ctx.settings.ingest_timeout + 60,
+        retry=Retry(max=1), result_ttl=3600, failure_ttl=24 * 3600,
+        description=f"hiviz ingest {sha[:12]}",
+        kwargs={"sha": sha, "suffix": suffix, "storage_url": ctx.storage_url,
+                "storage_options": ctx.farm.settings.storage_options,
+                "timeout": ctx.settings.ingest_timeout})
+
+
+def get_scene(ctx: Context, tenant: str, scene_id: str) -> dict[str, str]:
+    scene = ctx.records.scene(tenant, scene_id)
+    if scene is None:
+        raise NotFound(f"no scene {scene_id}")
+    return scene
+
+
+def delete_scene(ctx: Context, tenant: str, scene_id: str) -> None:
+    scene = get_scene(ctx, tenant, scene_id)
+    ref = pack_ref(scene["sha"])
+    for job_id, _since in ctx.records.inflight(tenant):
+        job = ctx.state.job(job_id)
+        if job and job.get("state") not in ("finished", "failed", "cancelled") \
+                and json.loads(job.get("spec", "{}")).get("scene") == ref:
+            raise Conflict(f"job {job_id} still renders this scene; cancel it first")
+    left = ctx.records.remove_scene(tenant, scene)
+    if left == 0:
+        blob = ctx.records.blob(scene["sha"])
+        storage = ctx.storage()
+        storage.delete(upload_ref(scene["sha"], blob.get("ext", "")))
+        storage.delete(ref)
+        storage.delete(f"scenes/{scene['sha']}.json")
+        ctx.records.drop_blob(scene["sha"])

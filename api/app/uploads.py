@@ -1,0 +1,220 @@
+"""Receiving a scene bundle: streamed to a local file while hashed and counted, never whole in
+memory, refused (413) from Content-Length before reading, or as soon as the stream passes the
+limit. Raw bodies (`application/octet-stream`, `?filename=`) and multipart (`file` field) alike.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import anyio
+from fastapi import Request
+from python_multipart.multipart import MultipartParser, parse_options_header
+
+from api.app.errors import InvalidRequest, PayloadTooLarge, SceneRejected, UnsupportedMediaType
+
+# Bundles we ingest; a scene pack is made by ingest, never taken from a client (it is mapped
+# straight into the renderer, so it gets no sandboxed parse).
+BUNDLE_SUFFIXES = (".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz", ".zip")
+MULTIPART_OVERHEAD = 64 << 10  # boundaries and part headers around the file
+WRITE_BATCH = 1 << 20
+_SAFE_NAME = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+@dataclass
+class Upload:
+    path: Path
+    filename: str
+    suffix: str
+    sha256: str
+    size: int
+
+
+def clean_filename(name: str | None) -> str:
+    """The last path component, with anything but letters, digits, `.`, `_` and `-` replaced."""
+    base = re.split(r"[\\/]", name or "")[-1].strip()
+    base = _SAFE_NAME.sub("_", base)[:120].lstrip(".")
+    if not base:
+        raise InvalidRequest("give the bundle's file name (`?filename=scene.glb`, or the "
+                             "multipart part's filename)")
+    suffix = Path(base).suffix.lower()
+    if suffix == ".pack" or suffix == ".hvpack":
+        raise SceneRejected(f"{base}: scene packs are made by ingest; upload the glTF or USD "
+                            "bundle instead", code="unsupported_format")
+    if suffix not in BUNDLE_SUFFIXES:
+        raise SceneRejected(f"{base}: unsupported extension {suffix or '(none)'!r}; expected one "
+                            f"of {', '.join(BUNDLE_SUFFIXES)}", code="unsupported_format")
+    return base
+
+
+class _Sink:
+    """Hash, count and batch bytes into a file; raise 413 past `limit`."""
+
+    def __init__(self, path: Path, limit: int):
+        self.path, self.limit = path, limit
+        self.file = open(path, "wb")  # noqa: SIM115 - closed by close()
+        self.hash = hashlib.sha256()
+        self.size = 0
+        self.buffer = bytearray()
+
+    def add(self, data: bytes) -> None:
+        self.size += len(data)
+        if self.size > self.limit:
+            raise PayloadTooLarge(f"the bundle is over the upload limit of {self.limit:,} bytes",
+                                  limit=self.limit)
+        self.hash.update(data)
+        self.buffer += data
+
+    async def flush(self, force: bool = False) -> None:
+        if self.buffer and (force or len(self.buffer) >= WRITE_BATCH):
+            chunk, self.buffer = bytes(self.buffer), bytearray()
+            await anyio.to_thread.run_sync(self.file.write, chunk)
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def check_declared_length(request: Request, limit: int) -> None:
+    declared = request.headers.get("content-length")
+    if declared is not None:
+        try:
+            n = int(declared)
+        except ValueError:
+            raise InvalidRequest("Content-Length is not a number") from None
+        if n > limit:
+            raise PayloadTooLarge(f"Content-Length {n:,} is over the upload limit of "
+                                  f"{limit:,} bytes", limit=limit)
+
+
+async def receive_upload(request: Request, dest_dir: Path, limit: int,
+                         filename: str | None) -> Upload:
+    ctype, params = parse_options_header(request.headers.get("content-type", ""))
+    ctype = ctype.decode().lower()
+    if ctype == "multipart/form-data":
+        check_declared_length(request, limit + MULTIPART_OVERHEAD)
+        return await _receive_multipart(request, dest_dir, limit, params.get(b"boundary"))
+    if ctype != "application/octet-stream":
+        raise UnsupportedMediaType(
+            f"send the bundle as application/octet-stream (with ?filename=) or as the `file` "
+            f"field of multipart/form-data, not {ctype or 'no Content-Type'}")
+    check_declared_length(request, limit)
+    name = clean_filename(filename)
+    sink = _Sink(dest_dir / "upload.bin", limit)
+    try:
+        async for chunk in request.stream():
+            sink.add(chunk)
+            await sink.flush()
+        await sink.flush(force=True)
+    finally:
+        sink.close()
+    return _finish(sink, name)
+
+
+async def _receive_multipart(request: Request, dest_dir: Path, limit: int,
+                             boundary: bytes | None) -> Upload:
+    if not boundary:
+        raise InvalidRequest("multipart/form-data without a boundary")
+    part: dict = {"headers": {}, "field": b"", "value": b""}
+    found: dict = {}
+    sink: _Sink | None = None
+    total = {"n": 0}
+
+    def on_part_begin():
+        part["headers"] = {}
+
+    def on_header_field(data, start, end):
+        part["field"] = data[start:end].lower()
+
+    def on_header_value(data, start, end):
+        part["headers"][part["field"]] = part["headers"].get(part["field"], b"") + data[start:end]
+
+    def on_headers_finished():
+        nonlocal sink
+        _, opts = parse_options_header(part["headers"].get(b"content-disposition", b""))
+        part["name"] = opts.get(b"name", b"").decode(errors="replace")
+        if part["name"] == "file":
+            if "file" in found:
+                raise InvalidRequest("send one `file` part")
+            found["file"] = clean_filename(opts.get(b"filename", b"").decode(errors="replace"))
+            sink = _Sink(dest_dir / "upload.bin", limit)
+
+    def on_part_data(data, start, end):
+        if part.get("name") == "file" and sink is not None:
+            sink.add(data[start:end])
+        else:  # other fields are ignored, but may not be used to smuggle a large body
+            total["n"] += end - start
+            if total["n"] > MULTIPART_OVERHEAD:
+                raise PayloadTooLarge("form fields other than `file` are over 64 KiB")
+
+    def on_part_end():
+        part["name"] = None
+
+    parser = MultipartParser(boundary, {
+        "on_part_begin": on_part_begin, "on_header_field": on_header_field,
+        "on_header_value": on_header_value, "on_headers_finished": on_headers_finished,
+        "on_part_data": on_part_data, "on_part_end": on_part_end})
+    try:
+        async for chunk in request.stream():
+            try:
+                parser.write(chunk)
+            except (PayloadTooLarge, InvalidRequest, SceneRejected):
+                raise
+            except Exception as exc:  # python-multipart's parse errors
+                raise InvalidRequest(f"malformed multipart body: {exc}") from exc
+            if sink is not None:
+                await sink.flush()
+        parser.finalize()
+        if sink is None:
+            raise InvalidRequest("the multipart body has no `file` part")
+        await sink.flush(force=True)
+    finally:
+        if sink is not None:
+            sink.close()
+    return _finish(sink, found["file"])
+
+
+def _finish(sink: _Sink, name: str) -> Upload:
+    if sink.size == 0:
+        raise SceneRejected(f"{name}: the bundle is empty", code="malformed")
+    suffix = Path(name).suffix.lower()
+    final = sink.path.with_name(f"bundle{suffix}")
+    sink.path.rename(final)
+    return Upload(final, name, suffix, sink.hash.hexdigest(), sink.size)
+
+
+def precheck(upload: Upload) -> None:
+    """Refusals that need no parse: magic bytes against the extension, and a zip's directory
+    (entry names, links, counts, declared sizes). Everything else is ingest's, in its sandbox."""
+    from renderer.ingest.bundle import sniff
+    from renderer.ingest.errors import IngestError, LimitExceeded, MalformedFile, UnsafeReference
+    from renderer.ingest.limits import IngestLimits
+
+    try:
+        kind = sniff(upload.path)
+        if kind in ("zip", "usdz"):
+            limits = IngestLimits()
+            try:
+                infos = zipfile.ZipFile(upload.path).infolist()
+            except zipfile.BadZipFile as exc:
+                raise MalformedFile(f"{upload.filename}: not a readable zip archive ({exc})") from exc
+            if len(infos) > limits.max_zip_entries:
+                raise LimitExceeded("zip entry count", len(infos), limits.max_zip_entries)
+            total = sum(i.file_size for i in infos)
+            if total > limits.max_bundle_bytes:
+                raise LimitExceeded("uncompressed size", total, limits.max_bundle_bytes)
+            for info in infos:
+                name = info.filename
+                if (info.external_attr >> 16) & 0o170000 == 0o120000:
+                    raise UnsafeReference(name, "zip entries may not be symbolic links",
+                                          upload.filename)
+                if (name.startswith(("/", "\\")) or "\\" in name or ":" in name.split("/")[0]
+                        or ".." in Path(name).parts or "\x00" in name):
+                    raise UnsafeReference(name, "zip entry names must be relative paths inside "
+                                          "the archive", upload.filename)
+    except IngestError as exc:
+        message = exc.message.replace("bundle" + upload.suffix, upload.filename)
+        raise SceneRejected(message, code=exc.code) from exc

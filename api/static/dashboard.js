@@ -1,0 +1,281 @@
+// hiviz dashboard: hover details, frame selection, live updates over server-sent events.
+// Plain JavaScript, no build step; the pages work (less live) without it.
+(function () {
+  "use strict";
+  var VIRIDIS = [[68, 1, 84], [71, 44, 122], [59, 81, 139], [44, 113, 142], [33, 144, 141],
+                 [39, 173, 129], [92, 200, 99], [170, 220, 50], [253, 231, 37]];
+  var PENDING = "#d9dde3";
+  var TERMINAL = { finished: 1, failed: 1, cancelled: 1 };
+
+  function color(t) {
+    t = Math.min(1, Math.max(0, t)) * (VIRIDIS.length - 1);
+    var i = Math.min(Math.floor(t), VIRIDIS.length - 2), u = t - i, a = VIRIDIS[i], b = VIRIDIS[i + 1];
+    var hex = "#";
+    for (var k = 0; k < 3; k++) {
+      var v = Math.round(a[k] + (b[k] - a[k]) * u);
+      hex += (v < 16 ? "0" : "") + v.toString(16);
+    }
+    return hex;
+  }
+  function $(sel, root) { return (root || document).querySelector(sel); }
+  function $all(sel, root) { return Array.prototype.slice.call((root || document).querySelectorAll(sel)); }
+  function fmt(x, d) { return Number(x).toFixed(d); }
+  function name4(n) { var s = String(n); while (s.length < 4) s = "0" + s; return s; }
+
+  // -- hover / tap details on heatmap cells ------------------------------------------------
+  var tip = $("#tip");
+  function showTip(rect, x, y) {
+    if (!tip) return;
+    var d = rect.dataset, html;
+    if (d.ms === undefined) {
+      html = "<b>window " + d.window + "</b><br><span class=k>not rendered yet</span>";
+    } else if (d.worker !== undefined) {
+      html = "<b>window " + d.window + "</b> &middot; " + fmt(d.ms, 2) + " ms<br>" +
+        "<span class=k>worker</span> " + d.worker + "<br>" +
+        "<span class=k>primitives tiled</span> " + d.tiled + "<br>" +
+        "<span class=k>cubes culled</span> " + d.culled + "<br>" +
+        "<span class=k>depth complexity</span> " + fmt(d.depth, 2);
+    } else if (d.frames !== undefined) {
+      html = "<b>window " + d.window + "</b> &middot; " + fmt(d.ms, 2) + " ms mean<br>" +
+        "<span class=k>over</span> " + d.frames + " frame" + (d.frames == 1 ? "" : "s");
+    } else {
+      html = "<b>window " + d.window + "</b> &middot; " + fmt(d.ms, 2) + " ms<br><span class=k>details when the frame is assembled</span>";
+    }
+    tip.innerHTML = html;
+    tip.style.display = "block";
+    var w = tip.offsetWidth, h = tip.offsetHeight;
+    tip.style.left = Math.min(window.innerWidth - w - 8, x + 14) + "px";
+    tip.style.top = Math.max(8, Math.min(window.innerHeight - h - 8, y + 14)) + "px";
+    $all(".heatmap rect.hot").forEach(function (r) { r.classList.remove("hot"); });
+    rect.classList.add("hot");
+  }
+  function hideTip() {
+    if (tip) tip.style.display = "none";
+    $all(".heatmap rect.hot").forEach(function (r) { r.classList.remove("hot"); });
+  }
+  document.addEventListener("mousemove", function (e) {
+    var r = e.target.closest ? e.target.closest(".heatmap rect.cell") : null;
+    if (r) showTip(r, e.clientX, e.clientY); else hideTip();
+  });
+  document.addEventListener("click", function (e) {  // phones: tap a cell
+    var r = e.target.closest ? e.target.closest(".heatmap rect.cell") : null;
+    if (r) showTip(r, e.clientX, e.clientY);
+  });
+  // Native <title> tooltips would double ours.
+  $all(".heatmap rect.cell title").forEach(function (t) { t.parentNode.setAttribute("aria-label", t.textContent); t.remove(); });
+
+  // -- the job page ------------------------------------------------------------------------
+  var dataEl = $("#hiviz-job");
+  if (!dataEl) return initLists();
+  var job = JSON.parse(dataEl.textContent);
+  var heat = $("#heatmap");
+  var records = job.records || {};      // frame -> window -> details (assembled frames)
+  var live = {};                        // frame -> window -> {ms, worker} from events
+  var assembled = {};
+  job.assembled.forEach(function (f) { assembled[f] = true; });
+  var vmax = job.vmax || 0;
+  var selected = job.selected;
+  var received = 0, seen = 0;
+
+  function cellsOf(f) { return records[String(f)] || {}; }
+  function liveOf(f) { return live[String(f)] || (live[String(f)] = {}); }
+
+  function paint() {
+    var full = cellsOf(selected), partial = live[String(selected)] || {};
+    $all("rect.cell", heat).forEach(function (rect) {
+      var w = rect.dataset.window, d = full[w] || full[Number(w)], p = partial[w];
+      var keys = ["ms", "worker", "tiled", "culled", "depth"];
+      keys.forEach(function (k) { delete rect.dataset[k]; });
+      if (d) {
+        keys.forEach(function (k) { rect.dataset[k] = d[k]; });
+      } else if (p) {
+        rect.dataset.ms = p.ms;
+      }
+      var ms = rect.dataset.ms;
+      rect.setAttribute("fill", ms === undefined ? PENDING : color(vmax > 0 ? ms / vmax : 0));
+      rect.classList.toggle("done", ms !== undefined);
+    });
+    heat.dataset.frame = selected;
+    $("#heatmap-frame").textContent = selected;
+    var vm = $("#heatmap-vmax");
+    if (vm) vm.textContent = fmt(vmax, 2) + " ms";
+  }
+
+  function frameUrl(pattern, f) { return pattern.replace("NAME", name4(f)); }
+
+  function showImages() {
+    var p = $("#sel-preview"), w = $("#sel-work");
+    var cap = p && p.parentNode.querySelector("figcaption");
+    if (cap) cap.textContent = "frame " + selected;
+    if (assembled[selected]) {
+      if (p) p.src = frameUrl(job.preview, selected);
+      if (w && job.has_work) w.src = frameUrl(job.work, selected);
+    } else {
+      if (p) p.removeAttribute("src");
+      if (w) w.removeAttribute("src");
+    }
+  }
+
+  function loadFrame(f) {
+    if (!job.api || !assembled[f] || records[String(f)]) return Promise.resolve();
+    return fetch(job.api + "/windows/" + f + ".json", { credentials: "same-origin" })
+      .then(function (r) { return r.ok ? r.json() : []; })
+      .then(function (list) {
+        var out = {};
+        list.forEach(function (r) {
+          var c = r.counters || {}, area = Math.max(1, r.rect[2] * r.rect[3]);
+          out[r.window] = { ms: r.render_ms, worker: r.worker || "",
+            tiled: c.prims_tiled || 0, culled: (c.nodes_culled_frustum || 0) + (c.nodes_culled_occlusion || 0),
+            depth: Math.round(1000 * (c.samples_traversed || 0) / area) / 1000 };
+          vmax = Math.max(vmax, r.render_ms);
+        });
+        records[String(f)] = out;
+      });
+  }
+
+  function select(f) {
+    selected = f;
+    $all("#strip .frame").forEach(function (b) { b.classList.toggle("sel", Number(b.dataset.frame) === f); });
+    showImages();
+    loadFrame(f).then(paint);
+    paint();
+    if (history.replaceState && job.api) history.replaceState(null, "", "?frame=" + f);
+  }
+  $all("#strip .frame").forEach(function (b) {
+    b.addEventListener("click", function () { select(Number(b.dataset.frame)); });
+  });
+
+  // -- controls ----------------------------------------------------------------------------
+  function showControls(state) {
+    $all("#controls button[data-verb]").forEach(function (b) {
+      b.hidden = b.dataset.when.split(" ").indexOf(state) < 0;
+    });
+  }
+  $all("#controls button[data-verb]").forEach(function (b) {
+    b.addEventListener("click", function () {
+      b.disabled = true;
+      fetch(job.api + "/" + b.dataset.verb, { method: "POST", credentials: "same-origin",
+        headers: { "X-Hiviz-Dashboard": "1" } })
+        .then(function (r) { return r.json(); })
+        .then(function (body) { if (body.state) setState(body.state, body.detail || ""); else alert(body.detail); })
+        .finally(function () { b.disabled = false; });
+    });
+  });
+
+  function setState(state, reason) {
+    job.state = state;
+    var el = $("#job-state");
+    el.textContent = state;
+    el.className = "state state-" + state;
+    showControls(state);
+    if (reason !== undefined && $("#job-reason")) $("#job-reason").textContent = reason;
+  }
+  showControls(job.state);
+
+  // -- live: the job's event stream --------------------------------------------------------
+  var doneCount = Number(($("#windows-done") || {}).textContent || 0);
+  var total = Number(($("#windows-total") || {}).textContent || 1);
+  function progress() {
+    if ($("#windows-done")) $("#windows-done").textContent = doneCount;
+    if ($("#job-bar")) $("#job-bar").style.width = (100 * doneCount / Math.max(1, total)).toFixed(1) + "%";
+    if ($("#frames-done")) $("#frames-done").textContent = Object.keys(assembled).length;
+  }
+  function stripBar(f) {
+    var b = $('#strip .frame[data-frame="' + f + '"]');
+    if (!b) return;
+    var n = Object.keys(liveOf(f)).length;
+    b.querySelector(".bar i").style.width = (assembled[f] ? 100 : 100 * n / job.windows_per_frame).toFixed(1) + "%";
+    if (assembled[f] && !b.querySelector("img")) {
+      var img = document.createElement("img");
+      img.src = frameUrl(job.preview, f);
+      img.alt = "frame " + f;
+      b.querySelector(".thumb").appendChild(img);
+      b.classList.add("done");
+    }
+  }
+
+  if (job.api && !TERMINAL[job.state] && window.EventSource) {
+    var es = new EventSource(job.api + "/events");
+    document.body.dataset.sse = "open";
+    es.addEventListener("window", function (e) {
+      var d = JSON.parse(e.data), slot = liveOf(d.frame);
+      received++;
+      document.body.dataset.eventsReceived = received;
+      if (!slot[d.window]) {
+        slot[d.window] = { ms: d.ms, worker: d.worker };
+        // The stream replays the job's history first: count distinct windows, never twice.
+        seen++;
+        doneCount = Math.max(doneCount, Math.min(total, seen));
+      }
+      vmax = Math.max(vmax, d.ms || 0);
+      stripBar(d.frame);
+      if (d.frame === selected) paint();
+      progress();
+    });
+    es.addEventListener("frame", function (e) {
+      var d = JSON.parse(e.data);
+      received++;
+      assembled[d.frame] = true;
+      stripBar(d.frame);
+      progress();
+      if (d.frame === selected) loadFrame(d.frame).then(function () { paint(); showImages(); });
+    });
+    es.addEventListener("job", function (e) {
+      var d = JSON.parse(e.data);
+      received++;
+      document.body.dataset.eventsReceived = received;
+      setState(d.state, d.reason);
+      if (TERMINAL[d.state]) {
+        es.close();
+        document.body.dataset.sse = "closed";
+        // The finished page has the timeline, charts and totals: load it.
+        setTimeout(function () { location.reload(); }, 600);
+      }
+    });
+    es.onerror = function () { document.body.dataset.sse = "retrying"; };
+  }
+  paint();
+
+  function initLists() {}
+})();
+
+// -- jobs and workers lists: refresh from the JSON API every few seconds -------------------
+(function () {
+  "use strict";
+  var page = document.body.dataset.page;
+  function refreshJobs() {
+    fetch("/v1/jobs?limit=200", { credentials: "same-origin" }).then(function (r) { return r.ok ? r.json() : null; })
+      .then(function (body) {
+        if (!body) return;
+        body.jobs.forEach(function (j) {
+          var row = document.querySelector('tr[data-job="' + j.id + '"]');
+          if (!row) return;
+          var st = row.querySelector(".state");
+          st.textContent = j.state; st.className = "state state-" + j.state;
+          row.querySelector(".bar i").style.width = (100 * j.fraction).toFixed(1) + "%";
+          row.querySelector(".pct").textContent = Math.round(100 * j.fraction) + "%";
+        });
+      });
+  }
+  function refreshWorkers() {
+    fetch("/v1/workers", { credentials: "same-origin" }).then(function (r) { return r.ok ? r.json() : null; })
+      .then(function (body) {
+        if (!body) return;
+        var tbody = document.querySelector("#workers tbody");
+        if (!tbody) return;
+        tbody.innerHTML = "";
+        body.workers.forEach(function (w) {
+          var tr = document.createElement("tr");
+          var job = w.job ? '<a class="mono" href="/jobs/' + w.job + '">' + w.job.slice(0, 12) + "</a> " + (w.task || "") : (w.busy ? "another tenant's job" : "");
+          tr.innerHTML = "<td class=mono></td><td class=wide></td><td>" + (w.busy ? '<span class="state state-running">busy</span>' : '<span class="state">idle</span>') +
+            "</td><td>" + job + '</td><td><div class="bar"><i style="width:' + (100 * (w.load || 0)).toFixed(0) + '%"></i></div></td><td>' +
+            w.heartbeat_age_s.toFixed(1) + " s ago</td>";
+          tr.children[0].textContent = w.name; tr.children[1].textContent = w.host;
+          tbody.appendChild(tr);
+        });
+        if (!body.workers.length) tbody.innerHTML = '<tr><td colspan=6 class="empty">no live workers</td></tr>';
+      });
+  }
+  if (page === "jobs") setInterval(refreshJobs, 3000);
+  if (page === "workers") setInterval(refreshWorkers, 3000);
+})();

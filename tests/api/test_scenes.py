@@ -1,0 +1,156 @@
+"""Scene uploads: streamed, size-limited before reading past the limit, content-addressed,
+refused with the reason when malformed or hostile, ingested by a real worker."""
+
+from __future__ import annotations
+
+import socket
+import time
+from urllib.parse import urlparse
+
+from tests.api import bundles
+from tests.api.conftest import UPLOAD_LIMIT
+
+
+def _read_answer(s: socket.socket) -> str:
+    """One HTTP response off a raw socket: headers, then Content-Length bytes of body."""
+    data = b""
+    while b"\r\n\r\n" not in data:
+        data += s.recv(65536)
+    head, _, body = data.partition(b"\r\n\r\n")
+    length = int(next(line.split(b":")[1] for line in head.split(b"\r\n")
+                      if line.lower().startswith(b"content-length")))
+    while len(body) < length:
+        body += s.recv(65536)
+    return (head + b"\r\n\r\n" + body).decode(errors="replace")
+
+
+def _raw(client, data: bytes, filename: str, wait: float = 0):
+    return client.post("/v1/scenes", content=data, params={"filename": filename, "wait": wait},
+                       headers={"Content-Type": "application/octet-stream"})
+
+
+def test_upload_ingests_once_and_reports_summary(tenant, workers):
+    data = bundles.cube_glb(size=1.25)
+    first = _raw(tenant, data, "cube.glb", wait=60)
+    assert first.status_code == 201, first.text
+    scene = first.json()
+    assert scene["state"] == "ready"
+    assert first.headers["location"] == f"/v1/scenes/{scene['id']}"
+    assert scene["summary"]["triangles"] == 12 and scene["summary"]["instances"] == 1
+    assert "Cam" in scene["summary"]["cameras"]
+    # The same bytes again, as multipart this time: the same scene, nothing stored twice.
+    again = tenant.post("/v1/scenes", files={"file": ("other-name.glb", data)})
+    assert again.status_code == 200 and again.json()["id"] == scene["id"]
+    listed = tenant.get("/v1/scenes").json()["scenes"]
+    assert [s["id"] for s in listed] == [scene["id"]]
+    assert tenant.get(f"/v1/scenes/{scene['id']}").json()["state"] == "ready"
+
+
+def test_upload_without_wait_answers_at_once(tenant, workers):
+    response = _raw(tenant, bundles.cube_glb(size=1.5), "later.glb")
+    assert response.status_code == 202
+    scene_id = response.json()["id"]
+    deadline = time.monotonic() + 60
+    while tenant.get(f"/v1/scenes/{scene_id}").json()["state"] == "ingesting":
+        assert time.monotonic() < deadline, "ingest did not finish"
+        time.sleep(0.2)
+    assert tenant.get(f"/v1/scenes/{scene_id}").json()["state"] == "ready"
+
+
+def test_declared_length_over_limit_is_refused_before_the_body(api, tenant):
+    # Announce 1 GiB and send nothing: the answer must come without waiting for the body.
+    host = urlparse(api.url)
+    with socket.create_connection((host.hostname, host.port), timeout=10) as s:
+        s.sendall(("POST /v1/scenes?filename=big.glb HTTP/1.1\r\nHost: x\r\n"
+                   f"Authorization: Bearer {tenant.token}\r\n"
+                   "Content-Type: application/octet-stream\r\n"
+                   f"Content-Length: {1 << 30}\r\n\r\n").encode())
+        answer = _read_answer(s)
+    assert answer.startswith("HTTP/1.1 413"), answer
+    assert "application/problem+json" in answer and "/problems/payload-too-large" in answer
+
+
+def test_streamed_body_is_cut_at_the_limit(api, tenant):
+    # Chunked, no length: the server must stop reading once past the limit and answer 413
+    # while the body's end (which never comes) is still outstanding.
+    host = urlparse(api.url)
+    with socket.create_connection((host.hostname, host.port), timeout=15) as s:
+        s.sendall(("POST /v1/scenes?filename=big.glb HTTP/1.1\r\nHost: x\r\n"
+                   f"Authorization: Bearer {tenant.token}\r\n"
+                   "Content-Type: application/octet-stream\r\n"
+                   "Transfer-Encoding: chunked\r\n\r\n").encode())
+        chunk = b"glTF" + b"\0" * (64 << 10)
+        sent = 0
+        while sent <= UPLOAD_LIMIT + len(chunk):
+            s.sendall(f"{len(chunk):x}\r\n".encode() + chunk + b"\r\n")
+            sent += len(chunk)
+        answer = _read_answer(s)
+    assert answer.startswith("HTTP/1.1 413"), answer
+    assert f"{UPLOAD_LIMIT:,}" in answer
+
+
+def test_over_limit_through_httpx(tenant):
+    response = _raw(tenant, b"glTF" + b"\0" * (UPLOAD_LIMIT + 10), "big.glb")
+    assert response.status_code == 413
+    assert response.headers["content-type"].startswith("application/problem+json")
+    assert response.json()["limit"] == UPLOAD_LIMIT
+
+
+def test_refusals_at_upload_name_the_reason(tenant):
+    cases = [
+        (b"this is not a glb", "fake.glb", "magic_mismatch", "first bytes"),
+        (bundles.cube_glb(), "scene.exe", "unsupported_format", "unsupported extension"),
+        (b"HIVIZPK\0....", "sneaky.pack", "unsupported_format", "scene packs are made by ingest"),
+        (bundles.zip_of({"../../evil.gltf": b"{}"}), "climb.zip", "unsafe_reference", "relative paths"),
+        (bundles.zip_of({"a.gltf": b"{}"}, symlinks={"b.bin": "/etc/passwd"}), "link.zip",
+         "unsafe_reference", "symbolic links"),
+        (b"PK\x03\x04garbage", "broken.zip", "malformed", "not a readable zip"),
+        (b"", "empty.glb", "malformed", "empty"),
+    ]
+    for data, name, code, words in cases:
+        response = _raw(tenant, data, name)
+        assert response.status_code == 422, (name, response.text)
+        body = response.json()
+        assert body["type"] == "/problems/scene-rejected" and body["code"] == code, (name, body)
+        assert words in body["detail"], (name, body["detail"])
+    assert tenant.get("/v1/scenes").json()["scenes"] == []
+
+
+def test_hostile_bundles_fail_in_ingest_with_the_reason(tenant, workers):
+    cases = [
+        (bundles.escaping_gltf(), "escape.gltf", "unsafe_reference", "/etc/passwd"),
+        (bundles.index_out_of_range_glb(), "badindex.glb", None, None),
+        (b"{ not json", "bad.gltf", "malformed", None),
+    ]
+    for data, name, code, words in cases:
+        response = _raw(tenant, data, name, wait=90)
+        assert response.status_code == 422, (name, response.text)
+        body = response.json()
+        assert body["type"] == "/problems/scene-rejected", body
+        if code:
+            assert body["code"] == code, (name, body)
+        if words:
+            assert words in body["detail"], body
+        scene = tenant.get(f"/v1/scenes/{body['scene']}").json()
+        assert scene["state"] == "failed" and scene["reason"] == body["detail"]
+        # A failed scene cannot be rendered, and the job says why.
+        job = tenant.post("/v1/jobs", json={"scene": body["scene"], "frames": [0, 0]})
+        assert job.status_code == 422 and job.json()["type"] == "/problems/scene-not-ready"
+        assert body["detail"] in job.json()["detail"]
+
+
+def test_delete_scene(tenant, workers, storage_root):
+    scene = _raw(tenant, bundles.cube_glb(size=1.75), "gone.glb", wait=60).json()
+    sha = scene["sha256"]
+    assert (storage_root / "scenes" / f"{sha}.hvpack").exists()
+    assert tenant.delete(f"/v1/scenes/{scene['id']}").status_code == 204
+    assert tenant.get(f"/v1/scenes/{scene['id']}").status_code == 404
+    assert not (storage_root / "scenes" / f"{sha}.hvpack").exists()
+    assert tenant.delete(f"/v1/scenes/{scene['id']}").status_code == 404
+
+
+def test_wrong_content_type(tenant):
+    response = tenant.post("/v1/scenes?filename=a.glb", content=b"glTF",
+                           headers={"Content-Type": "text/plain"})
+    assert response.status_code == 415
+    assert response.json()["type"] == "/problems/unsupported-media-type"
