@@ -1,0 +1,69 @@
+"""The job's server-sent events: every window and frame, in order, then the terminal state; a
+client that reconnects with Last-Event-ID gets only what it missed."""
+
+from __future__ import annotations
+
+import threading
+
+from api.client import HivizClient
+from tests.api.conftest import SMALL_JOB
+
+
+def _stream(client, job_id, headers=None):
+    events = []
+    with client.stream("GET", f"/v1/jobs/{job_id}/events", headers=headers or {},
+                       timeout=60) as response:
+        assert response.status_code == 200
+        assert response.headers["content-type"].startswith("text/event-stream")
+        from api.client import parse_sse
+
+        events.extend(parse_sse(response.iter_lines()))
+    return events
+
+
+def _ordered(events):
+    ids = [tuple(map(int, e.id.split("-"))) for e in events]
+    return ids == sorted(ids) and len(set(ids)) == len(ids)
+
+
+def test_live_events_arrive_in_order(tenant, workers):
+    job = tenant.post("/v1/jobs", json=SMALL_JOB).json()
+    got: list = []
+    follower = threading.Thread(target=lambda: got.extend(_stream(tenant, job["id"])))
+    follower.start()  # connects while the job runs
+    follower.join(120)
+    assert not follower.is_alive(), "the stream did not end with the job"
+    assert _ordered(got)
+    windows = [(e.data["frame"], e.data["window"]) for e in got if e.type == "window"]
+    frames = [e.data["frame"] for e in got if e.type == "frame"]
+    states = [e.data["state"] for e in got if e.type == "job"]
+    assert sorted(windows) == sorted((f, w) for f in range(4) for w in ("w0000", "w0001",
+                                                                         "w0002", "w0003"))
+    assert sorted(frames) == [0, 1, 2, 3]
+    assert states[0] == "queued" and states[-1] == "finished" and got[-1].type == "job"
+    # Each frame is assembled only after all its windows are stored.
+    position = {id(e): i for i, e in enumerate(got)}
+    for f in range(4):
+        last_window = max(position[id(e)] for e in got if e.type == "window" and e.data["frame"] == f)
+        frame_event = next(position[id(e)] for e in got if e.type == "frame" and e.data["frame"] == f)
+        assert last_window < frame_event
+    assert all(e.data["ms"] > 0 and e.data["worker"] for e in got if e.type == "window")
+
+
+def test_resume_with_last_event_id(finished_job):
+    client, job = finished_job
+    everything = _stream(client, job["id"])
+    cut = everything[len(everything) // 2]
+    rest = _stream(client, job["id"], headers={"Last-Event-ID": cut.id})
+    assert [e.id for e in rest] == [e.id for e in everything[len(everything) // 2 + 1:]]
+    bad = client.get(f"/v1/jobs/{job['id']}/events", headers={"Last-Event-ID": "nonsense"})
+    assert bad.status_code == 422
+
+
+def test_client_wait_follows_to_the_end(api, tenant, workers):
+    with HivizClient(api.url, token=tenant.token) as client:
+        job = client.submit({**SMALL_JOB, "frames": [0, 1]})
+        seen = []
+        final = client.wait(job["id"], on_event=seen.append, timeout=120)
+    assert final["state"] == "finished"
+    assert sum(1 for e in seen if e.type == "window") == 8

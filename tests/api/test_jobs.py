@@ -1,0 +1,146 @@
+"""Jobs through the API with real workers: validation, idempotency, the in-flight limit, and
+cancel / pause / resume / retry changing what the farm does."""
+
+from __future__ import annotations
+
+import shutil
+import time
+
+from tests.api import bundles
+from tests.api.conftest import MAX_INFLIGHT, SMALL_JOB, wait_for, wait_job
+
+LONG_JOB = {**SMALL_JOB, "frames": [0, 23], "chunk": 1}  # 96 render tasks of one window-frame
+
+
+def test_invalid_spec_lists_every_error_with_its_path(tenant):
+    response = tenant.post("/v1/jobs", json={
+        "scene": "../../etc/passwd", "width": 0, "window": 16, "frames": [5, 2], "samples": 3,
+        "camera": {"version": 1, "fps": 24, "frames": [0, 1], "keys": [{"time": "soon"}]},
+        "colour": "red"})
+    assert response.status_code == 422
+    body = response.json()
+    assert body["type"] == "/problems/validation-error"
+    paths = {e["path"] for e in body["errors"]}
+    assert {"body.scene", "body.width", "body.window", "body.frames", "body.samples",
+            "body.colour", "body.camera"} <= paths, paths
+    window = next(e for e in body["errors"] if e["path"] == "body.window")
+    assert "under 32 pixels" in window["message"]
+    assert "paths and URLs are not accepted" in next(
+        e["message"] for e in body["errors"] if e["path"] == "body.scene")
+    assert tenant.get("/v1/jobs").json()["total"] == 0  # nothing was queued
+
+
+def test_unknown_scene_and_missing_scene_camera(tenant, workers):
+    response = tenant.post("/v1/jobs", json={"scene": "0" * 32, "frames": [0, 0]})
+    assert response.status_code == 422 and response.json()["errors"][0]["path"] == "body.scene"
+    scene = tenant.post("/v1/scenes", content=bundles.cube_glb(size=2.25),
+                        params={"filename": "cam.glb", "wait": 60},
+                        headers={"Content-Type": "application/octet-stream"}).json()
+    response = tenant.post("/v1/jobs", json={"scene": scene["id"], "frames": [0, 0],
+                                             "camera": {"version": 1, "scene_camera": "Nope"}})
+    assert response.status_code == 422
+    assert response.json()["errors"][0]["path"] == "body.camera.scene_camera"
+    assert "'Cam'" in response.json()["detail"]
+
+
+def test_idempotent_submit(tenant, workers):
+    key = {"Idempotency-Key": "render-shot-42"}
+    first = tenant.post("/v1/jobs", json=SMALL_JOB, headers=key)
+    assert first.status_code == 201
+    again = tenant.post("/v1/jobs", json=SMALL_JOB, headers=key)
+    assert again.status_code == 200 and again.json()["id"] == first.json()["id"]
+    other = tenant.post("/v1/jobs", json={**SMALL_JOB, "frames": [0, 1]}, headers=key)
+    assert other.status_code == 409
+    assert other.json()["type"] == "/problems/idempotency-key-reused"
+    assert tenant.get("/v1/jobs").json()["total"] == 1
+    wait_job(tenant, first.json()["id"])
+
+
+def test_in_flight_limit_answers_429_with_retry_after(tenant):
+    # Paused at once so nothing finishes while the limit is tested.
+    ids = []
+    for _ in range(MAX_INFLIGHT):
+        job = tenant.post("/v1/jobs", json=LONG_JOB).json()
+        tenant.post(f"/v1/jobs/{job['id']}/pause")
+        ids.append(job["id"])
+    response = tenant.post("/v1/jobs", json=SMALL_JOB)
+    assert response.status_code == 429
+    assert response.json()["type"] == "/problems/too-many-jobs"
+    assert 1 <= int(response.headers["retry-after"]) <= 300
+    tenant.post(f"/v1/jobs/{ids[0]}/cancel")
+    assert tenant.post("/v1/jobs", json=SMALL_JOB).status_code == 201  # a place is free again
+    for job_id in ids[1:]:
+        tenant.post(f"/v1/jobs/{job_id}/cancel")
+
+
+def test_get_job_progress_and_eta(tenant, workers):
+    job = tenant.post("/v1/jobs", json=LONG_JOB).json()
+    assert job["progress"]["windows_total"] == 4 * 24 and job["windows_per_frame"] == 4
+    assert len(job["progress"]["frames"]) == 24
+    seen = wait_for(lambda: (j := tenant.get(f"/v1/jobs/{job['id']}").json())
+                    ["progress"]["windows_done"] >= 4 and j, 60, "first windows")
+    if seen["state"] == "running":
+        assert seen["window_ms_mean"] > 0 and seen["eta_seconds"] is not None
+    final = wait_job(tenant, job["id"])
+    assert final["state"] == "finished"
+    assert final["progress"]["windows_done"] == 96 and final["progress"]["fraction"] == 1.0
+    assert all(f["assembled"] for f in final["progress"]["frames"])
+    assert final["eta_seconds"] is None and final["finished_at"] >= final["created_at"]
+    listed = tenant.get("/v1/jobs", params={"state": "finished"}).json()
+    assert [j["id"] for j in listed["jobs"]] == [job["id"]]
+    assert tenant.get("/v1/jobs", params={"state": "running"}).json()["jobs"] == []
+
+
+def test_pause_stops_work_and_resume_finishes(tenant, workers):
+    job = tenant.post("/v1/jobs", json=LONG_JOB).json()
+    url = f"/v1/jobs/{job['id']}"
+    wait_for(lambda: tenant.get(url).json()["progress"]["windows_done"] > 0, 60, "a window")
+    paused = tenant.post(f"{url}/pause").json()
+    assert paused == {"id": job["id"], "state": "paused", "changed": True, "tasks_enqueued": 0}
+    time.sleep(1.5)  # tasks under way stop at their next frame boundary
+    held = tenant.get(url).json()["progress"]["windows_done"]
+    time.sleep(2.0)
+    assert tenant.get(url).json()["progress"]["windows_done"] == held
+    assert held < 96
+    assert tenant.post(f"{url}/pause").json()["changed"] is False  # already paused
+    resumed = tenant.post(f"{url}/resume").json()
+    assert resumed["state"] == "running" and resumed["tasks_enqueued"] > 0
+    assert wait_job(tenant, job["id"])["state"] == "finished"
+    conflict = tenant.post(f"{url}/resume")
+    assert conflict.status_code == 409 and conflict.json()["type"] == "/problems/conflict"
+
+
+def test_cancel_stops_the_job(tenant, workers):
+    job = tenant.post("/v1/jobs", json=LONG_JOB).json()
+    url = f"/v1/jobs/{job['id']}"
+    wait_for(lambda: tenant.get(url).json()["progress"]["windows_done"] > 0, 60, "a window")
+    out = tenant.post(f"{url}/cancel").json()
+    assert out["state"] == "cancelled" and out["changed"] is True
+    time.sleep(1.5)
+    done = tenant.get(url).json()["progress"]["windows_done"]
+    time.sleep(2.0)
+    assert tenant.get(url).json()["progress"]["windows_done"] == done < 96
+    assert tenant.get(url).json()["state"] == "cancelled"
+    assert tenant.post(f"{url}/cancel").json()["changed"] is False
+    assert tenant.post(f"{url}/retry").status_code == 409
+    assert tenant.delete(url).status_code == 204
+    assert tenant.get(url).status_code == 404
+
+
+def test_retry_runs_failed_windows_again(tenant, workers, storage_root):
+    scene = tenant.post("/v1/scenes", content=bundles.cube_glb(size=2.5),
+                        params={"filename": "flaky.glb", "wait": 60},
+                        headers={"Content-Type": "application/octet-stream"}).json()
+    pack = storage_root / "scenes" / f"{scene['sha256']}.hvpack"
+    hidden = pack.with_suffix(".away")
+    shutil.move(pack, hidden)  # storage loses the pack: every render task fails
+    job = tenant.post("/v1/jobs", json={"scene": scene["id"], "width": 64, "height": 64,
+                                        "window": 32, "frames": [0, 1]}).json()
+    failed = wait_job(tenant, job["id"], timeout=90)
+    assert failed["state"] == "failed" and "FileNotFoundError" in failed["reason"], failed
+    shutil.move(hidden, pack)
+    out = tenant.post(f"/v1/jobs/{job['id']}/retry").json()
+    assert out["state"] == "running" and out["tasks_enqueued"] > 0
+    final = wait_job(tenant, job["id"])
+    assert final["state"] == "finished", final
+    assert final["progress"]["windows_done"] == 8
