@@ -66,16 +66,54 @@ SCENES = SceneCache()
 
 
 def load_scene(ref: str, storage: Storage | None, cache_dir: str | os.PathLike) -> LoadedScene:
-    if is_builtin(ref):
-        from renderer.scenes import load_scene_spec
-
-        scene = load_scene_spec(ref)
-        return LoadedScene(scene, scene.to_core(), ref)
     from renderer.pack import open_pack
 
-    local = fetch_pack(ref, storage, cache_dir)
+    if is_builtin(ref):
+        local = builtin_pack(ref, cache_dir)
+        if local is None:  # a file of the user's: read it where it is
+            from renderer.scenes import load_scene_spec
+
+            scene = load_scene_spec(ref)
+            return LoadedScene(scene, scene.to_core(), ref)
+    else:
+        local = fetch_pack(ref, storage, cache_dir)
     scene, octrees = open_pack(local)
     return LoadedScene(scene, scene.to_core(octrees=octrees), ref)
+
+
+def builtin_pack(ref: str, cache_dir: str | os.PathLike) -> Path | None:
+    """A procedural scene (`office:6`) as a pack in the host's cache, built by the first worker
+    that needs it: the others map it instead of generating the geometry and octrees again.
+    Keyed by the generator's source, so a changed generator never serves a stale pack."""
+    import renderer.scenes
+    from renderer.pack import PACK_FORMAT_VERSION, write_pack
+    from renderer.scenes import load_scene_spec
+
+    if not _PROCEDURAL_SPEC(ref):
+        return None
+    sources = sorted(Path(renderer.scenes.__file__).parent.glob("*.py"))
+    digest = hashlib.sha256(f"{ref}|{PACK_FORMAT_VERSION}".encode())
+    for path in sources:
+        digest.update(path.read_bytes())
+    cache = Path(cache_dir) / "packs"
+    cache.mkdir(parents=True, exist_ok=True)
+    target = cache / f"builtin-{digest.hexdigest()[:32]}.hvpack"
+    if target.exists():
+        return target
+    with open(cache / f"{target.stem}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not target.exists():
+            scene = load_scene_spec(ref)
+            tmp = cache / f".{target.stem}.{uuid.uuid4().hex}.hvpack"
+            write_pack(scene, tmp, scene.to_core().octree_blob())
+            os.replace(tmp, target)
+    return target
+
+
+def _PROCEDURAL_SPEC(ref: str) -> bool:
+    """`name:args` with no path in it (office:6, office-flat:2): generated, worth caching."""
+    name, sep, _ = ref.partition(":")
+    return bool(sep) and name.replace("-", "").isalnum() and "/" not in ref
 
 
 def fetch_pack(ref: str, storage: Storage | None, cache_dir: str | os.PathLike) -> Path:

@@ -27,6 +27,22 @@ FAST = {"HIVIZ_HEARTBEAT_INTERVAL": "0.5", "HIVIZ_HEARTBEAT_TTL": "4", "HIVIZ_RE
         "HIVIZ_RECONCILE_INTERVAL": "2", "HIVIZ_RETRY_BACKOFF": "[1, 1]"}
 
 
+@pytest.fixture(scope="session", autouse=True)
+def host_cache(tmp_path_factory):
+    """The scene-pack cache of this test session's own renders (not the user's ~/.cache)."""
+    from worker.settings import get_settings
+
+    previous = os.environ.get("HIVIZ_CACHE_DIR")
+    os.environ["HIVIZ_CACHE_DIR"] = str(tmp_path_factory.mktemp("host-cache"))
+    get_settings.cache_clear()
+    yield
+    if previous is None:
+        os.environ.pop("HIVIZ_CACHE_DIR", None)
+    else:
+        os.environ["HIVIZ_CACHE_DIR"] = previous
+    get_settings.cache_clear()
+
+
 @pytest.fixture(scope="session")
 def redis_server(tmp_path_factory):
     server = RedisServer(tmp_path_factory.mktemp("redis")).start()
@@ -138,7 +154,7 @@ def wait_for(predicate, timeout: float, what: str, harness: FarmHarness | None =
 @pytest.fixture
 def harness(redis_url, storage_url, tmp_path):
     env = {**os.environ, "HIVIZ_REDIS_URL": redis_url, "HIVIZ_STORAGE_URL": storage_url,
-           "HIVIZ_CACHE_DIR": str(tmp_path / "cache"), **FAST}
+           **FAST}  # HIVIZ_CACHE_DIR: the session's host cache, shared like a real host's
     h = FarmHarness(redis_url, storage_url, tmp_path, env)
     yield h
     h.stop()

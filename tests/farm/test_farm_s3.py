@@ -9,6 +9,7 @@ import sys
 import time
 import urllib.error
 import urllib.request
+from pathlib import Path
 
 import boto3
 import numpy as np
@@ -73,4 +74,5 @@ def test_job_on_s3_storage_equals_local_render(s3, harness, tmp_path):
     download(farm, job_id, out)
     assert (out / "archive.zip").exists() and (out / "windows.json").exists()
     assert_same_frames(out, reference(spec.model_copy(update={"scene": str(pack)}), tmp_path), range(4))
-    assert list((tmp_path / "cache" / "packs").glob("*.hvpack"))  # fetched once into the host cache
+    cache = Path(harness.env["HIVIZ_CACHE_DIR"]) / "packs"
+    assert [p for p in cache.glob("*.hvpack") if not p.name.startswith("builtin-")]  # fetched once
