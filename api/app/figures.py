@@ -88,6 +88,14 @@ def shot_heatmap(grid: Sequence[dict], records: Iterable[dict]) -> tuple[list[di
     return cells, vmax
 
 
+def compact(v: float) -> str:
+    """1480 -> 1.48k: axis labels that fit."""
+    for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(v) >= scale:
+            return f"{v / scale:.3g}{suffix}"
+    return f"{v:.3g}"
+
+
 def line_chart(title: str, series: dict[str, list[float]], xs: list[int], unit: str = "",
                width: int = 560, height: int = 170) -> dict[str, Any]:
     pad_l, pad_r, pad_t, pad_b = 52, 10, 10, 22
@@ -110,7 +118,7 @@ def line_chart(title: str, series: dict[str, list[float]], xs: list[int], unit: 
                       "dots": pts if len(pts) <= 60 else [], "last": s[-1] if s else 0.0,
                       "values": [{"x": x, "v": v} for x, v in zip(xs, s)]})
     return {"title": title, "unit": unit, "width": width, "height": height, "lines": lines,
-            "vmax": vmax, "x0": x0, "x1": x1, "pad_l": pad_l, "pad_r": pad_r, "pad_t": pad_t,
+            "vmax": vmax, "vmax_label": compact(vmax), "x0": x0, "x1": x1, "pad_l": pad_l, "pad_r": pad_r, "pad_t": pad_t,
             "pad_b": pad_b, "empty": not xs}
 
 
@@ -181,6 +189,7 @@ def job_view(job: dict[str, Any], windows: dict[str, Any] | None, stats: Sequenc
     if selected is None or selected not in frames:
         selected = next((f for f in frames if f in done_frames), frames[0] if frames else 0)
     vmax = max((float(r["render_ms"]) for r in records), default=0.0)
+    vmax_frame = max((float(r["render_ms"]) for r in by_frame.get(selected, [])), default=0.0)
     shot_cells, shot_vmax = shot_heatmap(grid, records)
     strip = []
     for f in frames:
@@ -207,7 +216,8 @@ def job_view(job: dict[str, Any], windows: dict[str, Any] | None, stats: Sequenc
         "job": job, "spec": spec, "width": width, "height": height, "grid": grid,
         "window_size": windows.get("window_size") or (grid[0]["w"] if grid else 0),
         "frames": strip, "selected": selected, "vmax": vmax,
-        "cells": heatmap(grid, by_frame.get(selected, []), vmax),
+        "vmax_frame": vmax_frame,
+        "cells": heatmap(grid, by_frame.get(selected, []), vmax_frame),
         "shot": {"cells": shot_cells, "vmax": shot_vmax},
         "legend": [color(i / 10) for i in range(11)],
         "charts": charts(stats), "timeline": timeline(records),

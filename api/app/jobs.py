@@ -232,17 +232,23 @@ def job_out(ctx: Context, job_id: str, job: dict[str, Any]) -> JobOut:
     wt = ctx.window_times(job_id)
     mean_ms = wt.total_ms / wt.count if wt.count else None
     eta = None
+    started = _f(job.get("started_at"))
     if state in ("queued", "running") and mean_ms is not None:
         left = total - done
-        parallel = max(1, min(ctx.live_worker_count(), len(plan.tasks)))
-        eta = round(left * mean_ms / 1000.0 / parallel, 3)
+        # Windows left at the pace measured so far (window times plus the farm's overhead per
+        # task); before that is known, at the mean window time on the live workers.
+        if started is not None and done > 0 and time.time() > started:
+            eta = left * (time.time() - started) / done
+        else:
+            eta = left * mean_ms / 1000.0 / max(1, min(ctx.live_worker_count(), len(plan.tasks)))
+        eta = round(eta, 3)
     spec = json.loads(job["spec"])
     scene = ctx.records.job_scene(job_id) or spec["scene"]
     spec["scene"] = scene
     base = f"/v1/jobs/{job_id}"
     return JobOut(
         id=job_id, state=state, reason=job.get("reason", ""), scene=scene, spec=spec,
-        created_at=float(job["created_at"]), started_at=_f(job.get("started_at")),
+        created_at=float(job["created_at"]), started_at=started,
         finished_at=_f(job.get("finished_at")), window_size=plan.window_size,
         windows_per_frame=per_frame, tasks=len(plan.tasks),
         progress=Progress(windows_done=done, windows_total=total,

@@ -87,7 +87,7 @@ class JobOut(BaseModel):
     window_ms_mean: float | None = Field(
         default=None, description="mean measured render time of the windows done so far")
     eta_seconds: float | None = Field(
-        default=None, description="windows left x mean window time / workers, while running")
+        default=None, description="seconds left at the pace measured so far, while queued or running")
     links: dict[str, str] = Field(default_factory=dict)
 
 

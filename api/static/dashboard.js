@@ -77,11 +77,27 @@
   var selected = job.selected;
   var received = 0, seen = 0;
 
+  var scaleMode = "frame";
+  function windowIndex(key) { return String(parseInt(String(key).replace(/^w/, ""), 10)); }
+  function frameMax(f) {
+    var m = 0, full = cellsOf(f), part = live[String(f)] || {};
+    Object.keys(full).forEach(function (k) { m = Math.max(m, full[k].ms); });
+    Object.keys(part).forEach(function (k) { m = Math.max(m, part[k].ms); });
+    return m;
+  }
+  function scaleMax() { return scaleMode === "frame" ? frameMax(selected) : vmax; }
+  $all("[data-scale]").forEach(function (b) {
+    b.addEventListener("click", function () {
+      scaleMode = b.dataset.scale;
+      $all("[data-scale]").forEach(function (o) { o.classList.toggle("on", o === b); });
+      paint();
+    });
+  });
   function cellsOf(f) { return records[String(f)] || {}; }
   function liveOf(f) { return live[String(f)] || (live[String(f)] = {}); }
 
   function paint() {
-    var full = cellsOf(selected), partial = live[String(selected)] || {};
+    var full = cellsOf(selected), partial = live[String(selected)] || {}, top = scaleMax();
     $all("rect.cell", heat).forEach(function (rect) {
       var w = rect.dataset.window, d = full[w] || full[Number(w)], p = partial[w];
       var keys = ["ms", "worker", "tiled", "culled", "depth"];
@@ -92,13 +108,13 @@
         rect.dataset.ms = p.ms;
       }
       var ms = rect.dataset.ms;
-      rect.setAttribute("fill", ms === undefined ? PENDING : color(vmax > 0 ? ms / vmax : 0));
+      rect.setAttribute("fill", ms === undefined ? PENDING : color(top > 0 ? ms / top : 0));
       rect.classList.toggle("done", ms !== undefined);
     });
     heat.dataset.frame = selected;
     $("#heatmap-frame").textContent = selected;
     var vm = $("#heatmap-vmax");
-    if (vm) vm.textContent = fmt(vmax, 2) + " ms";
+    if (vm) vm.textContent = fmt(top, 2) + " ms";
   }
 
   function frameUrl(pattern, f) { return pattern.replace("NAME", name4(f)); }
@@ -198,11 +214,11 @@
     var es = new EventSource(job.api + "/events");
     document.body.dataset.sse = "open";
     es.addEventListener("window", function (e) {
-      var d = JSON.parse(e.data), slot = liveOf(d.frame);
+      var d = JSON.parse(e.data), slot = liveOf(d.frame), wi = windowIndex(d.window);
       received++;
       document.body.dataset.eventsReceived = received;
-      if (!slot[d.window]) {
-        slot[d.window] = { ms: d.ms, worker: d.worker };
+      if (!slot[wi]) {
+        slot[wi] = { ms: d.ms, worker: d.worker };
         // The stream replays the job's history first: count distinct windows, never twice.
         seen++;
         doneCount = Math.max(doneCount, Math.min(total, seen));

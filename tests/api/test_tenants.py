@@ -26,7 +26,7 @@ def test_requests_need_a_known_token(api):
 
 def test_token_create_prints_the_token_last(api, farm_env):
     run = subprocess.run([sys.executable, "-c", "from api.cli import main; main()", "token",
-                          "create", "--tenant", "cli-made"], env=farm_env, capture_output=True,
+                          "create", "--tenant", "cli-made"], check=False, env=farm_env, capture_output=True,
                          text=True, timeout=60)
     assert run.returncode == 0, run.stderr
     token = run.stdout.strip().splitlines()[-1]

@@ -1,0 +1,116 @@
+"""The dashboard in a real browser (headless Chromium through Playwright): log in, open a
+finished job and check its heatmap against windows.json, follow a live job to its end through
+the event stream, and look right at 1280 px and on a phone. Screenshots go to tests/artifacts/."""
+
+from __future__ import annotations
+
+import pytest
+from playwright.sync_api import expect, sync_playwright
+
+from tests.api.conftest import ARTIFACTS, wait_job
+
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+GRID_JOB = {"scene": "office:1", "width": 192, "height": 128, "window": 32, "frames": [0, 5],
+            "chunk": 3}  # 6 x 4 windows per frame
+
+
+@pytest.fixture(scope="module")
+def browser():
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
+                              args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def _login(page, api, token: str) -> None:
+    page.goto(api.url + "/")
+    expect(page).to_have_url(api.url + "/login?next=/")
+    page.fill("#token", token)
+    page.click("button[type=submit]")
+    expect(page.locator("h2")).to_contain_text("Jobs")
+
+
+def _records(client, job_id: str, frame: int) -> dict[int, float]:
+    windows = client.get(f"/v1/jobs/{job_id}/windows.json").json()["windows"]
+    return {w["window"]: w["render_ms"] for w in windows if w["frame"] == frame}
+
+
+def _heatmap_ms(page) -> dict[int, float]:
+    return page.eval_on_selector_all(
+        "#heatmap rect.cell",
+        "cells => Object.fromEntries(cells.map(c => [c.dataset.window, c.dataset.ms]))")
+
+
+def test_finished_job_heatmap_matches_windows_json(browser, api, tenant, workers):
+    job = tenant.post("/v1/jobs", json=GRID_JOB).json()
+    assert wait_job(tenant, job["id"])["state"] == "finished"
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    _login(page, api, tenant.token)
+    page.click(f"a[href='/jobs/{job['id']}']")
+    expect(page.locator("#job-state")).to_have_text("finished")
+    cells = page.locator("#heatmap rect.cell")
+    expect(cells).to_have_count(24)
+    for frame in (0, 4):
+        if frame:
+            page.click(f"#strip .frame[data-frame='{frame}']")
+            expect(page.locator("#heatmap")).to_have_attribute("data-frame", str(frame))
+            page.wait_for_function(
+                "() => document.querySelectorAll('#heatmap rect.cell[data-worker]').length == 24")
+        shown = _heatmap_ms(page)
+        expected = _records(tenant, job["id"], frame)
+        assert sorted(int(k) for k in shown) == sorted(expected)
+        for window, ms in expected.items():
+            assert float(shown[str(window)]) == pytest.approx(ms, rel=1e-9), window
+    # Hovering a window shows its details.
+    slowest = max(_records(tenant, job["id"], 4).items(), key=lambda kv: kv[1])[0]
+    page.hover(f"#heatmap rect.cell[data-window='{slowest}']")
+    tip = page.locator("#tip")
+    expect(tip).to_be_visible()
+    expect(tip).to_contain_text(f"window {slowest}")
+    expect(tip).to_contain_text("primitives tiled")
+    expect(tip).to_contain_text("apitest-w")
+    assert page.locator("#strip .frame img").count() == 6
+    assert page.locator(".chart svg polyline").count() >= 4
+    assert page.locator(".timeline rect").count() == 24 * 6
+    page.screenshot(path=str(ARTIFACTS / "dashboard-job-1280.png"), full_page=True)
+
+    phone = browser.new_page(viewport={"width": 390, "height": 844}, device_scale_factor=2,
+                             is_mobile=True, has_touch=True)
+    phone.context.add_cookies([{"name": "hiviz_token", "value": tenant.token,
+                                "url": api.url}])
+    phone.goto(f"{api.url}/jobs/{job['id']}")
+    expect(phone.locator("#heatmap rect.cell")).to_have_count(24)
+    overflow = phone.evaluate("document.scrollingElement.scrollWidth - window.innerWidth")
+    assert overflow <= 1, f"the page scrolls sideways on a phone by {overflow} px"
+    phone.tap(f"#heatmap rect.cell[data-window='{slowest}']")
+    expect(phone.locator("#tip")).to_be_visible()
+    phone.screenshot(path=str(ARTIFACTS / "dashboard-job-phone.png"), full_page=True)
+    page.goto(api.url + "/")
+    page.screenshot(path=str(ARTIFACTS / "dashboard-jobs-1280.png"))
+    page.goto(api.url + "/workers")
+    expect(page.locator("#workers tbody tr")).to_have_count(2)
+    page.screenshot(path=str(ARTIFACTS / "dashboard-workers-1280.png"))
+    page.close()
+    phone.close()
+
+
+def test_live_job_followed_through_sse(browser, api, tenant, workers):
+    job = tenant.post("/v1/jobs", json={**GRID_JOB, "frames": [0, 11], "chunk": 2}).json()
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.context.add_cookies([{"name": "hiviz_token", "value": tenant.token, "url": api.url}])
+    page.goto(f"{api.url}/jobs/{job['id']}")
+    page.wait_for_function("() => Number(document.body.dataset.eventsReceived || 0) > 0",
+                           timeout=60_000)
+    if page.locator("#job-state").inner_text() != "finished":
+        page.screenshot(path=str(ARTIFACTS / "dashboard-live-1280.png"), full_page=True)
+    expect(page.locator("#job-state")).to_have_text("finished", timeout=120_000)
+    # After the end the page reloads itself with the finished job's figures.
+    page.wait_for_function(
+        "() => document.querySelectorAll('#heatmap rect.cell[data-worker]').length == 24",
+        timeout=30_000)
+    expect(page.locator("#windows-done")).to_have_text(str(24 * 12))
+    page.screenshot(path=str(ARTIFACTS / "dashboard-live-finished-1280.png"), full_page=True)
+    page.close()
