@@ -16,7 +16,7 @@ from tests.deploy.netns import Host, Lab
 from worker.redis_server import redis_server_binary
 
 ROOT = Path(__file__).resolve().parents[2]
-REDIS_PORT, S3_PORT = 6379, 5000
+REDIS_PORT, S3_PORT, API_PORT = 6379, 5000, 8000
 BUCKET = "hiviz-farm"
 
 
@@ -31,6 +31,7 @@ class MultiHostFarm:
     client: Host
     env: dict[str, str]
     workers: dict[str, list[str]] = field(default_factory=dict)  # host -> worker names
+    client_env: dict[str, str] | None = None  # set by add_api_host: the client uses the API
 
     @classmethod
     def start(cls, workdir: Path, extra_env: dict[str, str] | None = None) -> MultiHostFarm:
@@ -100,6 +101,27 @@ class MultiHostFarm:
         except BaseException:
             lab.close()
             raise
+
+    def add_api_host(self, name: str = "api") -> Host:
+        """`hiviz serve` on a host of its own; the client then talks only to it (with a token)."""
+        host = self.lab.add_host(name)
+        self.lab.run(
+            host,
+            [hiviz_binary(), "serve", "--host", host.address, "--port", str(API_PORT)],
+            self.env,
+            "api",
+        )
+        self.lab.wait_port(self.client, host.address, API_PORT, timeout=60)
+        made = self.lab.call(
+            self.client, [hiviz_binary(), "token", "create", "--tenant", "deploy-test"], self.env
+        )
+        assert made.returncode == 0, made.stderr
+        self.client_env = {
+            **self.env,
+            "HIVIZ_API_URL": f"http://{host.address}:{API_PORT}",
+            "HIVIZ_TOKEN": made.stdout.strip().splitlines()[-1],
+        }
+        return host
 
     def add_worker_host(self, name: str, processes: int = 1) -> Host:
         host = self.lab.add_host(name)

@@ -1,5 +1,6 @@
 """A farm over hosts of its own (network namespaces on a private bridge): Redis and S3 (moto) on
-one host, the client on another, a worker on each of two more. Jobs finish bit-identical to a
+one host, the API on another, the client (which talks only to the API) on a third, a worker on
+each of two more. Jobs finish bit-identical to a
 local render, also when a worker host is cut off the network or loses all its processes mid-job.
 Needs root (it creates namespaces); every namespace, link and process is removed afterwards.
 """
@@ -38,6 +39,7 @@ def farm(tmp_path):
     farm = MultiHostFarm.start(tmp_path / "lab")
     lab = farm.lab
     try:
+        farm.add_api_host()
         yield farm
     finally:
         farm.close()
@@ -123,6 +125,7 @@ def _strike_mid_job(farm: MultiHostFarm, tmp_path, reference, strike) -> None:
                 hit["retaken_at"] = snap["t"]
 
     final, _ = follow(farm, proc, watch)
+    assert final["via"] == "api"
     assert hit, "hosta never held a render task mid-job"
     task_frames = next(t.frames for t in _plan_tasks() if t.id == hit["task"])
     assert_complete_and_identical(tmp_path / "out", reference, work_differs_in=task_frames)
