@@ -182,6 +182,26 @@ def test_a_broken_scene_fails_the_job_with_the_reason_and_stops(harness):
     assert not state.running(job_id)
 
 
+def test_a_worker_that_keeps_failing_is_kept_off_the_job(harness, tmp_path):
+    # w1's scene cache is unusable (a file where its folder should be): every task fails there.
+    (tmp_path / "not-a-folder").write_text("")
+    bad = harness.start_worker(HIVIZ_CACHE_DIR=str(tmp_path / "not-a-folder" / "cache"))
+    harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    spec = JobSpec(scene="office:1", frames=(0, 7), width=64, height=64, window=32, chunk=2)
+    job_id = farm.submit(spec)
+    state = farm.state
+    assert wait_job(state, job_id, 90, harness) == "finished"
+    fails = state.worker_failures(job_id)
+    limit = farm.settings.worker_failure_limit
+    assert limit <= fails.get(bad.name, 0) <= limit + 1  # failed, then kept off
+    assert "w2" not in fails
+    records = json.loads((storage_root(harness) / "jobs" / job_id / "windows.json").read_text())["windows"]
+    assert {r["worker"] for r in records} == {"w2"}
+    assert_same_frames(storage_root(harness) / "jobs" / job_id, reference(spec, tmp_path), range(8))
+
+
 def test_memory_cap_fails_the_task_with_the_reason_and_the_worker_keeps_serving(harness):
     worker = harness.start_worker(HIVIZ_TASK_MEMORY_MB="24")
     harness.wait_workers_alive()
