@@ -53,9 +53,9 @@ class Context:
     def __init__(self, settings: ApiSettings):
         self.settings = settings
         self.rq = redis.Redis.from_url(settings.redis, health_check_interval=30)
-        self.farm = Farm(settings.redis, settings)
-        self.state: FarmState = self.farm.state
+        self.state = FarmState(self.rq)
         self.r = self.state.r  # str responses
+        self._farm: Farm | None = None
         self.records = Records(self.r)
         self.aio = aioredis.Redis.from_url(settings.redis, decode_responses=True)
         self._plans = _Lru(512)
@@ -72,6 +72,15 @@ class Context:
 
     def live_worker_count(self) -> int:
         return len(self.live_workers())
+
+    @property
+    def farm(self) -> Farm:
+        """The farm handle, made on first use: it asks Redis for the farm's storage, and the
+        API must start (and say it is not ready) while Redis is down."""
+        if self._farm is None:
+            self._farm = Farm(self.settings.redis, self.settings)
+            self._farm.state = self.state
+        return self._farm
 
     @property
     def storage_url(self) -> str:

@@ -52,6 +52,7 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
         app.include_router(module.router)
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
 
+    app.openapi = lambda: _openapi(app)
     problems = {cls.slug: cls for cls in all_problem_types()}
 
     @app.get("/problems/{slug}", response_class=HTMLResponse, include_in_schema=False)
@@ -63,3 +64,39 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
                 f"<p>HTTP {cls.status}. {(cls.__doc__ or '').strip()}</p>")
 
     return app
+
+
+def _openapi(app: FastAPI) -> dict:
+    """FastAPI's schema, with errors documented as they are sent: `application/problem+json`
+    (validation errors with their field paths), and 401 on every operation that needs a token."""
+    if app.openapi_schema:
+        return app.openapi_schema
+    from fastapi.openapi.utils import get_openapi
+
+    from api.app.errors import PROBLEM_JSON
+    from api.app.schemas import Problem, ValidationProblem
+
+    schema = get_openapi(title=app.title, version=app.version, description=app.description,
+                         routes=app.routes, tags=app.openapi_tags)
+    components = schema.setdefault("components", {}).setdefault("schemas", {})
+    for model in (Problem, ValidationProblem):
+        components[model.__name__] = model.model_json_schema(
+            ref_template="#/components/schemas/{model}")
+    ref = {"$ref": "#/components/schemas/Problem"}
+    for operations in schema.get("paths", {}).values():
+        for op in operations.values():
+            responses = op.setdefault("responses", {})
+            if op.get("security"):
+                responses.setdefault("401", {"description": "missing or unknown bearer token"})
+            for code, response in responses.items():
+                if not code.isdigit() or int(code) < 400:
+                    continue
+                content = response.pop("content", {}) or {}
+                body = content.get("application/json", {}).get("schema") or ref
+                if code == "422":
+                    body = {"$ref": "#/components/schemas/ValidationProblem"}
+                response["content"] = {PROBLEM_JSON: {"schema": body}}
+    for unused in ("HTTPValidationError", "ValidationError"):
+        components.pop(unused, None)
+    app.openapi_schema = schema
+    return schema

@@ -2,9 +2,10 @@
 
 Gauges come straight from RQ and the farm state (queue depths, running and failed tasks, live
 workers, jobs by state). Counters and the window-time histogram come from tailing the event
-streams of active jobs: each scrape reads only the events after the last one it saw, so they
-count every window, frame and failure once per API process (Prometheus handles the reset when
-the process restarts).
+streams of jobs: active ones, and every job created since the process started (so a job that
+starts and ends between two scrapes is counted too). Each scrape reads only events after the
+last one it saw, so every window, frame and failure counts once per API process (Prometheus
+handles the reset when the process restarts).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from worker.state import PREFIX, TERMINAL, FarmState
 
 INGEST_QUEUE_NOTE = "ingest tasks share hiviz-high"
 RATE_WINDOW_S = 60.0
+MAX_TRACKED = 20_000
 
 
 class FarmMetrics:
@@ -40,6 +42,9 @@ class FarmMetrics:
             registry=self.registry)
         self.registry.register(_Gauges(self))
         self._cursors: dict[str, str] = {}
+        self._since = time.time()  # jobs created after this are new to us
+        self._ended: deque[str] = deque(maxlen=20_000)  # read to their end: never again
+        self._ended_set: set[str] = set()
         self._recent: deque[float] = deque()
         self._lock = threading.Lock()
 
@@ -47,7 +52,10 @@ class FarmMetrics:
         state = self.ctx.state
         with self._lock:
             active = set(state.active_jobs())
-            for job_id in active | set(self._cursors):
+            now = time.time()
+            new = set(state.r.zrangebyscore(f"{PREFIX}:jobs", self._since - 5.0, "+inf"))
+            self._since = now
+            for job_id in active | (new - self._ended_set):
                 cursor = self._cursors.get(job_id, "0-0")
                 while True:
                     got = state.events(job_id, after=cursor, count=5000)
@@ -56,10 +64,15 @@ class FarmMetrics:
                     for eid, kind, data in got:
                         self._count(eid, kind, data)
                     cursor = got[-1][0]
-                if job_id in active:
-                    self._cursors[job_id] = cursor
-                else:
-                    self._cursors.pop(job_id, None)  # it ended: its last events are counted
+                self._cursors[job_id] = cursor  # kept: a retried job continues from here
+                if job_id not in active and job_id not in self._ended_set:
+                    self._ended.append(job_id)
+                    self._ended_set.add(job_id)
+                elif job_id in active:
+                    self._ended_set.discard(job_id)
+            while len(self._cursors) > MAX_TRACKED:
+                self._cursors.pop(next(iter(self._cursors)))
+            self._ended_set &= set(self._ended)
             cutoff = time.time() - RATE_WINDOW_S
             while self._recent and self._recent[0] < cutoff:
                 self._recent.popleft()

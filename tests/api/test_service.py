@@ -1,0 +1,140 @@
+"""Health, readiness, metrics and workers; the CLI (`hiviz submit --wait --download`, status,
+jobs, cancel, download) against the live API; the single-user mode; import boundaries."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.api.conftest import SMALL_JOB, wait_job
+
+
+def test_health_and_readiness(api):
+    assert httpx.get(api.url + "/healthz").json() == {"status": "ok", "checks": {}}
+    ready = httpx.get(api.url + "/readyz")
+    assert ready.status_code == 200
+    assert ready.json()["checks"] == {"redis": "ok", "storage": "ok"}
+
+
+def test_readiness_says_when_redis_is_gone(farm_env, tmp_path):
+    import asyncio
+
+    from api.app import create_app
+    from api.app.settings import ApiSettings
+
+    app = create_app(ApiSettings(redis_url="redis://127.0.0.1:1/0",
+                                 storage_url=(tmp_path / "s").as_uri()))
+
+    async def probe():
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
+            return await c.get("/readyz")
+
+    response = asyncio.run(probe())
+    assert response.status_code == 503
+    assert response.json()["checks"]["redis"].startswith("unreachable")
+
+
+def test_metrics_count_the_farm(tenant, workers, api):
+    job = tenant.post("/v1/jobs", json=SMALL_JOB).json()
+    wait_job(tenant, job["id"])
+    text = httpx.get(api.url + "/metrics").text
+    values = {}
+    for line in text.splitlines():
+        if line and not line.startswith("#"):
+            name, value = line.rsplit(" ", 1)
+            values[name] = float(value)
+    assert values["hiviz_windows_rendered_total"] >= 16
+    assert values["hiviz_frames_assembled_total"] >= 4
+    assert values["hiviz_window_render_seconds_count"] == values["hiviz_windows_rendered_total"]
+    assert values["hiviz_workers_live"] == 2
+    for queue in ("hiviz-high", "hiviz-normal", "hiviz-low"):
+        assert f'hiviz_queue_depth{{queue="{queue}"}}' in values
+    assert values["hiviz_windows_per_second"] > 0
+    again = httpx.get(api.url + "/metrics").text  # a second scrape counts nothing twice
+    assert f"hiviz_windows_rendered_total {values['hiviz_windows_rendered_total']}" in again
+
+
+def test_workers_list(tenant, workers):
+    listed = tenant.get("/v1/workers").json()["workers"]
+    assert sorted(w["name"] for w in listed) == ["apitest-w1", "apitest-w2"]
+    for w in listed:
+        assert w["heartbeat_age_s"] < 5 and w["pid"] > 0
+        assert w["load"] is not None and 0 <= w["load"] <= 1
+
+
+def _hiviz(env, *args, timeout=180):
+    return subprocess.run([sys.executable, "-c", "from api.cli import main; main()", *args],
+                          env=env, capture_output=True, text=True, timeout=timeout, check=False)
+
+
+def test_cli_submit_wait_download(api, tenant, workers, farm_env, tmp_path):
+    env = {**farm_env, "HIVIZ_API_URL": api.url, "HIVIZ_TOKEN": tenant.token}
+    out = tmp_path / "out"
+    run = _hiviz(env, "submit", "office:1", "--size", "64x64", "--window", "32", "--frames",
+                 "0-1", "--wait", "--download", str(out))
+    assert run.returncode == 0, run.stderr
+    job_id = run.stdout.strip().splitlines()[-1]
+    assert len(job_id) == 32
+    assert (out / "frames" / "0001.png").exists() and (out / "windows.json").exists()
+    status = _hiviz(env, "status", job_id)
+    assert status.returncode == 0 and "finished" in status.stdout and "8/8 windows" in status.stdout
+    listing = _hiviz(env, "jobs")
+    assert job_id in listing.stdout
+    again = tmp_path / "again"
+    assert _hiviz(env, "download", job_id, str(again)).returncode == 0
+    assert (again / "frames" / "0000.exr").read_bytes() == (out / "frames" / "0000.exr").read_bytes()
+    bad = _hiviz(env, "submit", "office:1", "--size", "64x64", "--window", "8", "--frames", "0")
+    assert bad.returncode == 2 and "body.window" in bad.stderr
+    long_job = _hiviz(env, "submit", "office:1", "--size", "64x64", "--window", "32", "--frames",
+                      "0-40", "--chunk", "1")
+    cancelled = _hiviz(env, "cancel", long_job.stdout.strip().splitlines()[-1])
+    assert cancelled.returncode == 0 and "cancelled" in cancelled.stdout
+
+
+def test_cli_uploads_a_bundle(api, tenant, workers, farm_env, tmp_path):
+    from tests.api import bundles
+
+    bundle = tmp_path / "shot.glb"
+    bundle.write_bytes(bundles.cube_glb(size=4.0))
+    env = {**farm_env, "HIVIZ_API_URL": api.url, "HIVIZ_TOKEN": tenant.token}
+    run = _hiviz(env, "submit", str(bundle), "--size", "64x64", "--window", "32", "--frames",
+                 "0", "--wait")
+    assert run.returncode == 0, run.stderr
+    assert "12 triangles" in run.stderr and "Cam" in run.stderr
+    scenes = tenant.get("/v1/scenes").json()["scenes"]
+    assert [s["filename"] for s in scenes] == ["shot.glb"]
+
+
+def test_no_auth_mode(tmp_path, redis_server):
+    import asyncio
+
+    from api.app import create_app
+    from api.app.settings import ApiSettings
+
+    with pytest.raises(ValueError, match="127.0.0.1 only"):
+        ApiSettings(no_auth=True, host="0.0.0.0")
+    app = create_app(ApiSettings(no_auth=True, redis_url=redis_server.url,
+                                 storage_url=(tmp_path / "s").as_uri()))
+
+    async def probe():
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
+            return await c.get("/v1/jobs"), await c.get("/")
+
+    jobs, page = asyncio.run(probe())
+    assert jobs.status_code == 200
+    assert page.status_code == 200 and "Single-user mode: no authentication" in page.text
+
+
+def test_api_imports_without_the_compiled_core():
+    code = ("import sys; import api.app; app = api.app.create_app; from api.app import main, figures; "
+            "import api.client, api.cli.service, api.tasks; "
+            "assert 'renderer._core' not in sys.modules, 'the API loaded the core'; print('ok')")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, check=False, cwd=Path(__file__).resolve().parents[2])
+    assert run.returncode == 0 and run.stdout.strip() == "ok", run.stderr
