@@ -239,11 +239,14 @@ def totals(records: Sequence[dict]) -> dict[str, Any]:
 
 def environment():
     import jinja2
+    import markupsafe
 
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES),
                              autoescape=jinja2.select_autoescape(["html", "j2"]),
                              trim_blocks=True, lstrip_blocks=True)
-    env.globals["inline_static"] = lambda name: (STATIC / name).read_text(encoding="utf-8")
+    # Our own static files, inlined verbatim into a standalone page (never user data).
+    env.globals["inline_static"] = lambda name: markupsafe.Markup(
+        (STATIC / name).read_text(encoding="utf-8"))
     return env
 
 
