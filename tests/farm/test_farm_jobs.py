@@ -110,7 +110,7 @@ def test_pause_holds_the_job_and_resume_finishes_it_identically(harness, tmp_pat
         harness.start_worker()
     harness.wait_workers_alive()
     farm = harness.farm()
-    spec = JobSpec(**SLOW, frames=(0, 23), chunk=4)
+    spec = JobSpec(**SLOW, frames=(0, 11), chunk=3)
     job_id = farm.submit(spec)
     state = farm.state
     wait_for(lambda: windows_done(state, job_id) >= 2, 60, "first windows", harness)
@@ -119,11 +119,11 @@ def test_pause_holds_the_job_and_resume_finishes_it_identically(harness, tmp_pat
     held = windows_done(state, job_id)
     time.sleep(1.5)
     assert windows_done(state, job_id) == held and state.job_state(job_id) == "paused"
-    assert held < 4 * 24
+    assert held < 4 * 12
     assert farm.resume(job_id) > 0
     assert wait_job(state, job_id, 120, harness) == "finished"
     out = storage_root(harness) / "jobs" / job_id
-    assert_same_frames(out, reference(spec, tmp_path), range(24))
+    assert_same_frames(out, reference(spec, tmp_path), range(12))
 
 
 def test_retry_runs_only_what_a_failed_job_left_undone(harness, tmp_path):

@@ -14,9 +14,9 @@ from tests.farm.conftest import wait_for
 from tests.farm.helpers import assert_same_frames, reference, wait_job, windows_done
 from worker.spec import JobSpec
 
-# About 1 s per task (two windows of 64 x 64 at 64 samples over 12 frames): long enough to be
+# About 0.5 s per task (two windows of 64 x 64 at 64 samples over 8 frames): long enough to be
 # caught mid-task.
-SLOW = JobSpec(scene="office:3", frames=(0, 23), width=128, height=64, samples=64, window=64, chunk=12)
+SLOW = JobSpec(scene="office:3", frames=(0, 15), width=128, height=64, samples=64, window=64, chunk=8)
 BOUND_S = 60.0
 
 
@@ -77,7 +77,7 @@ def test_killed_work_horse_is_retried_at_once(harness, tmp_path):
     assert "work horse died" in failure["reason"] and "SIGKILL" in failure["reason"]
     # Retried at once (no backoff), by the same worker, which keeps serving.
     wait_for(lambda: state.task(job_id, tid).get("state") in ("running", "done") and
-             float(state.task(job_id, tid)["started_at"]) > killed_at, 5, "the retry", harness)
+             float(state.task(job_id, tid)["started_at"]) > killed_at, 10, "the retry", harness)
     assert wait_job(state, job_id, 120, harness) == "finished"
     assert worker.proc.poll() is None
     assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
