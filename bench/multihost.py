@@ -22,13 +22,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.deploy.multihost import MultiHostFarm  # noqa: E402
-from worker.spec import JobSpec  # noqa: E402
+import itertools
+
+from tests.deploy.multihost import MultiHostFarm
+from worker.spec import JobSpec
 
 
 def pct(values: list[float], q: float) -> float:
     values = sorted(values)
-    return values[min(len(values) - 1, int(round(q * (len(values) - 1))))] if values else 0.0
+    return values[min(len(values) - 1, round(q * (len(values) - 1)))] if values else 0.0
 
 
 def run(spec: JobSpec, hosts: int, storage: str, workdir: Path) -> dict:
@@ -73,7 +75,7 @@ def run(spec: JobSpec, hosts: int, storage: str, workdir: Path) -> dict:
         per_worker[t["worker"]].append((t["started_at"], t["ended_at"]))
     for spans in per_worker.values():
         spans.sort()
-        gaps += [b[0] - a[1] for a, b in zip(spans, spans[1:]) if b[0] >= a[1]]
+        gaps += [b[0] - a[1] for a, b in itertools.pairwise(spans) if b[0] >= a[1]]
     busy = sum(t["ended_at"] - t["started_at"] for t in tasks)
     return {
         "hosts": hosts,

@@ -15,7 +15,6 @@ import json
 import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import psutil
@@ -76,7 +75,6 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for ref in args.scenes:
             scene = load_scene_spec(ref)
-            t = time.time()
             blob = scene.to_core().octree_blob()
             pack = Path(tmp) / f"{ref.replace(':', '-')}.hvpack"
             write_pack(scene, pack, blob)
@@ -86,18 +84,29 @@ def main() -> int:
             after = me.memory_full_info()
             for window in args.windows:
                 for samples in args.samples:
-                    spec = {"scene": str(pack), "frames": (0, 1), "width": args.size,
-                            "height": args.size, "samples": samples}
+                    spec = {
+                        "scene": str(pack),
+                        "frames": (0, 1),
+                        "width": args.size,
+                        "height": args.size,
+                        "samples": samples,
+                    }
                     h = horse(loaded, spec, window)
-                    print(json.dumps({
-                        "scene": ref, "pack_mib": mib(pack.stat().st_size),
-                        "pack_build_s": round(time.time() - t, 1),
-                        "worker_rss_with_scene_mib": mib(after.rss),
-                        "scene_load_uss_mib": mib(after.uss - before.uss),
-                        "window": window, "samples": samples,
-                        "horse_private_peak_mib": mib(h["uss_peak"]),
-                        "horse_private_added_mib": mib(h["uss_peak"] - h["uss_start"])}),
-                        flush=True)
+                    print(
+                        json.dumps(
+                            {
+                                "scene": ref,
+                                "pack_mib": mib(pack.stat().st_size),
+                                "worker_rss_with_scene_mib": mib(after.rss),
+                                "scene_load_uss_mib": mib(after.uss - before.uss),
+                                "window": window,
+                                "samples": samples,
+                                "horse_private_peak_mib": mib(h["uss_peak"]),
+                                "horse_private_added_mib": mib(h["uss_peak"] - h["uss_start"]),
+                            }
+                        ),
+                        flush=True,
+                    )
             del loaded
     return 0
 

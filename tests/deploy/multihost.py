@@ -170,7 +170,13 @@ class MultiHostFarm:
         if planned_workers:
             argv.append(str(planned_workers))
         return self.lab.run(
-            self.client, argv, self.env, "client-err", stdout=subprocess.PIPE, text=True, cwd=ROOT
+            self.client,
+            argv,
+            self.client_env or self.env,
+            "client-err",
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
         )
 
     def close(self) -> None:
