@@ -84,7 +84,11 @@ private:
         if (m_pipe.box_visibility(n.tight(), n.reach(), world, true, inside) != Visibility::Visible) return;
         for (uint32_t k = 0; k < n.item_count; ++k) {
             const uint32_t inst = tree.items()[n.item_begin + k];
-            if (m_pipe.first_instance_visit(inst)) visit_instance(inst, inside);  // it may sit in several nodes
+            if (!m_pipe.first_instance_visit(inst)) continue;  // it may sit in several nodes
+            // The instance's world bounds against the frustum first: cheaper than its own view.
+            const int side = inside ? 1 : m_pipe.box_frustum_side(m_pipe.scene.instance_bounds[inst], world);
+            if (side < 0) continue;
+            visit_instance(inst, side > 0);
         }
         int order[8];
         front_to_back_octants(near_octant(n, world.eye_local), order);

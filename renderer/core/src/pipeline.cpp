@@ -83,6 +83,7 @@ InstanceView Pipeline::instance_view(uint32_t instance) {
     AffineD inv = m.inverse();
     v.eye_local = {float(inv.m[3]), float(inv.m[7]), float(inv.m[11])};
     v.mirrored = m.det() < 0;
+    set_local_planes(v, m);
     return v;
 }
 
@@ -90,7 +91,32 @@ InstanceView Pipeline::world_view() {
     InstanceView v;
     v.cam_from_local = camera.view.to_float();
     v.eye_local = {float(camera.position[0]), float(camera.position[1]), float(camera.position[2])};
+    set_local_planes(v, camera.view);
     return v;
+}
+
+void Pipeline::set_local_planes(InstanceView& v, const AffineD& m) const {
+    // n . (A p + t) + d = (A^T n) . p + (n . t + d)
+    for (int k = 0; k < 6; ++k) {
+        const Plane& pl = m_window_planes[k];
+        const double n[3] = {pl.a, pl.b, pl.c};
+        for (int j = 0; j < 3; ++j) v.plane_n[k][j] = float(n[0] * m.m[j] + n[1] * m.m[4 + j] + n[2] * m.m[8 + j]);
+        v.plane_d[k] = float(n[0] * m.m[3] + n[1] * m.m[7] + n[2] * m.m[11] + pl.d);
+    }
+}
+
+int Pipeline::box_frustum_side(const Box3& box, const InstanceView& view) const {
+    const Vec3 c = (box.lo + box.hi) * 0.5f, h = (box.hi - box.lo) * 0.5f;
+    bool all_in = true;
+    for (int k = 0; k < 6; ++k) {
+        const float* n = view.plane_n[k];
+        const float dist = n[0] * c.x + n[1] * c.y + n[2] * c.z + view.plane_d[k];
+        const float r = std::fabs(n[0]) * h.x + std::fabs(n[1]) * h.y + std::fabs(n[2]) * h.z;
+        if (dist + r < 0) return -1;  // every corner outside this (widened) plane
+        // Inside with a margin for float noise between this and transformed vertices.
+        all_in &= dist - r > 1e-5f * (std::fabs(dist) + r);
+    }
+    return all_in ? 1 : 0;
 }
 
 void Pipeline::project(const double p[3], ScreenVertex& v) const {
@@ -103,41 +129,29 @@ void Pipeline::project(const double p[3], ScreenVertex& v) const {
 
 // --- cubes -----------------------------------------------------------------------------------
 
-bool Pipeline::box_inside_frustum(const Box3& box, const InstanceView& view) const {
-    for (int i = 0; i < 8; ++i) {
-        const Vec3 c = view.cam_from_local.apply(box.corner(i));
-        for (const Plane& pl : m_window_planes)
-            if (!(pl.evalf(c) > 1e-3f * (std::fabs(c.z) + 1.f))) return false;  // a margin for float noise
-    }
-    return true;
-}
-
 Visibility Pipeline::box_visibility(const Box3& box, const Box3& reach, const InstanceView& view, bool occlusion,
                                     bool& inside) {
     ++stats.nodes_visited;
-    Vec3 c[8];
-    for (int i = 0; i < 8; ++i) c[i] = view.cam_from_local.apply(box.corner(i));
     if (!inside) {
-        // Completely outside one plane of the (widened) window frustum: outside.
-        bool all_in = true;
-        for (const Plane& pl : m_window_planes) {
-            int out = 0, in = 0;
-            for (int i = 0; i < 8; ++i) {
-                const float e = pl.evalf(c[i]);
-                out += e < 0;
-                in += e > 1e-3f * (std::fabs(c[i].z) + 1.f);
-            }
-            if (out == 8) { ++stats.nodes_culled_frustum; return Visibility::OutsideFrustum; }
-            all_in &= in == 8;
-        }
-        // The box inside is necessary for what it stands for to be inside; then check that.
-        inside = all_in && box_inside_frustum(reach, view);
+        const int side = box_frustum_side(box, view);
+        if (side < 0) { ++stats.nodes_culled_frustum; return Visibility::OutsideFrustum; }
+        // The box inside is necessary for what it stands for (its reach) to be inside.
+        inside = side > 0 && box_frustum_side(reach, view) > 0;
     }
     if (!occlusion) return Visibility::Visible;
+    Vec3 c[8];
+    for (int i = 0; i < 8; ++i) c[i] = view.cam_from_local.apply(box.corner(i));
     // The viewpoint inside the cube, or the cube meeting the near plane: visible (seed 2.1.1).
     if (!inside)
         for (int i = 0; i < 8; ++i)
             if (-c[i].z <= camera.near_plane) return Visibility::Visible;
+    // Each corner's screen position, once (a corner belongs to up to three front faces).
+    ScreenVertex sv[8];
+    if (use_pyramid())
+        for (int i = 0; i < 8; ++i) {
+            const double p[3] = {c[i].x, c[i].y, c[i].z};
+            project(p, sv[i]);
+        }
 
     bool any_face_in_window = false;
     for (int axis = 0; axis < 3; ++axis) {
@@ -155,12 +169,9 @@ Visibility Pipeline::box_visibility(const Box3& box, const Box3& reach, const In
             double wmax = 0;
             for (int i = 0; i < 8; ++i) {
                 if (((i >> axis) & 1) != side) continue;
-                double p[3] = {c[i].x, c[i].y, c[i].z};
-                ScreenVertex sv;
-                project(p, sv);
-                minX = std::min(minX, sv.X); maxX = std::max(maxX, sv.X);
-                minY = std::min(minY, sv.Y); maxY = std::max(maxY, sv.Y);
-                wmax = std::max(wmax, sv.w);
+                minX = std::min(minX, sv[i].X); maxX = std::max(maxX, sv[i].X);
+                minY = std::min(minY, sv[i].Y); maxY = std::max(maxY, sv[i].Y);
+                wmax = std::max(wmax, sv[i].w);
             }
             SampleRect r = sample_rect_of(minX, minY, maxX, maxY, m_s);
             r = intersect({r.x0 - 1, r.y0 - 1, r.x1 + 1, r.y1 + 1}, m_clip);  // a sample of slack

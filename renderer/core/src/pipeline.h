@@ -25,6 +25,10 @@ struct InstanceView {
     Affine cam_from_local;
     Vec3 eye_local;
     bool mirrored = false;  // negative determinant: front faces wind clockwise (as glTF says)
+    // The window's frustum planes in local space (normal, offset): boxes are tested by their
+    // center and half extent against these instead of transforming eight corners.
+    float plane_n[6][3];
+    float plane_d[6];
 };
 
 class Pipeline {
@@ -34,7 +38,8 @@ public:
     InstanceView instance_view(uint32_t instance);
     // The camera-space view of world space itself (for the instance octree).
     InstanceView world_view();
-    bool box_inside_frustum(const Box3& box, const InstanceView& view) const;
+    // Where a local box lies against the window frustum: -1 outside a plane, 1 inside all, 0 across.
+    int box_frustum_side(const Box3& box, const InstanceView& view) const;
 
     // Frustum, near plane and (when `occlusion`) the z-pyramid or cube-face test of a box in
     // the view's local space. `inside` says everything the box stands for is known to lie inside
@@ -80,6 +85,7 @@ private:
     bool clip_and_project(const Vec3 cam[3], ScreenVertex* out, int& n);
     void project(const double p[3], ScreenVertex& v) const;
     bool face_tiling_visible(const Vec3 corners[8], int axis, int side);
+    void set_local_planes(InstanceView& v, const AffineD& cam_from_local) const;
     Vec3 shade(uint32_t instance, uint32_t prim);
 
     Window m_window;
