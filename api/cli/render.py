@@ -1,31 +1,22 @@
-"""`hiviz render`: render a camera path locally, windows of each frame in a thread pool, no Redis.
+"""`hiviz render`: render a camera path with the farm's planner and assembler.
 
-Writes the farm's output layout (renderer.outputs) under -o OUT/. A window render releases the
-GIL, so threads render windows in parallel; with --temporal each window hands its visible set to
-the same window of the next frame (seed 2.3), which is why frames are rendered in order.
+Without a farm (no --farm, no HIVIZ_REDIS_URL) the tasks (one window over a chunk of frames,
+temporal coherence carried inside) run on a local process pool (`worker.local`); with one, the
+job is submitted and followed, then downloaded. Either way OUT/ gets the farm's layout, so a
+local result equals the farm's bit for bit.
 """
 
 from __future__ import annotations
 
 import os
 import re
-import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
 from renderer.camera import Camera
 from renderer.camera_path import (
@@ -35,7 +26,6 @@ from renderer.camera_path import (
     orbit_path,
     parse_camera_path,
 )
-from renderer.outputs import FrameImages, Rect, WindowRecord, write_outputs, write_windows_json
 
 SAMPLES = (1, 4, 16, 64)
 console = Console(stderr=True)
@@ -120,7 +110,7 @@ def _camera_for(path: CameraPath | Camera, frame: int, width: int, height: int) 
 
 def _frames_of(path: CameraPath | Camera) -> range:
     if isinstance(path, Camera):
-        return range(0, 1)
+        return range(1)
     return path.frame_range()
 
 
@@ -163,17 +153,23 @@ def render(
         ),
     ] = True,
     threads: Annotated[
-        int, typer.Option(help="render threads (windows in parallel)")
+        int, typer.Option(help="local render processes (tasks in parallel)")
     ] = os.cpu_count() or 1,
+    filter: Annotated[str, typer.Option(help="tiling filter: box or cosine")] = "box",
+    chunk: Annotated[int, typer.Option(help="frames per task (temporal coherence inside)")] = 8,
+    farm: Annotated[
+        str | None,
+        typer.Option(help="redis://HOST:PORT of a farm to submit to (default $HIVIZ_REDIS_URL)"),
+    ] = None,
 ) -> None:
-    """Render frames of a camera path to OUT/frames, OUT/work, OUT/stats and OUT/windows.json."""
+    """Render frames of a camera path to OUT/ (frames, work, stats, windows.json, report.html)."""
     width, height = parse_size(size)
     if samples not in SAMPLES:
         raise typer.BadParameter(
             f"must be one of {', '.join(map(str, SAMPLES))}, got {samples}", param_hint="--samples"
         )
-    if window < 1:
-        raise typer.BadParameter(f"must be at least 1 pixel, got {window}", param_hint="--window")
+    if filter not in ("box", "cosine"):
+        raise typer.BadParameter(f"must be box or cosine, got {filter}", param_hint="--filter")
     if threads < 1:
         raise typer.BadParameter(f"must be at least 1, got {threads}", param_hint="--threads")
     frame_numbers = parse_frames(frames) if frames is not None else None
@@ -189,156 +185,58 @@ def render(
         except ValueError as exc:
             raise typer.BadParameter(f"{exc}: give --frames", param_hint="--frames") from None
 
-    from renderer import (
-        render as core_render,
-    )  # the compiled core: only once the arguments are good
-
-    try:
-        options = core_render.RenderOptions(
-            algorithm=algorithm.value, samples=samples, temporal=temporal
-        )
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--algorithm") from None
+    spec = _job_spec(scene, given_path, parse_frames(frames) if frames is not None else None,
+                     width, height, algorithm.value, samples, filter, window, chunk, temporal)
+    redis_url = farm or os.environ.get("HIVIZ_REDIS_URL")
+    console.print(f"[bold]{scene}[/]: {loaded.triangle_count:,} triangles in "
+                  f"{loaded.instance_count:,} instances (loaded in {load_seconds:.2f} s)")
+    console.print(f"camera: {source}")
     started = time.perf_counter()
-    core_scene = loaded.to_core()
-    build_seconds = time.perf_counter() - started
-    console.print(
-        f"[bold]{scene}[/]: {loaded.triangle_count:,} triangles in {loaded.instance_count:,} "
-        f"instances (loaded in {load_seconds:.2f} s, octrees built in {build_seconds:.2f} s); "
-        f"camera: {source}"
-    )
-    run = _Run(
-        core_render,
-        core_scene,
-        path,
-        options,
-        out,
-        width,
-        height,
-        window,
-        temporal,
-        threads,
-        info={
-            "scene": scene,
-            "algorithm": algorithm.value,
-            "samples": samples,
-            "window_size": window,
-            "temporal": temporal,
-            "threads": threads,
-        },
-    )
     try:
-        run.render(frame_numbers)
-    except (ValueError, RuntimeError) as exc:
+        if redis_url:
+            from worker.client import submit_and_follow
+
+            console.print(f"submitting to the farm at {redis_url}")
+            submit_and_follow(spec, redis_url, out, progress=True)
+        else:
+            from worker.local import render_local
+
+            render_local(spec, out, progress=True, processes=threads)
+    except (ValueError, RuntimeError, OSError) as exc:
         console.print(f"[red]error:[/] {exc}")
         raise typer.Exit(1) from None
-    finally:
-        run.write_windows()  # also after a failure or Ctrl-C: the windows rendered so far
-    console.print(
-        f"{len(frame_numbers)} frames in {run.elapsed:.2f} s "
-        f"({1000 * run.elapsed / len(frame_numbers):.1f} ms per frame) -> {out}"
-    )
+    elapsed = time.perf_counter() - started
+    n = len(frame_numbers)
+    report = out / "report.html"
+    console.print(f"{n} frames in {elapsed:.2f} s ({1000 * elapsed / n:.1f} ms per frame) -> {out}"
+                  + (f"; report: {report}" if report.exists() else ""))
 
 
-class _Run:
-    """One `hiviz render` run: frames in order, the windows of a frame in a thread pool."""
+def _job_spec(scene: str, camera_path: CameraPath | None, frames: range | None, width: int,
+              height: int, algorithm: str, samples: int, filter: str, window: int, chunk: int,
+              temporal: bool):
+    """The farm's job spec for these arguments: local and farm renders share planner and assembler."""
+    from pydantic import ValidationError
 
-    def __init__(
-        self,
-        core_render,
-        core_scene,
-        path,
-        options,
-        out: Path,
-        width: int,
-        height: int,
-        window: int,
-        temporal: bool,
-        threads: int,
-        info: dict[str, Any],
-    ):
-        self.core_render, self.core_scene, self.path, self.options = (
-            core_render,
-            core_scene,
-            path,
-            options,
-        )
-        self.out, self.width, self.height = out, width, height
-        self.rects = core_render.window_grid(width, height, window)
-        self.temporal, self.threads, self.info = temporal, threads, info
-        self.visible: dict[int, Any] = {}  # window index -> its previous frame's visible set
-        self.records: list[WindowRecord] = []
-        self.elapsed = 0.0
+    from worker.spec import JobSpec
 
-    def render(self, frame_numbers: range) -> None:
-        self.t0 = time.perf_counter()
-        progress = Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("windows"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=console,
-            transient=False,
-        )
-        with (
-            progress,
-            ThreadPoolExecutor(self.threads, thread_name_prefix="window") as pool,
-            ThreadPoolExecutor(1, thread_name_prefix="writer") as writer,
-        ):
-            task = progress.add_task("rendering", total=len(frame_numbers) * len(self.rects))
-            writes: list[Future] = []
-            for count, frame in enumerate(frame_numbers, start=1):
-                progress.update(task, description=f"frame {frame} ({count}/{len(frame_numbers)})")
-                camera = _camera_for(self.path, frame, self.width, self.height)
-                futures = [
-                    pool.submit(self._window, frame, index, rect, camera)
-                    for index, rect in enumerate(self.rects)
-                ]
-                for future in futures:
-                    future.add_done_callback(lambda _: progress.advance(task))
-                results = [future.result() for future in futures]
-                images = FrameImages.empty(self.width, self.height)
-                records = []
-                for (result, record), rect in zip(results, self.rects, strict=True):
-                    images.paste(rect, result)
-                    records.append(record)
-                    if self.temporal:
-                        self.visible[record.window] = result.visible
-                self.records.extend(records)
-                writes.append(
-                    writer.submit(write_outputs, self.out, frame, images, records, self.info)
-                )
-                for done in [w for w in writes if w.done()]:
-                    done.result()  # a failed write stops the run now, not at the end
-            for write in writes:
-                write.result()
-        self.elapsed = time.perf_counter() - self.t0
-
-    def write_windows(self) -> None:
-        write_windows_json(
-            self.out, self.records, {**self.info, "width": self.width, "height": self.height}
-        )
-
-    def _window(self, frame: int, index: int, rect: Rect, camera):
-        previous = self.visible.get(index) if self.temporal else None
-        start = time.perf_counter()
-        result = self.core_render.render_window(
-            self.core_scene, camera, rect, self.options, previous=previous
-        )
-        end = time.perf_counter()
-        record = WindowRecord(
-            frame=frame,
-            window=index,
-            rect=rect,
-            start=start - self.t0,
-            end=end - self.t0,
-            render_ms=1000 * (end - start),
-            counters=dict(result.stats),
-            worker=threading.current_thread().name,
-        )
-        return result, record
+    local = Path(scene)
+    if local.suffix and local.exists():
+        scene = str(local.resolve())
+    try:
+        return JobSpec(
+            scene=scene,
+            camera=camera_path.model_dump(mode="json", exclude_none=True)
+            if camera_path is not None else None,
+            frames=(frames.start, frames.stop - 1) if frames is not None else None,
+            width=width, height=height, algorithm=algorithm, samples=samples,
+            filter="cosine-hump" if filter == "cosine" else filter, window=window, chunk=chunk,
+            temporal=temporal)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "job"
+        raise typer.BadParameter(first["msg"].removeprefix("Value error, "),
+                                 param_hint=f"--{where}") from None
 
 
 def register(app: typer.Typer) -> None:

@@ -241,9 +241,9 @@ def test_scene_camera_by_name_and_unknown_names(hiviz, scene_npz, tmp_path):
 
 
 def test_supersampled_windows_stitch_exactly(hiviz, scene_npz, camera_json, tmp_path):
-    common = ["render", scene_npz, "--camera", camera_json, "--frames", "1", "--size", "50x40"]
+    common = ["render", scene_npz, "--camera", camera_json, "--frames", "1", "--size", "90x75"]
     hiviz(*common, "--samples", 4, "--window", 512, "-o", tmp_path / "whole")
-    hiviz(*common, "--samples", 4, "--window", 13, "-o", tmp_path / "windows")
+    hiviz(*common, "--samples", 4, "--window", 33, "-o", tmp_path / "windows")
     hiviz(*common, "--samples", 1, "--window", 512, "-o", tmp_path / "point")
     whole = images.read_exr(tmp_path / "whole/frames/0001.exr")
     windowed = images.read_exr(tmp_path / "windows/frames/0001.exr")
