@@ -7,28 +7,34 @@ Everything runs on this machine over loopback: a private redis-server, the API (
 process, as `hiviz up` starts it), two farm workers, and the load generator. The load is open
 loop: request i is due at t0 + i / rate and its latency is measured from when it was due, so a
 slow server cannot hide its queueing by slowing the client down (no coordinated omission).
+`--nice N` runs the workers at a lower CPU priority than the API (what a one-machine farm
+should do: rendering can wait a millisecond, a person looking at the dashboard should not).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import http.client
 import json
 import os
 import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import httpx
+import psutil
 import redis
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from worker.redis_server import RedisServer, free_port  # noqa: E402
+from worker.redis_server import RedisServer, free_port
 
 # A job that keeps two workers busy for the whole latency run.
 RENDER_JOB = {"scene": "office:2", "width": 256, "height": 256, "window": 64,
@@ -52,34 +58,65 @@ def wait_until(predicate, timeout: float, what: str) -> None:
 
 def percentile(values: list[float], q: float) -> float:
     ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(round(q / 100 * (len(ordered) - 1))))]
+    return ordered[min(len(ordered) - 1, round(q / 100 * (len(ordered) - 1)))]
 
 
-async def load(url: str, token: str, path: str, rate: float, seconds: float) -> dict:
+def load(url: str, token: str, path: str, rate: float, seconds: float,
+         threads: int = 16) -> dict:
+    """Open-loop GETs: request i is due at t0 + i / rate, sent by thread i % threads over its
+    own keep-alive connection (http.client: the client must cost far less than the server).
+    Each connection is opened and used a few times before t0, as a dashboard's or a CLI's is."""
     n = int(rate * seconds)
+    host = urlsplit(url)
     latencies: list[float] = []
     errors: dict[str, int] = {}
-    limits = httpx.Limits(max_connections=64, max_keepalive_connections=64)
-    async with httpx.AsyncClient(base_url=url, headers={"Authorization": f"Bearer {token}"},
-                                 limits=limits, timeout=10) as client:
-        t0 = time.perf_counter() + 0.2
+    lock = threading.Lock()
+    ready = threading.Barrier(threads + 1)
+    start = {}
 
-        async def one(i: int) -> None:
+    def run(k: int) -> None:
+        conn = http.client.HTTPConnection(host.hostname, host.port, timeout=10)
+        headers = {"Authorization": f"Bearer {token}"}
+        for _ in range(3):  # warm up: the connection is open and the server has served it
+            conn.request("GET", path, headers=headers)
+            conn.getresponse().read()
+        ready.wait()
+        t0 = start["t0"]
+        mine = []
+        for i in range(k, n, threads):
             due = t0 + i / rate
             delay = due - time.perf_counter()
             if delay > 0:
-                await asyncio.sleep(delay)
+                time.sleep(delay)
             try:
-                response = await client.get(path)
-                if response.status_code != 200:
-                    errors[str(response.status_code)] = errors.get(str(response.status_code), 0) + 1
-            except httpx.HTTPError as exc:
-                errors[type(exc).__name__] = errors.get(type(exc).__name__, 0) + 1
-                return
-            latencies.append((time.perf_counter() - due) * 1000.0)
+                conn.request("GET", path, headers=headers)
+                response = conn.getresponse()
+                response.read()
+                status = response.status
+            except (OSError, http.client.HTTPException) as exc:
+                conn.close()
+                conn = http.client.HTTPConnection(host.hostname, host.port, timeout=10)
+                with lock:
+                    errors[type(exc).__name__] = errors.get(type(exc).__name__, 0) + 1
+                continue
+            if status != 200:
+                with lock:
+                    errors[str(status)] = errors.get(str(status), 0) + 1
+            mine.append((time.perf_counter() - due) * 1000.0)
+            if os.environ.get("HIVIZ_BENCH_SLOW") and mine[-1] > 50:
+                print(f"slow {i / rate:7.3f} s {mine[-1]:6.1f} ms", flush=True)
+        conn.close()
+        with lock:
+            latencies.extend(mine)
 
-        await asyncio.gather(*(one(i) for i in range(n)))
-        elapsed = time.perf_counter() - t0
+    pool = [threading.Thread(target=run, args=(k,)) for k in range(threads)]
+    for t in pool:
+        t.start()
+    start["t0"] = time.perf_counter() + 0.2
+    ready.wait()
+    for t in pool:
+        t.join()
+    elapsed = time.perf_counter() - start["t0"]
     return {"requests": n, "ok": len(latencies), "errors": errors, "rate_target": rate,
             "rate_achieved": round(len(latencies) / elapsed, 1),
             "p50_ms": round(percentile(latencies, 50), 2), "p90_ms": round(percentile(latencies, 90), 2),
@@ -106,12 +143,20 @@ async def submit_many(url: str, token: str, count: int, concurrency: int = 8) ->
 
 
 def main() -> int:
+    if os.environ.get("HIVIZ_BENCH_TRACE"):
+        import faulthandler
+
+        faulthandler.dump_traceback_later(float(os.environ["HIVIZ_BENCH_TRACE"]), repeat=True)
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rate", type=float, default=200.0)
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--jobs", type=int, default=1000)
     parser.add_argument("--drain-timeout", type=float, default=1800.0)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--nice", type=int, default=0,
+                        help="run the workers at this nice level (0: same priority as the API)")
+    parser.add_argument("--idle", action="store_true",
+                        help="measure with the render job paused (the API alone)")
     args = parser.parse_args()
 
     tmp = Path(tempfile.mkdtemp(prefix="hiviz-bench-api-"))
@@ -127,7 +172,8 @@ def main() -> int:
         procs.append(start([sys.executable, "-m", "uvicorn", "api.app:app", "--host", "127.0.0.1",
                             "--port", str(port), "--log-level", "warning"], env, tmp / "api.log"))
         for i in (1, 2):
-            procs.append(start([sys.executable, "-m", "worker.workerproc", "--url", server.url,
+            nice = ["nice", "-n", str(args.nice)] if args.nice else []
+            procs.append(start([*nice, sys.executable, "-m", "worker.workerproc", "--url", server.url,
                                 "--name", f"bench-w{i}"], env, tmp / f"w{i}.log"))
         wait_until(lambda: _ok(url + "/healthz"), 60, "the API")
         r = redis.Redis.from_url(server.url, decode_responses=True)
@@ -141,8 +187,15 @@ def main() -> int:
         job = client.post("/v1/jobs", json=RENDER_JOB).json()
         wait_until(lambda: client.get(f"/v1/jobs/{job['id']}").json()["state"] == "running", 60,
                    "the render job to start")
+        if args.idle:
+            client.post(f"/v1/jobs/{job['id']}/pause")
+            time.sleep(2.0)
         before = client.get(f"/v1/jobs/{job['id']}").json()["progress"]["windows_done"]
-        stats = asyncio.run(load(url, token, f"/v1/jobs/{job['id']}", args.rate, args.seconds))
+        api_proc = psutil.Process(procs[0].pid)
+        cpu0 = sum(api_proc.cpu_times()[:2])
+        stats = load(url, token, f"/v1/jobs/{job['id']}", args.rate, args.seconds)
+        stats["api_cpu_ms_per_request"] = round(
+            (sum(api_proc.cpu_times()[:2]) - cpu0) * 1000.0 / max(1, stats["ok"]), 3)
         after = client.get(f"/v1/jobs/{job['id']}").json()
         stats["windows_rendered_meanwhile"] = after["progress"]["windows_done"] - before
         stats["job_state_after"] = after["state"]
@@ -150,7 +203,8 @@ def main() -> int:
         print(f"GET /v1/jobs/{{id}} at {args.rate:g}/s for {args.seconds:g} s while 2 workers "
               f"render: p50 {stats['p50_ms']} ms, p99 {stats['p99_ms']} ms, max {stats['max_ms']} "
               f"ms, {stats['ok']}/{stats['requests']} ok, {stats['windows_rendered_meanwhile']} "
-              "windows rendered meanwhile", flush=True)
+              f"windows rendered meanwhile, API CPU {stats['api_cpu_ms_per_request']} ms/request",
+              flush=True)
         client.post(f"/v1/jobs/{job['id']}/cancel")
 
         # 2. Many small jobs: none lost, the queues drain.

@@ -14,6 +14,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from api.app.context import Context
 from api.app.errors import Unauthorized
+from api.app.records import P, token_hash
 from api.app.settings import LOCAL_TENANT
 
 COOKIE = "hiviz_token"
@@ -22,10 +23,7 @@ CSRF_HEADER = "x-hiviz-dashboard"
 bearer = HTTPBearer(auto_error=False, description="a token from `hiviz token create`")
 
 
-def tenant_for(request: Request, ctx: Context,
-               credentials: HTTPAuthorizationCredentials | None) -> str:
-    if ctx.settings.no_auth:
-        return LOCAL_TENANT
+def _token(request: Request, credentials: HTTPAuthorizationCredentials | None) -> str:
     token = credentials.credentials if credentials else None
     if token is None and (request.method in SAFE_METHODS or request.headers.get(CSRF_HEADER)):
         token = request.cookies.get(COOKIE)
@@ -33,8 +31,30 @@ def tenant_for(request: Request, ctx: Context,
         raise Unauthorized("send `Authorization: Bearer <token>` (create one with "
                            "`hiviz token create --tenant NAME`)",
                            headers={"WWW-Authenticate": 'Bearer realm="hiviz"'})
-    tenant = ctx.records.tenant_of(token)
+    return token
+
+
+def _unknown() -> Unauthorized:
+    return Unauthorized("unknown or revoked token",
+                        headers={"WWW-Authenticate": 'Bearer realm="hiviz", error="invalid_token"'})
+
+
+def tenant_for(request: Request, ctx: Context,
+               credentials: HTTPAuthorizationCredentials | None) -> str:
+    if ctx.settings.no_auth:
+        return LOCAL_TENANT
+    tenant = ctx.records.tenant_of(_token(request, credentials))
     if tenant is None:
-        raise Unauthorized("unknown or revoked token",
-                           headers={"WWW-Authenticate": 'Bearer realm="hiviz", error="invalid_token"'})
+        raise _unknown()
+    return tenant
+
+
+async def tenant_for_async(request: Request, ctx: Context,
+                           credentials: HTTPAuthorizationCredentials | None) -> str:
+    """The same, on the event loop: no hop to a thread for every request."""
+    if ctx.settings.no_auth:
+        return LOCAL_TENANT
+    tenant = await ctx.aio.hget(f"{P}:token:{token_hash(_token(request, credentials))}", "tenant")
+    if tenant is None:
+        raise _unknown()
     return tenant

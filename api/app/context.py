@@ -3,6 +3,7 @@ handle, the API's records, and small in-process caches of immutable farm data.""
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections import OrderedDict
@@ -49,6 +50,19 @@ class WindowTimes:
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
+# A job's windows stored per frame and its assembled frames, in one round trip. A pipeline of
+# one SCARD per frame (or one key argument per frame) costs more to pack and parse in Python than
+# the work it asks of Redis, so the script builds the keys from the job's prefix itself (one
+# Redis server holds the farm state; under Redis Cluster the job's keys would need a hash tag).
+_FRAME_COUNTS = """
+local out = {}
+for f in string.gmatch(ARGV[2], '[^,]+') do
+  out[#out + 1] = redis.call('SCARD', ARGV[1] .. ':frame:' .. f)
+end
+return {table.concat(out, ','), table.concat(redis.call('SMEMBERS', ARGV[1] .. ':assembled'), ',')}
+"""
+
+
 class Context:
     def __init__(self, settings: ApiSettings):
         self.settings = settings
@@ -61,6 +75,24 @@ class Context:
         self._plans = _Lru(512)
         self._window_times = _Lru(512)
         self._workers: tuple[float, dict] = (0.0, {})
+        self._scenes = _Lru(4096)
+        self.job_json = _Lru(1024)  # job id -> (version, JSON) of the last answer
+        self._frame_counts = self.r.register_script(_FRAME_COUNTS)
+
+    def frame_counts(self, job_id: str, frames) -> tuple[list[int], set[int]]:
+        key = FarmState.job_key(job_id)
+        counts, assembled = self._frame_counts(keys=[], args=[key, ",".join(map(str, frames))])
+        return ([int(c) for c in counts.split(",")] if counts else [],
+                {int(f) for f in assembled.split(",")} if assembled else set())
+
+    def scene_name(self, job_id: str) -> str | None:
+        """The scene as the client named it (it never changes for a job)."""
+        name = self._scenes.get(job_id)
+        if name is None:
+            name = self.records.job_scene(job_id)
+            if name is not None:
+                self._scenes.put(job_id, name)
+        return name
 
     def live_workers(self, max_age_s: float = 1.0) -> dict[str, dict]:
         """The farm's live workers, re-read at most once a second (every GET asks for them)."""
@@ -110,12 +142,50 @@ class Context:
                 if not got:
                     break
                 for eid, kind, data in got:
+                    if _stream_id(eid) <= _stream_id(wt.cursor):
+                        continue
                     if kind == "window":
                         wt.count += 1
                         wt.total_ms += float(data.get("ms") or 0.0)
-                wt.cursor = got[-1][0]
+                wt.cursor = max(wt.cursor, got[-1][0], key=_stream_id)
         return wt
+
+    def window_times_entry(self, job_id: str) -> WindowTimes:
+        wt = self._window_times.get(job_id)
+        if wt is None:
+            wt = WindowTimes()
+            self._window_times.put(job_id, wt)
+        return wt
+
+    @staticmethod
+    def count_window_events(wt: WindowTimes, entries: list) -> None:
+        """Add raw stream entries (id, fields) past the cursor to the running sums."""
+        with wt.lock:  # a thread may be reading the same job's events
+            for eid, fields in entries:
+                if _stream_id(eid) <= _stream_id(wt.cursor):
+                    continue
+                if fields.get("type") == "window":
+                    data = json.loads(fields.get("data") or "{}")
+                    wt.count += 1
+                    wt.total_ms += float(data.get("ms") or 0.0)
+                wt.cursor = eid
+
+    async def awindow_times(self, job_id: str) -> WindowTimes:
+        """`window_times` on the event loop (the event stream is read without a thread)."""
+        wt = self.window_times_entry(job_id)
+        key = f"{FarmState.job_key(job_id)}:events"
+        while True:
+            got = await self.aio.xread({key: wt.cursor}, count=5000)
+            entries = [e for _stream, es in got or [] for e in es]
+            if not entries:
+                return wt
+            self.count_window_events(wt, entries)
 
     async def aclose(self) -> None:
         await self.aio.aclose()
         self.rq.close()
+
+
+def _stream_id(eid: str) -> tuple[int, int]:
+    ms, _, seq = eid.partition("-")
+    return int(ms), int(seq or 0)

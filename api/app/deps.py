@@ -7,16 +7,17 @@ from typing import Annotated
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials
 
-from api.app.auth import bearer, tenant_for
+from api.app.auth import bearer, tenant_for_async
 from api.app.context import Context
 from api.app.settings import ApiSettings
 
 
-def get_context(request: Request) -> Context:
+# async: FastAPI runs a plain `def` dependency in a worker thread, a hop per request for nothing.
+async def get_context(request: Request) -> Context:
     return request.app.state.ctx
 
 
-def get_settings(request: Request) -> ApiSettings:
+async def get_settings(request: Request) -> ApiSettings:
     return request.app.state.ctx.settings
 
 
@@ -24,9 +25,10 @@ CtxDep = Annotated[Context, Depends(get_context)]
 SettingsDep = Annotated[ApiSettings, Depends(get_settings)]
 
 
-def get_tenant(request: Request, ctx: CtxDep,
-               credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> str:
-    return tenant_for(request, ctx, credentials)
+async def get_tenant(request: Request, ctx: CtxDep,
+                     credentials: Annotated[HTTPAuthorizationCredentials | None,
+                                            Depends(bearer)]) -> str:
+    return await tenant_for_async(request, ctx, credentials)
 
 
 TenantDep = Annotated[str, Depends(get_tenant)]

@@ -26,7 +26,7 @@ from api.app.errors import (
 from api.app.errors import validation_errors as _errors
 from api.app.records import new_id
 from api.app.scenes import pack_ref, scene_out
-from api.app.schemas import ControlOut, FrameProgress, JobList, JobOut, JobSummary, Progress
+from api.app.schemas import ControlOut, JobList, JobOut, JobSummary, Progress
 from worker.planner import auto_window_size
 from worker.spec import JobSpec
 from worker.state import TERMINAL, FarmState
@@ -202,10 +202,16 @@ def retry_after(ctx: Context, tenant: str) -> int:
 
 
 # -- reading ---------------------------------------------------------------------------------
+JOB_FIELDS = ("state", "reason", "tenant", "spec", "created_at", "started_at", "finished_at",
+              "storage_url")
+
+
 def owned_job(ctx: Context, tenant: str, job_id: str) -> dict[str, Any]:
-    """The farm's job hash, if the job exists and is the tenant's; else 404 (the same answer)."""
-    job = ctx.state.job(job_id) if SCENE_ID.match(job_id) else None
-    if job is None or job.get("tenant") != tenant:
+    """The farm's job record (without its plan, which is cached), if the job exists and is the
+    tenant's; else 404, the same answer as for an id that never existed."""
+    values = ctx.r.hmget(FarmState.job_key(job_id), JOB_FIELDS) if SCENE_ID.match(job_id) else []
+    job = dict(zip(JOB_FIELDS, values))
+    if not values or job["state"] is None or job["tenant"] != tenant:
         raise NotFound(f"no job {job_id}")
     return job
 
@@ -214,19 +220,57 @@ def _f(value: str | None) -> float | None:
     return float(value) if value not in (None, "") else None
 
 
+async def owned_job_json(ctx: Context, tenant: str, job_id: str) -> tuple[str, str]:
+    """`job_json` for the tenant's job, on the event loop: the job's record and its new events
+    in one round trip; a rebuild (after the job changed) runs in a thread."""
+    from starlette.concurrency import run_in_threadpool
+
+    if not SCENE_ID.match(job_id):
+        raise NotFound(f"no job {job_id}")
+    key = FarmState.job_key(job_id)
+    wt = ctx.window_times_entry(job_id)
+    p = ctx.aio.pipeline(transaction=False)
+    p.hmget(key, JOB_FIELDS)
+    p.xread({f"{key}:events": wt.cursor}, count=5000)
+    values, got = await p.execute()
+    job = dict(zip(JOB_FIELDS, values))
+    if job["state"] is None or job["tenant"] != tenant:
+        raise NotFound(f"no job {job_id}")
+    ctx.count_window_events(wt, [e for _stream, es in got or [] for e in es])
+    if got:  # a long backlog: read the rest
+        wt = await ctx.awindow_times(job_id)
+    version = f"{wt.cursor}.{job['state']}"
+    cached = ctx.job_json.get(job_id)
+    if cached is not None and cached[0] == version:
+        return cached[1], version
+    return await run_in_threadpool(job_json, ctx, job_id, job)
+
+
+def job_json(ctx: Context, job_id: str, job: dict[str, Any]) -> tuple[str, str]:
+    """The job's JSON and a version tag for it (an ETag).
+
+    Everything in it changes only with an event of the job's stream (a window stored, a frame
+    assembled, a state change), so it is rebuilt only when the stream moved on since the last
+    answer; a dashboard or CLI polling a running job mostly costs three Redis reads.
+    """
+    wt = ctx.window_times(job_id)
+    version = f"{wt.cursor}.{job['state']}"
+    cached = ctx.job_json.get(job_id)
+    if cached is not None and cached[0] == version:
+        return cached[1], version
+    data = job_out(ctx, job_id, job).model_dump_json()
+    ctx.job_json.put(job_id, (version, data))
+    return data, version
+
+
 def job_out(ctx: Context, job_id: str, job: dict[str, Any]) -> JobOut:
     plan = ctx.plan(job_id)
-    key = FarmState.job_key(job_id)
-    p = ctx.r.pipeline(transaction=False)
-    for f in plan.frames:
-        p.scard(f"{key}:frame:{f}")
-    p.smembers(f"{key}:assembled")
-    *counts, assembled = p.execute()
-    assembled = {int(f) for f in assembled}
+    counts, assembled = ctx.frame_counts(job_id, plan.frames)
     per_frame = len(plan.windows)
-    frames = [FrameProgress(frame=f, windows_done=int(c), windows_total=per_frame,
-                            assembled=f in assembled) for f, c in zip(plan.frames, counts)]
-    done = sum(int(c) for c in counts)
+    # Plain dicts, validated in one pass with the rest (a long shot has many frames).
+    frames = [{"frame": f, "windows_done": c, "windows_total": per_frame,
+               "assembled": f in assembled} for f, c in zip(plan.frames, counts)]
+    done = sum(counts)
     total = per_frame * len(plan.frames)
     state = job["state"]
     wt = ctx.window_times(job_id)
@@ -243,7 +287,7 @@ def job_out(ctx: Context, job_id: str, job: dict[str, Any]) -> JobOut:
             eta = left * mean_ms / 1000.0 / max(1, min(ctx.live_worker_count(), len(plan.tasks)))
         eta = round(eta, 3)
     spec = json.loads(job["spec"])
-    scene = ctx.records.job_scene(job_id) or spec["scene"]
+    scene = ctx.scene_name(job_id) or spec["scene"]
     spec["scene"] = scene
     base = f"/v1/jobs/{job_id}"
     return JobOut(

@@ -55,10 +55,20 @@ def list_jobs(
     return svc.list_jobs(ctx, tenant, state, limit, offset)
 
 
-@router.get("/{job_id}", response_model=JobOut, responses={404: {"model": Problem}},
+@router.get("/{job_id}", response_model=JobOut, responses={
+    304: {"description": "unchanged since the ETag given in If-None-Match"},
+    404: {"model": Problem}},
             summary="State, progress per frame, windows done of total, ETA")
-def get_job(job_id: JobId, ctx: CtxDep, tenant: TenantDep) -> JobOut:
-    return svc.job_out(ctx, job_id, svc.owned_job(ctx, tenant, job_id))
+async def get_job(job_id: JobId, ctx: CtxDep, tenant: TenantDep,
+            if_none_match: Annotated[str | None, Header(max_length=200)] = None) -> Response:
+    # The hottest call of the API (every follower polls it): serialized here, once per change
+    # of the job, instead of FastAPI dumping and re-validating the model on every call.
+    data, version = await svc.owned_job_json(ctx, tenant, job_id)
+    etag = f'"{version}"'
+    headers = {"ETag": etag, "Cache-Control": "private, no-cache"}
+    if if_none_match and etag in [m.strip() for m in if_none_match.split(",")]:
+        return Response(status_code=304, headers=headers)
+    return Response(data, media_type="application/json", headers=headers)
 
 
 def _control(verb: str, doc: str):
