@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
@@ -17,7 +18,7 @@ from api.app.routers import dashboard, events, health, jobs, results, scenes, wo
 from api.app.settings import ApiSettings
 
 log = logging.getLogger("hiviz.api")
-STATIC = __import__("pathlib").Path(__file__).resolve().parent.parent / "static"
+STATIC = Path(__file__).resolve().parent.parent / "static"
 
 DESCRIPTION = """Upload scenes, submit animation jobs to the hiviz render farm, follow them live
 and download their frames, depth-complexity images and per-window timings.
