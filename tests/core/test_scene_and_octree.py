@@ -50,3 +50,24 @@ def test_instances_are_not_flattened():
     grown = psutil.Process().memory_info().rss - before
     assert core.triangle_count == 15000 * 35937
     assert grown < 200 * 2**20, f"building a 539M-triangle instanced scene took {grown / 2**20:.0f} MiB"
+
+
+def test_scene_too_tangled_for_bsp_builds_and_tiling_says_why():
+    # Large triangles that all cut each other: clipping them into cubes and BSP leaves would
+    # multiply the pieces without bound. The build stays small; tiling refuses with the reason.
+    import pytest
+
+    from renderer.render import render_window
+
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, 10, (4000 * 3, 3)).astype(np.float32)
+    scene = Scene([Prototype(pos, np.arange(12000, dtype=np.uint32).reshape(-1, 3), np.zeros(4000, np.uint32))],
+                  np.zeros(1, np.uint32), np.eye(3, 4, dtype=np.float32)[None].copy(), np.ones((1, 3), np.float32),
+                  np.zeros(1, bool))
+    before = psutil.Process().memory_info().rss
+    core = scene.to_core()
+    assert psutil.Process().memory_info().rss - before < 500 * 2**20
+    cam = camera((5, 5, 30), (5, 5, 5), w=32, h=32)
+    assert (render_window(core, cam, (0, 0, 32, 32), RenderOptions()).prim_id != 0xFFFFFFFF).any()
+    with pytest.raises(ValueError, match="too many pieces"):
+        render_window(core, cam, (0, 0, 32, 32), RenderOptions(algorithm="tiling", samples=64))

@@ -100,6 +100,11 @@ Side split(const BuildPoly& in, D3 n, double d, double eps, D3 tri_normal, doubl
     return Side::Split;
 }
 
+// Thrown when clipping a prototype into octree cubes and BSP leaves would multiply its pieces
+// beyond the budget (large, mutually intersecting triangles): the prototype is left without an
+// ordering structure and tiling refuses it with the reason, instead of exhausting memory.
+struct BudgetExceeded {};
+
 class PrototypeBuilder {
 public:
     PrototypeBuilder(const Prototype& proto, const BspBuildParams& params, std::vector<OctreeNode>& nodes,
@@ -110,6 +115,7 @@ public:
 
     void build() {
         const Prototype& p = m_proto;
+        m_budget = m_cuts.size() + 16 * size_t(p.n_triangles) + 4096;
         m_normal.resize(p.n_triangles);
         m_offset.resize(p.n_triangles);
         m_size.resize(p.n_triangles);
@@ -146,7 +152,9 @@ public:
     }
 
 private:
+    size_t m_budget = 0;
     void build_node(uint32_t index, std::vector<BuildPoly> polys, int depth) {
+        if (m_cuts.size() > m_budget) throw BudgetExceeded{};
         const double size = m_nodes[index].size;
         const double eps = 1e-7 * size;
         if (polys.size() <= m_params.leaf_size || depth >= m_params.max_depth) {
@@ -198,6 +206,7 @@ private:
 
     uint32_t build_bsp(std::vector<BuildPoly>& polys, double eps) {
         if (polys.empty()) return kNone;
+        if (m_cuts.size() > m_budget) throw BudgetExceeded{};
         // Splitter: among a few candidates, the one that splits least and balances best.
         size_t best = 0;
         long best_score = -1;
@@ -388,7 +397,11 @@ void TilingStructures::build(const Scene& scene, const BspBuildParams& params) {
     m_owned.assign(scene.prototypes.size(), Owned{});
     for (size_t i = 0; i < scene.prototypes.size(); ++i) {
         Owned& o = m_owned[i];
-        PrototypeBuilder(scene.prototypes[i], params, o.nodes, o.bsp, o.fragments, o.facets, o.cuts).build();
+        try {
+            PrototypeBuilder(scene.prototypes[i], params, o.nodes, o.bsp, o.fragments, o.facets, o.cuts).build();
+        } catch (const BudgetExceeded&) {
+            o = Owned{};  // no ordering for this prototype: available() says so
+        }
     }
     m_owned_kd.clear();
     m_owned_kd_items.clear();
@@ -407,6 +420,10 @@ void TilingStructures::build(const Scene& scene, const BspBuildParams& params) {
     m_kd = view_of(m_owned_kd);
     m_kd_items = view_of(m_owned_kd_items);
     summarize();
+}
+
+bool TilingStructures::available(const Scene& scene, size_t prototype) const {
+    return scene.prototypes[prototype].n_triangles == 0 || m_protos[prototype].fragments.size > 0;
 }
 
 void TilingStructures::summarize() {

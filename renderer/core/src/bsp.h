@@ -106,6 +106,8 @@ public:
     ArrayView<InstanceKdNode> kd_nodes() const { return m_kd; }
     ArrayView<uint32_t> kd_items() const { return m_kd_items; }
     const BspBuildInfo& info() const { return m_info; }
+    // A prototype with triangles but no fragments could not be ordered within the piece budget.
+    bool available(const Scene& scene, size_t prototype) const;
 
 private:
     struct Owned {

@@ -1,6 +1,8 @@
 // Shared rendering steps: see pipeline.h.
 #include "pipeline.h"
 
+#include "geometry.h"
+
 #include <algorithm>
 #include <cmath>
 
@@ -8,37 +10,6 @@
 
 namespace hiviz {
 
-namespace {
-
-// Guard band: primitives are clipped to this many pixels beyond the frame, which keeps
-// fixed-point coordinates (2^19 px * 2^8) and edge-function products (< 2^60) in 64 bits.
-constexpr double kGuardBandPixels = 1 << 18;
-// Relative slack between a bound computed from box corners or vertices and the depth the
-// rasterizer computes for a sample (float rounding along different paths).
-constexpr double kDepthSlack = 1e-5;
-
-struct ClipVertex {
-    double p[3];
-};
-
-bool lex_less(const ClipVertex& a, const ClipVertex& b) {
-    if (a.p[0] != b.p[0]) return a.p[0] < b.p[0];
-    if (a.p[1] != b.p[1]) return a.p[1] < b.p[1];
-    return a.p[2] < b.p[2];
-}
-
-// The point where segment ab meets the plane, computed from the endpoints in a canonical order
-// so that the two triangles sharing an edge get the very same vertex (no cracks after clipping).
-ClipVertex intersect(ClipVertex a, ClipVertex b, const Plane& pl) {
-    if (lex_less(b, a)) std::swap(a, b);
-    double da = pl.eval(a.p[0], a.p[1], a.p[2]), db = pl.eval(b.p[0], b.p[1], b.p[2]);
-    double t = da / (da - db);
-    ClipVertex r;
-    for (int k = 0; k < 3; ++k) r.p[k] = a.p[k] + (b.p[k] - a.p[k]) * t;
-    return r;
-}
-
-}  // namespace
 
 Pipeline::Pipeline(const Scene& scene_, const Camera& camera_, const Window& window, const RenderOptions& options_)
     : scene(scene_), camera(camera_), options(options_), m_window(window), m_s(options_.samples_per_side),
@@ -51,11 +22,7 @@ Pipeline::Pipeline(const Scene& scene_, const Camera& camera_, const Window& win
     m_clip = {m_gx0, m_gy0, m_gx0 + m_sw - 1, m_gy0 + m_sh - 1};
     camera.frustum(window.x0 - 1.0, window.y0 - 1.0, window.x0 + window.w + 1.0, window.y0 + window.h + 1.0,
                    m_window_planes);
-    Plane guard[6];
-    camera.frustum(-kGuardBandPixels, -kGuardBandPixels, camera.width + kGuardBandPixels,
-                   camera.height + kGuardBandPixels, guard);
-    m_clip_planes[0] = guard[4];  // near
-    for (int i = 0; i < 4; ++i) m_clip_planes[1 + i] = guard[i];
+    clip_planes(camera, m_clip_planes);
     m_w_far = float(1.0 / camera.far_plane);
     m_w_near = float(1.0 / camera.near_plane);
 
@@ -119,13 +86,7 @@ int Pipeline::box_frustum_side(const Box3& box, const InstanceView& view) const 
     return all_in ? 1 : 0;
 }
 
-void Pipeline::project(const double p[3], ScreenVertex& v) const {
-    double rx, ry;
-    camera.project(p[0], p[1], p[2], rx, ry);
-    v.X = int64_t(std::nearbyint(rx * double(kSubpixel)));
-    v.Y = int64_t(std::nearbyint(ry * double(kSubpixel)));
-    v.w = 1.0 / -p[2];
-}
+void Pipeline::project(const double p[3], ScreenVertex& v) const { v = snap_vertex(camera, p); }
 
 // --- cubes -----------------------------------------------------------------------------------
 
@@ -237,7 +198,7 @@ bool Pipeline::clip_and_project(const Vec3 cam[3], ScreenVertex* out, int& n) {
             const ClipVertex& b = poly[(k + 1) % count];
             bool ain = pl.eval(a.p[0], a.p[1], a.p[2]) >= 0, bin = pl.eval(b.p[0], b.p[1], b.p[2]) >= 0;
             if (ain) next[m++] = a;
-            if (ain != bin) next[m++] = intersect(a, b, pl);
+            if (ain != bin) next[m++] = plane_intersection(a, b, pl);
         }
         count = m;
         if (count < 3) return false;
@@ -320,7 +281,6 @@ void Pipeline::draw_triangle(const InstanceView& view, uint32_t prim, const Vec3
 // --- resolve ---------------------------------------------------------------------------------
 
 Vec3 Pipeline::shade(uint32_t instance, uint32_t prim) {
-    // Flat Lambert with a headlight: the light sits at the eye.
     if (instance != m_shade_instance) {  // resolve meets instances in runs: keep the last one's map
         m_shade_instance = instance;
         m_shade_view.instance = instance;
@@ -333,16 +293,7 @@ Vec3 Pipeline::shade(uint32_t instance, uint32_t prim) {
     const Prototype& p = *view.proto;
     Vec3 c[3];
     for (int k = 0; k < 3; ++k) c[k] = view.cam_from_local.apply(p.vertex(p.indices[3 * size_t(prim) + k]));
-    Vec3 n = cross(c[1] - c[0], c[2] - c[0]);
-    if (view.mirrored) n = n * -1.f;
-    Vec3 centroid = (c[0] + c[1] + c[2]) * (1.f / 3.f);
-    float nl = std::sqrt(dot(n, n)), cl = std::sqrt(dot(centroid, centroid));
-    float cosine = (nl > 0 && cl > 0) ? -dot(n, centroid) / (nl * cl) : 1.f;
-    const uint32_t m = p.materials[prim];
-    if (scene.material_double_sided[m] || !options.cull_backfaces) cosine = std::fabs(cosine);
-    float intensity = options.ambient + (1 - options.ambient) * std::max(cosine, 0.f);
-    const float* rgb = scene.material_color + 3 * size_t(m);
-    return {rgb[0] * intensity, rgb[1] * intensity, rgb[2] * intensity};
+    return flat_shade(scene, options, p, view.mirrored, c, prim);
 }
 
 void Pipeline::resolve(RenderResult& out) {

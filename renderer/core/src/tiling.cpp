@@ -10,6 +10,8 @@
 // as a whole; finally the background is tiled through the root mask (4.5) and pixels resolved.
 #include "tiling.h"
 
+#include "geometry.h"
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -31,14 +33,9 @@ namespace hiviz {
 namespace {
 
 constexpr int kMaxEdges = 32;
-// As the pipeline's guard band: primitives are clipped this far beyond the frame, which keeps
-// fixed-point coordinates and edge-function products within 64 bits.
-constexpr double kGuardBandPixels = 1 << 18;
 // Relative widening of a cube before its silhouette is tiled: fragments clipped to the cube sit
 // on its faces up to float rounding.
 constexpr float kCubeSlack = 1e-4f;
-// Relative slack between the far plane and depths interpolated at samples.
-constexpr double kDepthSlack = 1e-5;
 
 double ms_since(std::chrono::steady_clock::time_point t) {
     return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
@@ -77,27 +74,6 @@ struct TilePoly {
         return float(aw + A * (double(SX) * inv - ax) + B * (double(SY) * inv - ay));
     }
 };
-
-struct ClipVertex {
-    double p[3];
-};
-
-bool lex_less(const ClipVertex& a, const ClipVertex& b) {
-    if (a.p[0] != b.p[0]) return a.p[0] < b.p[0];
-    if (a.p[1] != b.p[1]) return a.p[1] < b.p[1];
-    return a.p[2] < b.p[2];
-}
-
-// The point where segment ab meets the plane, from the endpoints in a canonical order (as the
-// pipeline computes it, so a clipped triangle gets the z-buffer's vertices).
-ClipVertex plane_intersection(ClipVertex a, ClipVertex b, const Plane& pl) {
-    if (lex_less(b, a)) std::swap(a, b);
-    const double da = pl.eval(a.p[0], a.p[1], a.p[2]), db = pl.eval(b.p[0], b.p[1], b.p[2]);
-    const double t = da / (da - db);
-    ClipVertex r;
-    for (int k = 0; k < 3; ++k) r.p[k] = a.p[k] + (b.p[k] - a.p[k]) * t;
-    return r;
-}
 
 // Per level-0 cell of a conflict group: the nearest fragment at each sample (6.1).
 struct ZBlock {
@@ -155,11 +131,7 @@ public:
 
         // Culling planes: the region widened by two pixels; clipping planes as the pipeline's.
         camera.frustum(m_rx0 - 2.0, m_ry0 - 2.0, m_rx0 + m_rw + 2.0, m_ry0 + m_rh + 2.0, m_cull_planes);
-        Plane guard[6];
-        camera.frustum(-kGuardBandPixels, -kGuardBandPixels, camera.width + kGuardBandPixels,
-                       camera.height + kGuardBandPixels, guard);
-        m_clip_planes[0] = guard[4];
-        for (int i = 0; i < 4; ++i) m_clip_planes[1 + i] = guard[i];
+        clip_planes(camera, m_clip_planes);
         m_w_far = float(1.0 / camera.far_plane);
         stats.coverage_pyramid_bytes = m_pyr.bytes();
         stats.samples = uint64_t(m_rw) * m_rh * (m_point ? 1 : 64);
@@ -410,26 +382,10 @@ private:
         return count;
     }
 
-    void project(const double p[3], ScreenVertex& v) const {
-        double rx, ry;
-        m_camera.project(p[0], p[1], p[2], rx, ry);
-        v.X = int64_t(std::nearbyint(rx * double(kSubpixel)));
-        v.Y = int64_t(std::nearbyint(ry * double(kSubpixel)));
-        v.w = 1.0 / -p[2];
-    }
+    void project(const double p[3], ScreenVertex& v) const { v = snap_vertex(m_camera, p); }
 
-    // Flat Lambert with a headlight, as the pipeline shades (the same inputs give the same color).
     Vec3 shade(const Vec3 c[3], uint32_t prim) const {
-        Vec3 n = cross(c[1] - c[0], c[2] - c[0]);
-        if (m_view->mirrored) n = n * -1.f;
-        const Vec3 centroid = (c[0] + c[1] + c[2]) * (1.f / 3.f);
-        const float nl = std::sqrt(dot(n, n)), cl = std::sqrt(dot(centroid, centroid));
-        float cosine = (nl > 0 && cl > 0) ? -dot(n, centroid) / (nl * cl) : 1.f;
-        const uint32_t m = m_view->proto->materials[prim];
-        if (m_scene.material_double_sided[m] || !m_options.cull_backfaces) cosine = std::fabs(cosine);
-        const float intensity = m_options.ambient + (1 - m_options.ambient) * std::max(cosine, 0.f);
-        const float* rgb = m_scene.material_color + 3 * size_t(m);
-        return {rgb[0] * intensity, rgb[1] * intensity, rgb[2] * intensity};
+        return flat_shade(m_scene, m_options, *m_view->proto, m_view->mirrored, c, prim);
     }
 
     void draw_fragment(const BspFragment& f, Mode mode) {
@@ -1013,6 +969,11 @@ void render_tiling(const Scene& scene, const Camera& camera, const Window& windo
                    RenderResult& out) {
     HIVIZ_CHECK(options.samples_per_side == 1 || options.samples_per_side == kCellSide,
                 "tiling renders 1 (point sampled) or 64 (8 x 8 oversampled) samples per pixel");
+    for (size_t p = 0; p < scene.prototypes.size(); ++p)
+        HIVIZ_CHECK(scene.tiling.available(scene, p),
+                    "tiling cannot order prototype " + std::to_string(p) +
+                        ": its triangles cut each other into too many pieces for an octree of BSP trees "
+                        "(seed 5.1); render this scene with hzb or zbuffer");
     auto t0 = std::chrono::steady_clock::now();
     Tiler tiler(scene, camera, window, options);
     tiler.stats.time_clear_ms = ms_since(t0);

@@ -1,0 +1,77 @@
+// Geometry every visibility algorithm must compute identically, so that all of them see the very
+// same vertices, depths and colors: near-plane and guard-band clipping with canonical
+// intersections, projection and snapping to the fixed-point grid, and flat Lambert shading.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <utility>
+
+#include "camera.h"
+#include "raster.h"
+#include "render.h"
+#include "scene.h"
+
+namespace hiviz {
+
+// Guard band: primitives are clipped this many pixels beyond the frame, which keeps fixed-point
+// coordinates (2^19 px * 2^8) and edge-function products (< 2^60) in 64 bits.
+constexpr double kGuardBandPixels = 1 << 18;
+// Relative slack between a bound computed from box corners or vertices and the depth the
+// rasterizer computes for a sample (float rounding along different paths).
+constexpr double kDepthSlack = 1e-5;
+
+struct ClipVertex {
+    double p[3];
+};
+
+inline bool lex_less(const ClipVertex& a, const ClipVertex& b) {
+    if (a.p[0] != b.p[0]) return a.p[0] < b.p[0];
+    if (a.p[1] != b.p[1]) return a.p[1] < b.p[1];
+    return a.p[2] < b.p[2];
+}
+
+// The point where segment ab meets the plane, computed from the endpoints in a canonical order
+// so that the two triangles sharing an edge get the very same vertex (no cracks after clipping).
+inline ClipVertex plane_intersection(ClipVertex a, ClipVertex b, const Plane& pl) {
+    if (lex_less(b, a)) std::swap(a, b);
+    const double da = pl.eval(a.p[0], a.p[1], a.p[2]), db = pl.eval(b.p[0], b.p[1], b.p[2]);
+    const double t = da / (da - db);
+    ClipVertex r;
+    for (int k = 0; k < 3; ++k) r.p[k] = a.p[k] + (b.p[k] - a.p[k]) * t;
+    return r;
+}
+
+// The clipping planes: the near plane, then the frame's guard band (frame-wide, never per window).
+inline void clip_planes(const Camera& camera, Plane out[5]) {
+    Plane guard[6];
+    camera.frustum(-kGuardBandPixels, -kGuardBandPixels, camera.width + kGuardBandPixels,
+                   camera.height + kGuardBandPixels, guard);
+    out[0] = guard[4];
+    for (int i = 0; i < 4; ++i) out[1 + i] = guard[i];
+}
+
+// A camera-space point on the fixed-point raster grid, with its w = 1/d.
+inline ScreenVertex snap_vertex(const Camera& camera, const double p[3]) {
+    double rx, ry;
+    camera.project(p[0], p[1], p[2], rx, ry);
+    return {int64_t(std::nearbyint(rx * double(kSubpixel))), int64_t(std::nearbyint(ry * double(kSubpixel))),
+            1.0 / -p[2]};
+}
+
+// Flat Lambert with a headlight (the light sits at the eye), from camera-space vertices.
+inline Vec3 flat_shade(const Scene& scene, const RenderOptions& options, const Prototype& proto, bool mirrored,
+                       const Vec3 c[3], uint32_t prim) {
+    Vec3 n = cross(c[1] - c[0], c[2] - c[0]);
+    if (mirrored) n = n * -1.f;
+    const Vec3 centroid = (c[0] + c[1] + c[2]) * (1.f / 3.f);
+    const float nl = std::sqrt(dot(n, n)), cl = std::sqrt(dot(centroid, centroid));
+    float cosine = (nl > 0 && cl > 0) ? -dot(n, centroid) / (nl * cl) : 1.f;
+    const uint32_t m = proto.materials[prim];
+    if (scene.material_double_sided[m] || !options.cull_backfaces) cosine = std::fabs(cosine);
+    const float intensity = options.ambient + (1 - options.ambient) * std::max(cosine, 0.f);
+    const float* rgb = scene.material_color + 3 * size_t(m);
+    return {rgb[0] * intensity, rgb[1] * intensity, rgb[2] * intensity};
+}
+
+}  // namespace hiviz
