@@ -105,12 +105,19 @@ class _Gauges:
         running = GaugeMetricFamily("hiviz_tasks_running", "tasks being run", labels=["queue"])
         failed = GaugeMetricFamily("hiviz_tasks_failed_registry",
                                    "tasks in RQ's failed registry", labels=["queue"])
+        outstanding = 0
         for name in ALL_QUEUES:
             q = Queue(name, connection=ctx.rq)
-            depth.add_metric([name], q.count)
-            running.add_metric([name], StartedJobRegistry(queue=q).count)
+            queued, started = q.count, StartedJobRegistry(queue=q).count
+            outstanding += queued + started
+            depth.add_metric([name], queued)
+            running.add_metric([name], started)
             failed.add_metric([name], FailedJobRegistry(queue=q).count)
         yield from (depth, running, failed)
+        # One unlabelled sample for autoscalers (KEDA reads a metric by name): queued plus
+        # running, since queue length alone scales late and scales down under running tasks.
+        yield GaugeMetricFamily("hiviz_tasks_outstanding", "tasks queued or running, all queues",
+                                value=outstanding)
         yield GaugeMetricFamily("hiviz_workers_live", "workers with a fresh heartbeat",
                                 value=len(ctx.state.live_workers()))
         jobs = GaugeMetricFamily("hiviz_jobs", "jobs not yet ended, by state", labels=["state"])

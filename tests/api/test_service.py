@@ -54,6 +54,10 @@ def test_metrics_count_the_farm(tenant, workers, api):
     assert values["hiviz_workers_live"] == 2
     for queue in ("hiviz-high", "hiviz-normal", "hiviz-low"):
         assert f'hiviz_queue_depth{{queue="{queue}"}}' in values
+    # The autoscaling gauge (deploy/k8s KEDA trigger) is queued plus running over all queues.
+    assert values["hiviz_tasks_outstanding"] == sum(
+        values[f'hiviz_queue_depth{{queue="{q}"}}'] + values[f'hiviz_tasks_running{{queue="{q}"}}']
+        for q in ("hiviz-high", "hiviz-normal", "hiviz-low"))
     assert values["hiviz_windows_per_second"] > 0
     again = httpx.get(api.url + "/metrics").text  # a second scrape counts nothing twice
     assert f"hiviz_windows_rendered_total {values['hiviz_windows_rendered_total']}" in again
