@@ -126,7 +126,7 @@ def finish_job(store: JobStore, spec: JobSpec, plan: Plan, job: dict[str, Any],
         if report:
             stats = [store.storage.read_json(f"stats/{frame_name(f)}.json") for f in plan.frames
                      if "stats" in spec.outputs]
-            write_report(tmp / "report.html", spec, plan, records, stats, store, job_json)
+            write_report(tmp / "report.html", tmp / "windows.json", stats, job_json, plan.frames)
         store.storage.publish_tree(tmp)
     store.storage.write_json("job.json", job_json)
     store.write_archive()

@@ -2,7 +2,7 @@
 
 `create_app(settings)` builds an app; `api.app:app` (what `hiviz up` and `uvicorn api.app:app`
 load) is one built from the environment on first access. Importing this package loads neither
-FastAPI nor the compiled core, so `api.app.figures` serves report writers too.
+FastAPI nor the compiled core, so the report figures live in `worker.report.figures`.
 """
 
 from __future__ import annotations

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 from contextlib import asynccontextmanager
-from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
@@ -16,9 +15,9 @@ from api.app.errors import NotFound, all_problem_types, register_error_handlers
 from api.app.metrics import FarmMetrics
 from api.app.routers import dashboard, events, health, jobs, results, scenes, workers
 from api.app.settings import ApiSettings
+from worker.report.figures import STATIC
 
 log = logging.getLogger("hiviz.api")
-STATIC = Path(__file__).resolve().parent.parent / "static"
 
 DESCRIPTION = """Upload scenes, submit animation jobs to the hiviz render farm, follow them live
 and download their frames, depth-complexity images and per-window timings.

@@ -9,7 +9,7 @@ import zipfile
 
 from playwright.sync_api import expect
 
-from api.app.figures import render_report
+from worker.report.figures import render_report
 from tests.api.conftest import ARTIFACTS
 from tests.api.test_browser import browser  # noqa: F401 - the module's browser fixture
 

@@ -136,7 +136,7 @@ def test_no_auth_mode(tmp_path, redis_server):
 
 
 def test_api_imports_without_the_compiled_core():
-    code = ("import sys; import api.app; app = api.app.create_app; from api.app import main, figures; "
+    code = ("import sys; import api.app; app = api.app.create_app; from api.app import main; import worker.report.figures; "
             "import api.client, api.cli.service, api.tasks; "
             "assert 'renderer._core' not in sys.modules, 'the API loaded the core'; print('ok')")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

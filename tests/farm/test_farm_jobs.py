@@ -78,9 +78,15 @@ def test_report_has_a_heatmap_cell_per_window_and_nothing_remote(harness, tmp_pa
     out = tmp_path / "out"
     submit_and_follow(spec, harness.redis_url, out, progress=False, timeout=60)
     html = (out / "report.html").read_text()
-    # 6 windows per frame, 3 frames, and the across-the-shot map: one rect per window in each.
-    assert html.count("data-window=") == 6 * 3 + 6
-    assert html.count('src="data:image/png;base64,') == 2 * 3  # previews and work images
+    # The dashboard's job page, standalone: every window of every frame is in its embedded
+    # records (the heatmap draws one cell per record) with the timing of windows.json.
+    embedded = re.search(r'<script type="application/json" id="hiviz-job">(.*?)</script>', html, re.DOTALL)
+    view = json.loads(embedded.group(1))
+    windows = json.loads((out / "windows.json").read_text())["windows"]
+    assert view["windows_per_frame"] == 6 and len(windows) == 6 * 3
+    for w in windows:
+        assert view["records"][str(w["frame"])][str(w["window"])]["ms"] == w["render_ms"]
+    assert 'href="frames/0000.png"' in html or "frames/0000.png" in html  # previews, relative
     assert not re.search(r'(src|href)="(https?:)?//', html)
 
 

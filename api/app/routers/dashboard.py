@@ -17,9 +17,9 @@ from api.app.auth import COOKIE, tenant_for
 from api.app.context import Context
 from api.app.deps import CtxDep
 from api.app.errors import ApiError, Unauthorized
-from api.app.figures import environment, job_view
 from api.app.routers.workers import worker_list
 from api.app.schemas import JobState
+from worker.report.figures import environment, job_view
 from worker.storage import JobStore, frame_name
 
 router = APIRouter(tags=["dashboard"], include_in_schema=False)

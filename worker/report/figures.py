@@ -3,7 +3,7 @@
 Shared by the dashboard and a job's `report.html`: nothing here touches Redis, HTTP or the
 compiled core, and the inputs are the files a job leaves (job.json, windows.json, stats/*.json),
 so a report writer can call `job_view` on a finished output folder and render
-`api/templates/report.html.j2` (see `render_report`).
+`worker/report/templates/report.html.j2` (see `render_report`).
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
-STATIC = Path(__file__).resolve().parent.parent / "static"
+TEMPLATES = Path(__file__).resolve().parent / "templates"
+STATIC = Path(__file__).resolve().parent / "static"
 # Viridis at nine stops: perceptually even, legible for colour-blind readers.
 VIRIDIS = [(68, 1, 84), (71, 44, 122), (59, 81, 139), (44, 113, 142), (33, 144, 141),
            (39, 173, 129), (92, 200, 99), (170, 220, 50), (253, 231, 37)]
