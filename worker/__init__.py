@@ -13,7 +13,7 @@
     scenes.py      scene references to compiled scenes; per-host pack cache
     local.py       render_local: the same tasks over a local process pool (`hiviz render`)
     client.py      submit_and_follow / download (`hiviz render --farm`)
-    report/        report.html (jinja2 templates, self-contained)
+    report/        the job page: figures + templates + static, for the dashboard and report.html
     redis_server.py  a private redis-server (AOF, noeviction) for `hiviz up` and tests
     settings.py    FarmSettings (HIVIZ_*)
 """
