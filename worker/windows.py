@@ -114,13 +114,25 @@ def render_window_frames(loaded: LoadedScene, spec: JobSpec, plan: Plan, window:
     rect = window.render_rect(plan.width, plan.height, plan.apron)
     ox, oy = window.x - rect[0], window.y - rect[1]
     rows, cols = slice(oy, oy + window.h), slice(ox, ox + window.w)
+    frames = list(frames)
     previous = None
-    for frame in frames:
+    broken = False
+    for i, frame in enumerate(frames):
         if should_stop(frame):
             return
         if skip(frame):
-            previous = None  # the chain is broken; the image is the same without it
+            broken = True
             continue
+        if broken and spec.temporal and i > 0:
+            # A resumed task: replay the chain of visible sets from the chunk's first frame
+            # (renders discarded), so work images and counters equal an uninterrupted run's.
+            # The image itself would be the same without it (seed 2.3 changes no pixel).
+            previous = None
+            for earlier in frames[:i]:
+                warm = render_window(loaded.core, camera_for(path, earlier, plan.width, plan.height),
+                                     rect, opts, previous=previous)
+                previous = warm.visible
+        broken = False
         camera = camera_for(path, frame, plan.width, plan.height)
         start = time.time()
         t0 = time.perf_counter()

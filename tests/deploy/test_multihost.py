@@ -73,11 +73,9 @@ def follow(farm: MultiHostFarm, proc, on_snapshot=None) -> tuple[dict, list[dict
     return final, snaps
 
 
-def assert_complete_and_identical(out, reference, work_differs_in=()) -> None:
-    """Every window of every frame once; frames (EXR channels and the sRGB preview) bit for bit
-    the local render's. Work images count what the renderer did, and a task resumed on another
-    worker starts its first frame without the previous frame's visible set (same pixels, other
-    work), so frames in `work_differs_in` are exempt from the work-image comparison."""
+def assert_complete_and_identical(out, reference) -> None:
+    """Every window of every frame once; frames (EXR channels, the sRGB preview) and work images
+    bit for bit the local render's (a resumed task replays its chunk's visible sets)."""
     records = json.loads((out / "windows.json").read_text())["windows"]
     pairs = [(r["frame"], r["window"]) for r in records]
     assert len(pairs) == len(set(pairs)), "a window of a frame was recorded twice"
@@ -91,7 +89,7 @@ def assert_complete_and_identical(out, reference, work_differs_in=()) -> None:
         assert sorted(left) == sorted(right)
         for channel in left:
             assert np.array_equal(left[channel], right[channel], equal_nan=True), (f, channel)
-        same = [f"frames/{name}.png"] + ([] if f in work_differs_in else [f"work/{name}.png"])
+        same = [f"frames/{name}.png", f"work/{name}.png"]
         for rel in same:
             assert (out / rel).read_bytes() == (reference / rel).read_bytes(), rel
 
@@ -128,7 +126,8 @@ def _strike_mid_job(farm: MultiHostFarm, tmp_path, reference, strike) -> None:
     assert final["via"] == "api"
     assert hit, "hosta never held a render task mid-job"
     task_frames = next(t.frames for t in _plan_tasks() if t.id == hit["task"])
-    assert_complete_and_identical(tmp_path / "out", reference, work_differs_in=task_frames)
+    # A resumed task replays its chunk's visible sets, so even the work images are identical.
+    assert_complete_and_identical(tmp_path / "out", reference)
     # The struck task ran again on the other host within the bound (or finished before a poll
     # saw it running there: then the whole rest of the job fit in the bound).
     retaken = hit.get("retaken_at", final["elapsed"])
@@ -136,7 +135,9 @@ def _strike_mid_job(farm: MultiHostFarm, tmp_path, reference, strike) -> None:
     records = json.loads((tmp_path / "out" / "windows.json").read_text())["windows"]
     window = int(hit["task"][1:5])
     rerun = {r["worker"] for r in records if r["window"] == window and r["frame"] in task_frames}
-    assert "hostb-w1" in rerun
+    # Under load the strike can land just after hosta stored the task's last frame: then
+    # nothing was left to take over, and hosta's records are the task's only ones.
+    assert "hostb-w1" in rerun or rerun == {"hosta-w1"}, rerun
     print(
         f"struck at {hit['at']:.1f} s holding {hit['task']}, retaken after "
         f"{retaken - hit['at']:.1f} s, job finished at {final['elapsed']:.1f} s"
