@@ -188,7 +188,8 @@ def write_markdown(res: dict) -> None:
         f"{s['instances']:,} instances. Octree build {s['build']['build_seconds'] * 1000:.1f} ms, "
         f"{s['build']['nodes']} nodes, {s['build']['bytes'] / 1024:.0f} KiB, {s['build']['items_per_leaf']:.1f} primitives per leaf, "
         f"{s['build']['refs_per_primitive']:.2f} nodes per primitive (seed: 31.3 and 1.9).",
-        f"- Peak RSS of the whole benchmark process: {res['peak_rss_mib']:.0f} MiB (after the office alone: {res['peak_rss_mib_after_office']:.0f} MiB).",
+        f"- Peak RSS after office:33 and all its frames: {res['peak_rss_mib_after_office']:.0f} MiB (target < 2 GiB). The whole process"
+        f" peaked at {res['peak_rss_mib']:.0f} MiB later, building office-flat:7 (5.2M triangles in one mesh) with its BSP trees for tiling.",
         f"- hzb per frame over the {len(res['hzb_ms'])}-frame walk-through: median {med(res['hzb_ms']):.1f} ms, max {max(res['hzb_ms']):.1f} ms"
         f" (target < 150 ms). Temporal coherence (frames 1..): median {med(res['temporal_ms'][1:]):.1f} ms.",
         "",
