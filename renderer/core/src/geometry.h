@@ -42,6 +42,32 @@ inline ClipVertex plane_intersection(ClipVertex a, ClipVertex b, const Plane& pl
     return r;
 }
 
+// Sutherland-Hodgman: clips the convex polygon (or segment) `poly` of `count` vertices to the
+// inside of each plane in turn. `poly` must hold count + n_planes vertices. Returns the new
+// vertex count, or 0 once fewer than `min_count` remain.
+inline int clip_polygon(ClipVertex* poly, int count, const Plane* planes, int n_planes, int min_count) {
+    constexpr int kMax = 32;
+    ClipVertex next[kMax];
+    for (int p = 0; p < n_planes; ++p) {
+        const Plane& pl = planes[p];
+        bool all_in = true;
+        for (int k = 0; k < count; ++k) all_in &= pl.eval(poly[k].p[0], poly[k].p[1], poly[k].p[2]) >= 0;
+        if (all_in) continue;
+        int m = 0;
+        for (int k = 0; k < count && m + 2 <= kMax; ++k) {
+            const ClipVertex& a = poly[k];
+            const ClipVertex& b = poly[(k + 1) % count];
+            const bool ain = pl.eval(a.p[0], a.p[1], a.p[2]) >= 0, bin = pl.eval(b.p[0], b.p[1], b.p[2]) >= 0;
+            if (ain) next[m++] = a;
+            if (ain != bin) next[m++] = plane_intersection(a, b, pl);
+        }
+        count = m;
+        if (count < min_count) return 0;
+        std::copy(next, next + count, poly);
+    }
+    return count;
+}
+
 // The clipping planes: the near plane, then the frame's guard band (frame-wide, never per window).
 inline void clip_planes(const Camera& camera, Plane out[5]) {
     Plane guard[6];

@@ -184,26 +184,10 @@ bool Pipeline::face_tiling_visible(const Vec3 c[8], int axis, int side) {
 // --- primitives ------------------------------------------------------------------------------
 
 bool Pipeline::clip_and_project(const Vec3 cam[3], ScreenVertex* out, int& n) {
-    ClipVertex poly[9], next[9];
-    int count = 3;
+    ClipVertex poly[3 + 5];
     for (int k = 0; k < 3; ++k) poly[k] = {{double(cam[k].x), double(cam[k].y), double(cam[k].z)}};
-    for (const Plane& pl : m_clip_planes) {
-        bool all_in = true;
-        for (int k = 0; k < count; ++k) all_in &= pl.eval(poly[k].p[0], poly[k].p[1], poly[k].p[2]) >= 0;
-        if (all_in) continue;
-        // Sutherland-Hodgman against one plane.
-        int m = 0;
-        for (int k = 0; k < count; ++k) {
-            const ClipVertex& a = poly[k];
-            const ClipVertex& b = poly[(k + 1) % count];
-            bool ain = pl.eval(a.p[0], a.p[1], a.p[2]) >= 0, bin = pl.eval(b.p[0], b.p[1], b.p[2]) >= 0;
-            if (ain) next[m++] = a;
-            if (ain != bin) next[m++] = plane_intersection(a, b, pl);
-        }
-        count = m;
-        if (count < 3) return false;
-        std::copy(next, next + count, poly);
-    }
+    const int count = clip_polygon(poly, 3, m_clip_planes, 5, 3);
+    if (count == 0) return false;
     for (int k = 0; k < count; ++k) project(poly[k].p, out[k]);
     n = count;
     return true;

@@ -361,26 +361,7 @@ private:
     // --- fragments ------------------------------------------------------------------------------
 
     // Clips a camera-space polygon to the near plane and the guard band (as the pipeline does).
-    int clip(ClipVertex* poly, int count) const {
-        ClipVertex next[16];
-        for (const Plane& pl : m_clip_planes) {
-            bool all_in = true;
-            for (int k = 0; k < count; ++k) all_in &= pl.eval(poly[k].p[0], poly[k].p[1], poly[k].p[2]) >= 0;
-            if (all_in) continue;
-            int m = 0;
-            for (int k = 0; k < count; ++k) {
-                const ClipVertex& a = poly[k];
-                const ClipVertex& b = poly[(k + 1) % count];
-                const bool ain = pl.eval(a.p[0], a.p[1], a.p[2]) >= 0, bin = pl.eval(b.p[0], b.p[1], b.p[2]) >= 0;
-                if (ain) next[m++] = a;
-                if (ain != bin) next[m++] = plane_intersection(a, b, pl);
-            }
-            count = m;
-            if (count < 2) return 0;
-            std::copy(next, next + count, poly);
-        }
-        return count;
-    }
+    int clip(ClipVertex* poly, int count) const { return clip_polygon(poly, count, m_clip_planes, 5, 2); }
 
     void project(const double p[3], ScreenVertex& v) const { v = snap_vertex(m_camera, p); }
 
