@@ -282,16 +282,8 @@ Vec3 Pipeline::shade(uint32_t instance, uint32_t prim) {
 
 void Pipeline::resolve(RenderResult& out) {
     const int W = m_window.w, H = m_window.h, s = m_s, n = s * s;
-    out.width = W;
-    out.height = H;
     const size_t pixels = size_t(W) * H;
-    out.rgba.reset(new float[pixels * 4]);
-    out.z.reset(new float[pixels]);
-    out.prim_id.reset(new uint32_t[pixels]);
-    out.instance_id.reset(new uint32_t[pixels]);
-    out.work_polygon.reset(new float[pixels]);
-    out.work_cube.reset(new float[pixels]);
-    out.work_pyramid.reset(new float[pixels]);
+    out.allocate(W, H);
     std::copy(m_work_polygon.begin(), m_work_polygon.end(), out.work_polygon.get());
     std::copy(m_work_cube.begin(), m_work_cube.end(), out.work_cube.get());
 

@@ -71,6 +71,20 @@ struct RenderResult {
     std::unique_ptr<uint32_t[]> prim_id, instance_id;
     Stats stats;
     std::shared_ptr<VisibleSet> visible;
+
+    // Sizes every output buffer for a w x h window (contents left for the algorithm to fill).
+    void allocate(int w, int h) {
+        width = w;
+        height = h;
+        const size_t pixels = size_t(w) * h;
+        rgba.reset(new float[pixels * 4]);
+        z.reset(new float[pixels]);
+        prim_id.reset(new uint32_t[pixels]);
+        instance_id.reset(new uint32_t[pixels]);
+        work_polygon.reset(new float[pixels]);
+        work_cube.reset(new float[pixels]);
+        work_pyramid.reset(new float[pixels]);
+    }
 };
 
 // Throws std::invalid_argument on bad input. Thread-safe for concurrent calls on one scene.

@@ -152,15 +152,7 @@ public:
     void resolve(RenderResult& out) {
         const int W = m_window.w, H = m_window.h;
         const size_t pixels = size_t(W) * H;
-        out.width = W;
-        out.height = H;
-        out.rgba.reset(new float[pixels * 4]);
-        out.z.reset(new float[pixels]);
-        out.prim_id.reset(new uint32_t[pixels]);
-        out.instance_id.reset(new uint32_t[pixels]);
-        out.work_polygon.reset(new float[pixels]);
-        out.work_cube.reset(new float[pixels]);
-        out.work_pyramid.reset(new float[pixels]);
+        out.allocate(W, H);
         if (m_point) std::copy(m_rgba.begin(), m_rgba.end(), out.rgba.get());
         else m_filter.resolve(m_window.x0, m_window.y0, W, H, out.rgba.get());
         std::copy(m_z.begin(), m_z.end(), out.z.get());
