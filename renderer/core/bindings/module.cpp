@@ -15,6 +15,7 @@
 #include <optional>
 #include <string>
 
+#include "painter.h"
 #include "render.h"
 #include "sampling.h"
 #include "scene.h"
@@ -195,6 +196,41 @@ nb::dict render_window(const PyScene& ps, const Camera& camera, std::tuple<int, 
     return out;
 }
 
+// The painter's-algorithm baseline of the tiling benchmark (painter.h): same arguments and
+// result as render() for what it supports; no occlusion culling, no visible set.
+nb::dict painter_window(const PyScene& ps, const Camera& camera, std::tuple<int, int, int, int> window, int samples,
+                        bool cull_backfaces, float ambient, std::tuple<float, float, float, float> background) {
+    RenderOptions o;
+    int side = 0;
+    for (int k = 1; k <= kMaxSamplesPerSide; k *= 2)
+        if (k * k == samples) side = k;
+    if (!side) throw std::invalid_argument("samples must be 1, 4, 16 or 64, got " + std::to_string(samples));
+    o.samples_per_side = side;
+    o.cull_backfaces = cull_backfaces;
+    o.ambient = ambient;
+    std::tie(o.background[0], o.background[1], o.background[2], o.background[3]) = background;
+    Window w;
+    std::tie(w.x0, w.y0, w.w, w.h) = window;
+    RenderResult r;
+    {
+        nb::gil_scoped_release release;
+        r = render_painter(ps.scene, camera, w, o);
+    }
+    const size_t H = size_t(r.height), W = size_t(r.width);
+    nb::dict out, work;
+    out["rgba"] = adopt(r.rgba, {H, W, 4});
+    out["z"] = adopt(r.z, {H, W});
+    out["prim_id"] = adopt(r.prim_id, {H, W});
+    out["instance_id"] = adopt(r.instance_id, {H, W});
+    work["pyramid"] = adopt(r.work_pyramid, {H, W});
+    work["polygon"] = adopt(r.work_polygon, {H, W});
+    work["cube"] = adopt(r.work_cube, {H, W});
+    out["work"] = work;
+    out["stats"] = stats_dict(r.stats);
+    out["visible"] = r.visible;
+    return out;
+}
+
 }  // namespace
 }  // namespace hiviz
 
@@ -255,4 +291,8 @@ NB_MODULE(_core, m) {
           "exact_masks"_a = true,
           "Renders window (x0, y0, w, h) of the frame; releases the GIL. Returns a dict of arrays, "
           "work images, stats and the visible set.");
+    m.def("painter", &painter_window, "scene"_a, "camera"_a, "window"_a, "samples"_a = 64, "cull_backfaces"_a = true,
+          "ambient"_a = 0.2f, "background"_a = std::make_tuple(0.f, 0.f, 0.f, 0.f),
+          "Benchmark baseline: the painter's algorithm (back to front, no depth test) on the same jittered "
+          "samples, box filtered; same result dict as render(). Exact only where depth order is (painter.h).");
 }
