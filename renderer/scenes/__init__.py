@@ -3,6 +3,7 @@
 `load_scene_spec` is what `hiviz render SCENE` and the farm's workers call with a user's string:
 - `office:N`: the seed's office block, N x N x N modules by instancing (renderer.scenes.office);
 - `office-flat:N`: the same geometry flattened into one mesh (renderers without instancing);
+- `tower:N`: the lowest N stories of the tiling paper's 408-story tower (renderer.scenes.tower);
 - a path to a `.npz` with arrays `positions` (V, 3), `indices` (T, 3) and optional
   `material_ids` (T,), `colors` (M, 3) and `double_sided` (a bool);
 - glTF, USD and scene-pack files, through `renderer.ingest`.
@@ -23,14 +24,16 @@ from renderer.scene import Scene, single_mesh_scene
 MAX_OFFICE_N = 64
 # office-flat:N stores N^3 x ~15K triangles: N = 10 is 15M triangles, about 300 MB of arrays.
 MAX_OFFICE_FLAT_N = 10
+TOWER_STORIES = 408  # renderer.scenes.tower.STORIES, kept here so parsing a spec imports nothing
 
 INGEST_SUFFIXES = (".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz", ".zip", ".pack")
 
 ACCEPTED = (f"office:N (1 <= N <= {MAX_OFFICE_N}), office-flat:N (1 <= N <= {MAX_OFFICE_FLAT_N}), "
+            f"tower:N (1 <= N <= {TOWER_STORIES} stories), "
             f"a .npz of arrays (positions, indices[, material_ids, colors, double_sided]), "
             f"or a scene file ({', '.join(INGEST_SUFFIXES)})")
 
-_PROCEDURAL = re.compile(r"^(office|office-flat):(.*)$")
+_PROCEDURAL = re.compile(r"^(office|office-flat|tower):(.*)$")
 
 
 def load_scene_spec(spec: str) -> Scene:
@@ -39,6 +42,8 @@ def load_scene_spec(spec: str) -> Scene:
         raise ValueError(f"empty scene spec; accepted: {ACCEPTED}")
     spec = spec.strip()
     match = _PROCEDURAL.match(spec)
+    if match and match.group(1) == "tower":
+        return _tower(match.group(2))
     if match:
         return _office(match.group(1), match.group(2))
 
@@ -75,6 +80,17 @@ def _office(kind: str, arg: str) -> Scene:
         hint = " (office:N instances, for bigger blocks)" if kind == "office-flat" else ""
         raise ValueError(f"{kind}:N needs 1 <= N <= {limit}, got {n}{hint}")
     return office_scene(n) if kind == "office" else office_flat_scene(n)
+
+
+def _tower(arg: str) -> Scene:
+    from renderer.scenes.tower import tower_scene
+
+    if not re.fullmatch(r"\d+", arg.strip()):
+        raise ValueError(f"tower:N needs an integer N of stories (1 <= N <= {TOWER_STORIES}), got {arg!r}")
+    n = int(arg)
+    if not 1 <= n <= TOWER_STORIES:
+        raise ValueError(f"tower:N needs 1 <= N <= {TOWER_STORIES} stories, got {n}")
+    return tower_scene(n)
 
 
 def load_npz_scene(path: str | Path) -> Scene:
