@@ -1,32 +1,59 @@
-"""Benchmark of hierarchical polygon tiling (seed, second paper, section 9).
+"""Benchmark of hierarchical polygon tiling (seed, second paper, section 9; issue 3).
 
-- The color cube of Figure 5: 192 presorted front-facing squares (384 triangles), tiled on a
-  4096 x 4096 grid into a box-filtered 512 x 512 image, against the z-buffer at the same 64
-  jittered samples; cells of the coverage pyramid visited per pixel (seed: .123).
-- The office block (office:N, one 15K-triangle module instanced N^3 times), a corridor view:
-  tiling at 64 samples (box and cosine hump) and point sampled against hzb at 64 and 1 samples;
-  cells visited per pixel (seed: 1.10), coverage-pyramid bits per sample, cosine vs box cost
-  (seed: 4.42 s vs 3.21 s).
+Parts (--parts, comma separated, default all):
+- cube: the color cube of Figure 5, 192 presorted front-facing squares (384 triangles), tiled on a
+  4096 x 4096 grid into a box-filtered 512 x 512 image, against the z-buffer and the painter's
+  algorithm at the same 64 jittered samples; cells of the coverage pyramid visited per pixel.
+- tower: the 408-story shell-less tower (tower:408, ~167M quads instanced), exterior camera:
+  tiling at 64 samples (box, cosine hump) and point sampled against hzb at 64 and 1 samples.
+- office: the office block (office:N, one 15K-triangle module instanced N^3 times), corridor view,
+  the same runs.
+- peer: office-flat:7 (one 5M-triangle mesh), corridor camera, both cores: tiling 64 (box) and 1
+  sample against Mitsuba 3 (llvm_ad_rgb, depth integrator) at 64 and 1 spp, in this one run.
 
-Prints the figures and writes docs/benchmarks-tiling.md. Usage:
-    .venv/bin/python bench/tiling.py [--office N] [--size 512] [--repeat 3] [--threads 1]
+Prints the figures and writes each part's section into docs/benchmarks-tiling.md (a part run
+alone replaces its own section and keeps the others), with the command that made it.
+
+    .venv/bin/python bench/tiling.py                       # everything, full size
+    .venv/bin/python bench/tiling.py --parts cube,peer     # some parts
+    .venv/bin/python bench/tiling.py --quick               # small and fast, prints only
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import platform
+import re
+import statistics
+import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from renderer.camera import Camera
-from renderer.render import RenderOptions, render_frame
+from renderer.camera_path import camera_at, parse_camera_path
+from renderer.render import RenderOptions, WindowResult, render_frame, stitch, window_grid
 from renderer.scene import single_mesh_scene
 
 ROOT = Path(__file__).resolve().parents[1]
+PARTS = ("cube", "tower", "office", "peer")
+DOC = ROOT / "docs" / "benchmarks-tiling.md"
+
+
+@dataclass
+class Settings:
+    size: int = 512
+    repeat: int = 3
+    threads: int = 1  # for cube, tower and office; peer always uses both cores
+    office: int = 33
+    tower: int = 408
+    flat: int = 7
 
 
 def color_cube(squares_per_side: int = 8):
@@ -54,141 +81,296 @@ def color_cube(squares_per_side: int = 8):
                              np.array(mats, np.uint32), np.array(colors, np.float32))
 
 
-def timed(core, camera, options: RenderOptions, repeat: int, threads: int):
-    best, result = float("inf"), None
+# --- measuring -----------------------------------------------------------------------------------
+
+def frame(core, camera: Camera, options: RenderOptions, threads: int) -> WindowResult:
+    """One frame: a single window on one thread, or 64-pixel windows on `threads` threads."""
+    return render_frame(core, camera, options, window=None if threads == 1 else 64, threads=threads)
+
+
+def painter_frame(core, camera: Camera, threads: int, samples: int = 64) -> WindowResult:
+    """The painter's-algorithm baseline (renderer/core/src/painter.h), windowed like frame()."""
+    from renderer import _core
+
+    cam = camera.to_core()
+
+    def one(rect):
+        raw = _core.painter(core, cam, rect, samples=samples)
+        return WindowResult(rect, raw["rgba"], raw["z"], raw["prim_id"], raw["instance_id"],
+                            dict(raw["work"]), dict(raw["stats"]))
+
+    if threads == 1:
+        return one((0, 0, camera.width, camera.height))
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        parts = list(pool.map(one, window_grid(camera.width, camera.height, 64)))
+    return stitch(camera.width, camera.height, parts)
+
+
+def timed(run, repeat: int) -> tuple[float, float, WindowResult]:
+    """(best, median) seconds over `repeat` runs, and the last result."""
+    times, result = [], None
     for _ in range(repeat):
         t = time.perf_counter()
-        result = render_frame(core, camera, options, window=None if threads == 1 else 64,
-                              threads=threads)
-        best = min(best, time.perf_counter() - t)
-    return best, result
+        result = run()
+        times.append(time.perf_counter() - t)
+    return min(times), statistics.median(times), result
 
 
-def cells_per_pixel(result, camera) -> tuple[float, float, float]:
-    s, px = result.stats, camera.width * camera.height
-    return (s["cells_visited_cube"] / px, s["cells_visited_polygon"] / px,
-            (s["cells_visited_cube"] + s["cells_visited_polygon"]) / px)
+def cells_per_pixel(result: WindowResult, pixels: int) -> tuple[float, float, float, float]:
+    s = result.stats
+    cube, poly = s["cells_visited_cube"] / pixels, s["cells_visited_polygon"] / pixels
+    return cube, poly, cube + poly, s["cells_visited_path"] / pixels
 
 
-def diff_summary(a, b) -> str:
+def pyramid_bits(result: WindowResult) -> float:
+    return 8 * result.stats["coverage_pyramid_bytes"] / result.stats["samples"]
+
+
+def diff_summary(a: WindowResult, b: WindowResult) -> str:
     d = np.abs(a.rgba.astype(np.float64) - b.rgba)
-    return f"{(d <= 2 / 255).mean() * 100:.3f}% of pixel channels within 2/255, mean {d.mean() * 255:.4f}/255"
+    return (f"{(d <= 2 / 255).mean() * 100:.3f}% of pixel channels within 2/255, "
+            f"mean {d.mean() * 255:.4f}/255")
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--office", type=int, default=33, help="office:N block size (0 skips it)")
-    ap.add_argument("--size", type=int, default=512)
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--threads", type=int, default=1, help="windows of 64 pixels on this many threads")
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks-tiling.md")
-    args = ap.parse_args()
-    S = args.size
-    lines: list[str] = []
+def scene_camera(scene, name: str, size: int) -> Camera:
+    return camera_at(parse_camera_path(scene.cameras[name]), 0, size, size)
 
-    def say(text: str = "") -> None:
-        print(text, flush=True)
-        lines.append(text)
 
-    say("# Hierarchical polygon tiling: benchmarks")
-    say()
-    say(f"Command: `.venv/bin/python bench/tiling.py --office {args.office} --size {S} "
-        f"--repeat {args.repeat} --threads {args.threads}`  ")
-    say(f"Machine: {platform.processor() or platform.machine()}, {platform.system()}, "
-        f"Python {platform.python_version()}; best of {args.repeat}, {args.threads} thread(s). "
-        "The machine is shared with other work, so absolute times vary by tens of percent.")
-    say()
+# --- parts ---------------------------------------------------------------------------------------
 
-    # --- the color cube (Figure 5) ---------------------------------------------------------------
+def cube_part(cfg: Settings, say) -> None:
+    S, rep, th = cfg.size, cfg.repeat, cfg.threads
     cube = color_cube().to_core()
     cam = Camera.look_at((2.2, 2.0, 2.4), (0, 0, 0), fov_y=40, near=0.1, far=20, width=S, height=S)
-    render_frame(cube, cam, RenderOptions(algorithm="tiling", samples=64))  # tables, first touch
-    t_tile, tile = timed(cube, cam, RenderOptions(algorithm="tiling", samples=64), args.repeat, args.threads)
-    t_cos, _ = timed(cube, cam, RenderOptions(algorithm="tiling", samples=64, filter="cosine"),
-                     args.repeat, args.threads)
-    t_zb, zb = timed(cube, cam, RenderOptions(algorithm="zbuffer", samples=64), args.repeat, args.threads)
-    t_pt, _ = timed(cube, cam, RenderOptions(algorithm="tiling", samples=1), args.repeat, args.threads)
-    t_zb1, _ = timed(cube, cam, RenderOptions(algorithm="zbuffer", samples=1), args.repeat, args.threads)
-    cc, cp, ct = cells_per_pixel(tile, cam)
-    bits = 8 * tile.stats["coverage_pyramid_bytes"] / tile.stats["samples"]
+    frame(cube, cam, RenderOptions(algorithm="tiling", samples=64), th)  # tables, first touch
+    t_tile, _, tile = timed(lambda: frame(cube, cam, RenderOptions(algorithm="tiling", samples=64), th), rep)
+    t_cos, _, _ = timed(lambda: frame(cube, cam, RenderOptions(algorithm="tiling", samples=64,
+                                                               filter="cosine"), th), rep)
+    t_zb, _, zb = timed(lambda: frame(cube, cam, RenderOptions(algorithm="zbuffer", samples=64), th), rep)
+    t_pa, _, pa = timed(lambda: painter_frame(cube, cam, th), rep)
+    t_pt, _, _ = timed(lambda: frame(cube, cam, RenderOptions(algorithm="tiling", samples=1), th), rep)
+    t_zb1, _, _ = timed(lambda: frame(cube, cam, RenderOptions(algorithm="zbuffer", samples=1), th), rep)
+    cc, cp, ct, path = cells_per_pixel(tile, S * S)
     say(f"## Color cube (seed Figure 5): 192 squares (384 triangles), {S} x {S}, 8 x 8 samples")
     say()
-    say("| renderer | time (ms) | seed |")
+    say("| renderer | time (ms) | seed (75 MHz R8000) |")
     say("|---|---|---|")
-    say(f"| tiling, 64 samples, box | {t_tile * 1e3:.1f} | .357 s (75 MHz R8000) |")
+    say(f"| tiling, 64 samples, box | {t_tile * 1e3:.1f} | .357 s at 4096^2 |")
     say(f"| tiling, 64 samples, cosine hump | {t_cos * 1e3:.1f} | |")
     say(f"| zbuffer, 64 samples (8 x 8 supersampled) | {t_zb * 1e3:.1f} | |")
+    say(f"| painter's algorithm, 64 samples (same grid), box | {t_pa * 1e3:.1f} | 1.91 s at 2048^2 |")
     say(f"| tiling, point sampled | {t_pt * 1e3:.1f} | .087 s |")
     say(f"| zbuffer, 1 sample | {t_zb1 * 1e3:.1f} | |")
-    say("| painter's algorithm on the same grid | not implemented | 1.91 s at 2048^2 |")
     say()
     say(f"- tiling / zbuffer at 64 samples: {t_zb / t_tile:.1f}x faster")
+    say(f"- tiling / painter's at 64 samples: {t_pa / t_tile:.1f}x faster (seed: 5.3x, with painter's "
+        "on a quarter of the samples, 2048^2; here both use the same 4096^2 jittered samples)")
+    say(f"- painter's: {pa.stats['prims_tiled']:,} primitives sorted back to front and painted, "
+        f"{pa.stats['samples_traversed'] / (S * S):.1f} sample writes per pixel; image vs zbuffer 64: "
+        f"{diff_summary(pa, zb)}")
     say(f"- pyramid cells visited per pixel: {ct:.3f} (cubes {cc:.3f}, polygons {cp:.3f}; seed .123 "
-        "for quads, here two triangles a square); ancestors read on the way to enclosing cells: "
-        f"{tile.stats['cells_visited_path'] / (S * S):.3f} more")
-    say(f"- coverage pyramid: {tile.stats['coverage_pyramid_bytes']} bytes, {bits:.3f} bits per sample")
-    say(f"- image vs zbuffer 64: {diff_summary(tile, zb)}")
+        f"for quads, here two triangles a square); ancestors read on the way to enclosing cells: "
+        f"{path:.3f} more")
+    say(f"- coverage pyramid: {tile.stats['coverage_pyramid_bytes']} bytes, {pyramid_bits(tile):.3f} "
+        "bits per sample")
+    say(f"- tiling image vs zbuffer 64: {diff_summary(tile, zb)}")
     say()
 
-    # --- the office block --------------------------------------------------------------------------
-    if args.office > 0:
-        from renderer.scenes import load_scene_spec
-        from renderer.scenes.office import corridor_camera
 
-        n = args.office
-        t = time.perf_counter()
-        scene = load_scene_spec(f"office:{n}")
-        t_load = time.perf_counter() - t
-        t = time.perf_counter()
-        core = scene.to_core()
-        t_build = time.perf_counter() - t
-        info = core.tiling_info
-        key = corridor_camera(n)["keys"][0]
-        cam = Camera.look_at(key["position"], key["look_at"], key.get("up", (0, 1, 0)), fov_y=key["fov_y"],
-                             near=key["near"], far=key["far"], width=S, height=S)
-        say(f"## Office block office:{n}: {scene.triangle_count:,} triangles, {scene.instance_count:,} "
-            f"instances, corridor camera, {S} x {S}")
+def instanced_part(cfg: Settings, say, spec: str, views: list[tuple[str, str]]) -> None:
+    """For each (camera, title): tiling 64 (box, cosine), point sampled, hzb 64 and 1 on that view."""
+    from renderer.scenes import load_scene_spec
+
+    t = time.perf_counter()
+    scene = load_scene_spec(spec)
+    t_load = time.perf_counter() - t
+    t = time.perf_counter()
+    core = scene.to_core()
+    t_build = time.perf_counter() - t
+    info = core.tiling_info
+    for camera_name, title in views:
+        say(f"## {title}: {spec}, {scene.triangle_count:,} triangles ({scene.triangle_count / 2e6:,.1f}M "
+            f"quads), {scene.instance_count:,} instances, {camera_name} camera, {cfg.size} x {cfg.size}")
         say()
         say(f"Scene load {t_load:.1f} s; core build (octrees, octrees of BSP trees, instance order) "
             f"{t_build:.2f} s: {info['fragments']:,} BSP fragments from one "
             f"{scene.prototypes[0].triangle_count:,}-triangle module, {info['cuts']:,} cuts, "
             f"{info['conflict_groups']} conflict groups, {info['bytes'] / 1e6:.1f} MB.")
         say()
-        runs = [("tiling, 64 samples, box", RenderOptions(algorithm="tiling", samples=64)),
-                ("tiling, 64 samples, cosine hump", RenderOptions(algorithm="tiling", samples=64, filter="cosine")),
-                ("tiling, point sampled", RenderOptions(algorithm="tiling", samples=1)),
-                ("hzb, 64 samples (8 x 8 supersampled)", RenderOptions(algorithm="hzb", samples=64, temporal=False)),
-                ("hzb, 1 sample", RenderOptions(algorithm="hzb", samples=1, temporal=False))]
-        results = {}
-        say("| renderer | time (ms) | cells visited / pixel (cube + polygon) | primitives tiled | cubes culled |")
-        say("|---|---|---|---|---|")
-        for label, opts in runs:
-            dt, r = timed(core, cam, opts, args.repeat if opts.algorithm == "tiling" else 1, args.threads)
-            results[label] = (dt, r)
-            s = r.stats
-            if opts.algorithm == "tiling":
-                cc, cp, ct = cells_per_pixel(r, cam)
-                path = s["cells_visited_path"] / (S * S)
-                cells = f"{ct:.2f} ({cc:.2f} + {cp:.2f}); + {path:.2f} on paths from the root"
-            else:
-                cells = f"{s['pyramid_cells_visited'] / (S * S):.2f} (z-pyramid)"
-            say(f"| {label} | {dt * 1e3:.0f} | {cells} | {s['prims_tiled']:,} | {s['nodes_culled_occlusion']:,} |")
-        say()
-        t_box, box = results["tiling, 64 samples, box"]
-        t_cos, _ = results["tiling, 64 samples, cosine hump"]
-        t_h64, h64 = results["hzb, 64 samples (8 x 8 supersampled)"]
-        t_pt, _ = results["tiling, point sampled"]
-        bits = 8 * box.stats["coverage_pyramid_bytes"] / box.stats["samples"]
-        say(f"- tiling 64 (box) vs hzb 64: {t_h64 / t_box:.1f}x faster (issue target: at least 5x)")
-        say(f"- cosine hump / box: {t_cos / t_box:.2f} (seed: 4.42 s / 3.21 s = 1.38)")
-        say(f"- 64 samples / point sampled (tiling): {t_box / t_pt:.2f}")
-        say(f"- coverage pyramid: {bits:.3f} bits per sample (issue target: at most 1.2)")
-        say(f"- lazy z-buffer: {box.stats['lazy_z_groups']} conflict groups, {box.stats['lazy_z_cells']} cells")
-        say(f"- image vs hzb 64: {diff_summary(box, h64)}")
-        say()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print(f"wrote {args.out}")
+        view_runs(cfg, say, core, scene_camera(scene, camera_name, cfg.size))
+
+
+def view_runs(cfg: Settings, say, core, cam: Camera) -> None:
+    S, th = cfg.size, cfg.threads
+    runs = [("tiling, 64 samples, box", RenderOptions(algorithm="tiling", samples=64)),
+            ("tiling, 64 samples, cosine hump", RenderOptions(algorithm="tiling", samples=64, filter="cosine")),
+            ("tiling, point sampled", RenderOptions(algorithm="tiling", samples=1)),
+            ("hzb, 64 samples (8 x 8 supersampled)", RenderOptions(algorithm="hzb", samples=64, temporal=False)),
+            ("hzb, 1 sample", RenderOptions(algorithm="hzb", samples=1, temporal=False))]
+    results = {}
+    say("| renderer | time (ms) | cells visited / pixel (cube + polygon) | primitives tiled | cubes culled |")
+    say("|---|---|---|---|---|")
+    for label, opts in runs:
+        # hzb at 64 samples is the slow reference: measured once.
+        repeat = 1 if (opts.algorithm == "hzb" and opts.samples == 64) else cfg.repeat
+        dt, _, r = timed(lambda opts=opts: frame(core, cam, opts, th), repeat)
+        results[label] = (dt, r)
+        s = r.stats
+        if opts.algorithm == "tiling":
+            cc, cp, ct, path = cells_per_pixel(r, S * S)
+            cells = f"{ct:.2f} ({cc:.2f} + {cp:.2f}); + {path:.2f} on paths from the root"
+        else:
+            cells = f"{s['pyramid_cells_visited'] / (S * S):.2f} (z-pyramid)"
+        say(f"| {label} | {dt * 1e3:.0f} | {cells} | {s['prims_tiled']:,} | {s['nodes_culled_occlusion']:,} |")
+    say()
+    t_box, box = results["tiling, 64 samples, box"]
+    t_cos, _ = results["tiling, 64 samples, cosine hump"]
+    t_h64, h64 = results["hzb, 64 samples (8 x 8 supersampled)"]
+    t_pt, _ = results["tiling, point sampled"]
+    ct = cells_per_pixel(box, S * S)[2]
+    say(f"- tiling 64 (box) vs hzb 64: {t_h64 / t_box:.1f}x faster (issue target: at least 5x)")
+    say(f"- cells visited per pixel, tiling 64 box: {ct:.2f} (issue target: at most 1.2; seed 1.10)")
+    say(f"- cosine hump / box: {t_cos / t_box:.2f} (seed: 4.42 s / 3.21 s = 1.38)")
+    say(f"- 64 samples / point sampled (tiling): {t_box / t_pt:.2f}")
+    say(f"- coverage pyramid: {pyramid_bits(box):.3f} bits per sample (issue target: at most 1.2)")
+    say(f"- lazy z-buffer: {box.stats['lazy_z_groups']} conflict groups, {box.stats['lazy_z_cells']} cells")
+    say(f"- image vs hzb 64: {diff_summary(box, h64)}")
+    say()
+
+
+def tower_part(cfg: Settings, say) -> None:
+    # The seed's figures (3.21 s box, 4.42 s cosine, 1.10 cells per pixel) are for its Figure 4, an
+    # interior view; its Figure 6 (outside, 765,000 polygons visible) is the stress case.
+    instanced_part(cfg, say, f"tower:{cfg.tower}", [
+        ("interior", "Tower, interior view (seed Figure 4)"),
+        ("exterior", "Tower, exterior view looking up (seed Figure 6; the scene's default camera)")])
+
+
+def office_part(cfg: Settings, say) -> None:
+    instanced_part(cfg, say, f"office:{cfg.office}", [("corridor", "Office block")])
+
+
+def mitsuba(spec: str, size: int, spp: int) -> dict | None:
+    """bench/mitsuba_peer.py in a child process (Dr.Jit needs DRJIT_LIBLLVM_PATH before import)."""
+    llvm = next((p for p in ("/usr/lib/x86_64-linux-gnu/libLLVM-19.so", "/usr/lib/llvm-19/lib/libLLVM.so")
+                 if os.path.exists(p)), None)
+    env = dict(os.environ, DRJIT_LIBLLVM_PATH=llvm or "")
+    try:
+        out = subprocess.run([sys.executable, str(ROOT / "bench" / "mitsuba_peer.py"), spec, str(size), str(spp)],
+                             capture_output=True, text=True, env=env, timeout=1800, check=True, cwd=ROOT)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+    except (subprocess.SubprocessError, json.JSONDecodeError, IndexError) as exc:
+        print(f"  mitsuba {spp} spp not measured: {exc}", flush=True)
+        return None
+
+
+def peer_part(cfg: Settings, say) -> None:
+    from renderer.scenes.office import corridor_camera, office_flat_scene
+
+    S, n = cfg.size, cfg.flat
+    spec = f"office-flat:{n}"
+    # Mitsuba first, in its own process, before the core's structures take their memory.
+    m64, m1 = mitsuba(spec, S, 64), mitsuba(spec, S, 1)
+    t = time.perf_counter()
+    flat = office_flat_scene(n)
+    core = flat.to_core()
+    t_build = time.perf_counter() - t
+    cam = camera_at(parse_camera_path(corridor_camera(n)), 0, S, S)
+    box, one = RenderOptions(algorithm="tiling", samples=64), RenderOptions(algorithm="tiling", samples=1)
+    frame(core, cam, box, 2)  # first touch
+    reps = max(cfg.repeat, 5)
+    b64, med64, _ = timed(lambda: frame(core, cam, box, 2), reps)
+    _, med1, _ = timed(lambda: frame(core, cam, one, 2), reps)
+    say(f"## Peer: Mitsuba 3 on {spec} ({flat.triangle_count:,} triangles in one mesh), corridor camera, "
+        f"{S} x {S}, both cores")
+    say()
+    say(f"Core build (octree and BSP trees of the one mesh) {t_build:.1f} s. Times are medians of {reps} "
+        "frames (Mitsuba: of 5 renders after one that compiles its kernel). Mitsuba renders depth only "
+        "(`depth` integrator, `llvm_ad_rgb`, independent sampler); tiling resolves color, coverage, Z "
+        "and ids. Tiling: 64-pixel windows on 2 threads.")
+    say()
+    say("| renderer | 64 samples (ms) | 1 sample (ms) | 64 / 1 |")
+    say("|---|---|---|---|")
+    say(f"| tiling, box filter | {med64 * 1e3:.1f} (best {b64 * 1e3:.1f}) | {med1 * 1e3:.1f} | {med64 / med1:.2f} |")
+    if m64 and m1:
+        say(f"| Mitsuba 3, depth | {m64['ms']:.1f} | {m1['ms']:.1f} | {m64['ms'] / m1['ms']:.1f} |")
+    else:
+        say("| Mitsuba 3, depth | not measured (see the run's output) | | |")
+    say()
+    if m64:
+        say(f"- tiling 64 (box) vs Mitsuba 64 spp: {m64['ms'] / (med64 * 1e3):.1f}x faster (issue target: at "
+            f"least 10x, 35 ms or less; tiling took {med64 * 1e3:.1f} ms)")
+    say(f"- tiling 64 / tiling 1: {med64 / med1:.2f} (issue target: at most 3x"
+        + (f"; Mitsuba 64 / 1 in this run: {m64['ms'] / m1['ms']:.1f}x" if m64 and m1 else "") + ")")
+    say()
+
+
+RUNNERS = {"cube": cube_part, "tower": tower_part, "office": office_part, "peer": peer_part}
+
+
+# --- the page ------------------------------------------------------------------------------------
+
+def write_sections(path: Path, header: list[str], sections: dict[str, list[str]]) -> None:
+    """Replace (or add) each part's section between its markers; keep the other parts' sections."""
+    old = path.read_text() if path.exists() else ""
+    kept = {name: m.group(1) for name, m in
+            ((n, re.search(rf"<!-- part:{n} -->\n(.*?)<!-- /part:{n} -->\n", old, re.DOTALL)) for n in PARTS) if m}
+    for name, lines in sections.items():
+        kept[name] = "\n".join(lines) + "\n"
+    body = "".join(f"<!-- part:{n} -->\n{kept[n]}<!-- /part:{n} -->\n" for n in PARTS if n in kept)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(header) + "\n" + body)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--parts", default=",".join(PARTS), help=f"comma separated, of {', '.join(PARTS)}")
+    ap.add_argument("--quick", action="store_true",
+                    help="small sizes for development (128 x 128, tower:24, office:4, office-flat:2, "
+                         "one repeat); prints only, unless --out is given")
+    ap.add_argument("--size", type=int)
+    ap.add_argument("--repeat", type=int)
+    ap.add_argument("--threads", type=int, help="cube, tower, office: 64-pixel windows on this many threads")
+    ap.add_argument("--office", type=int, help="office:N (default 33)")
+    ap.add_argument("--tower", type=int, help="tower:N stories (default 408)")
+    ap.add_argument("--flat", type=int, help="office-flat:N for the peer (default 7)")
+    ap.add_argument("--out", type=Path, help=f"default {DOC.relative_to(ROOT)} (none with --quick)")
+    args = ap.parse_args()
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    unknown = sorted(set(parts) - set(PARTS))
+    if unknown:
+        ap.error(f"unknown part(s) {', '.join(unknown)}; choose from {', '.join(PARTS)}")
+    cfg = Settings(size=128, repeat=1, office=4, tower=24, flat=2) if args.quick else Settings()
+    for name in ("size", "repeat", "threads", "office", "tower", "flat"):
+        if getattr(args, name) is not None:
+            setattr(cfg, name, getattr(args, name))
+    out = args.out if args.out is not None else (None if args.quick else DOC)
+    command = ".venv/bin/python bench/tiling.py " + " ".join(sys.argv[1:])
+
+    header = ["# Hierarchical polygon tiling: benchmarks", "",
+              ("Made by `bench/tiling.py` (issue 3); each section below says the command that made it. "
+               "Rerun everything with `.venv/bin/python bench/tiling.py` (or `--parts cube,tower,office,peer`, "
+               "any subset; `--quick` for a small smoke run)."), ""]
+    machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {platform.system()}, "
+               f"Python {platform.python_version()}")
+    sections = {}
+    for name in [p for p in PARTS if p in parts]:
+        lines: list[str] = []
+
+        def say(text: str = "", lines: list[str] = lines) -> None:
+            print(text, flush=True)
+            lines.append(text)
+
+        RUNNERS[name](cfg, say)
+        threads = 2 if name == "peer" else cfg.threads
+        # Under the part's heading: how it was made.
+        lines[2:2] = [f"Command: `{command.strip()}` ({time.strftime('%Y-%m-%d')})  ",
+                      (f"Machine: {machine}; best of {cfg.repeat} unless said, {threads} thread(s). The "
+                       "machine is shared with other work, so absolute times vary by tens of percent."), ""]
+        sections[name] = lines
+    if out is not None:
+        write_sections(out, header, sections)
+        print(f"wrote {out}")
     return 0
 
 

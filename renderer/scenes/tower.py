@@ -29,9 +29,6 @@ import numpy as np
 
 from renderer.scene import Prototype, Scene
 from renderer.scenes.office import (
-    COLUMN_SITES,
-    COLUMN_SEGMENTS,
-    COLUMN_RADIUS,
     CEILING_Y,
     CUBICLE_DEPTH,
     CUBICLE_WIDTH,
@@ -44,6 +41,7 @@ from renderer.scenes.office import (
     QUADRANTS,
     SLAB_THICKNESS,
     MeshBuilder,
+    _add_columns,
     _add_pod,
     rotate_y,
     translate,
@@ -74,7 +72,7 @@ def _add_closed_slab(mb: MeshBuilder, cell: float = 2.0) -> None:
     building's face they are what one sees of a floor. Between two bays the edge faces of
     neighbours are back to back inside the joined slab, never both in front of an eye.
     """
-    n = int(round(MODULE_SIZE / cell))
+    n = round(MODULE_SIZE / cell)
     for i in range(n):
         for j in range(n):
             lo, hi = (i * cell, 0.0, j * cell), ((i + 1) * cell, SLAB_THICKNESS, (j + 1) * cell)
@@ -84,12 +82,6 @@ def _add_closed_slab(mb: MeshBuilder, cell: float = 2.0) -> None:
             if any(edges.values()):
                 mb.box("slab", lo, hi, "concrete",
                        skip=("+y", "-y") + tuple(k for k, on in edges.items() if not on))
-
-
-def _add_columns(mb: MeshBuilder) -> None:
-    for x, z in COLUMN_SITES:
-        mb.cylinder("column", x, z, COLUMN_RADIUS, 0.0, MODULE_HEIGHT, COLUMN_SEGMENTS, "column",
-                    caps=False)
 
 
 def _add_lights(mb: MeshBuilder) -> None:
