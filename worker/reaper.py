@@ -205,9 +205,24 @@ def _rq_job_alive(farm: Farm, token: str, live_workers: set[str]) -> tuple[bool,
         return False, text[-1] if text else "failed in rq"
     if status not in LIVE_RQ_STATES:
         return False, ""
+    if status == JobStatus.QUEUED and not _waiting_in_queue(farm, job):
+        return False, ""  # a worker moved it off the queue and died before starting it
     if status == JobStatus.STARTED and job.worker_name and job.worker_name not in live_workers:
         return False, ""  # its worker died between dequeue and claim
     return True, ""
+
+
+def _waiting_in_queue(farm: Farm, job: Job) -> bool:
+    """Is a QUEUED job really on its queue? RQ's dequeue moves the id to an intermediate list
+    and marks it started a moment later; a worker killed in between leaves it there, still
+    QUEUED, until RQ's own maintenance (about every 10 minutes). Such a job is lost (as is one
+    that Redis dropped from the list); a copy caught in that moment by a live worker only finds
+    its token stale once the task is re-enqueued."""
+    queue = Queue(job.origin, connection=farm.rq)
+    if farm.rq.lpos(queue.key, job.id) is not None:
+        return True
+    farm.rq.lrem(queue.intermediate_queue_key, 0, job.id)
+    return False
 
 
 class Maintenance(threading.Thread):

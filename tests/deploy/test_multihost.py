@@ -155,9 +155,10 @@ def test_cutting_a_worker_host_off_the_network_mid_job_loses_nothing(farm, refer
     _strike_mid_job(farm, tmp_path, reference, farm.lab.cut)
 
 
-# Known farm liveness bug: once in three clean CI runs, killing every process of a worker host
-# left the job stalled (the struck task was never taken up again; see the issue note). Rerun
-# until it is fixed, so the bug shows in the rerun report instead of failing the whole suite.
+# Once in three clean CI runs this stalled: a worker killed between RQ's dequeue and its start
+# left the task QUEUED in RQ's intermediate list, which the reconciler took for alive (fixed in
+# worker/reaper.py, tested in tests/farm/test_reconciler.py). Reruns stay for the strikes' timing
+# on a loaded 2-core machine; a rerun shows in the report.
 @pytest.mark.flaky(reruns=2)
 def test_killing_every_process_of_a_worker_host_mid_job_loses_nothing(farm, reference, tmp_path):
     killed = []

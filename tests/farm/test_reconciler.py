@@ -1,0 +1,44 @@
+"""The reconciler against RQ's own bookkeeping in a real Redis, with no workers running: work
+that RQ holds in a state no live worker will ever finish is put back on the queue."""
+
+from __future__ import annotations
+
+import time
+
+from rq import Queue
+
+from worker.reaper import requeue_lost
+from worker.spec import JobSpec
+
+SPEC = JobSpec(scene="office:1", frames=(0, 3), width=64, height=64, window=32, chunk=4)
+
+
+def _backdate(state, job_id: str, seconds: float) -> None:
+    for task_id, task in state.tasks(job_id).items():
+        if task.get("state") == "queued":
+            state.r.hset(state.task_key(job_id, task_id), "queued_at", time.time() - seconds)
+
+
+def test_a_task_dequeued_by_a_worker_that_died_before_starting_it_is_requeued(harness):
+    farm = harness.farm()
+    job_id = farm.submit(SPEC)
+    state = farm.state
+    queue_name = state.job(job_id)["queue"]
+    queue = Queue(queue_name, connection=farm.rq)
+    # What a worker does first: RQ moves the job to its intermediate list (still QUEUED); the
+    # worker is killed before it marks the job started or claims the task.
+    job, _ = Queue.dequeue_any([queue], None, connection=farm.rq)
+    task_id = job.args[1]
+    assert state.task(job_id, task_id)["state"] == "queued"
+    waiting = set(queue.get_job_ids())
+    _backdate(state, job_id, 60)
+
+    assert requeue_lost(farm, job_id) == 1  # that one task; those still on the queue stay
+    fresh = state.task(job_id, task_id)["token"]
+    assert fresh != job.id and state.task(job_id, task_id)["state"] == "queued"
+    assert queue.get_job_ids()[0] == fresh or fresh in queue.get_job_ids()
+    assert waiting <= set(queue.get_job_ids())
+    assert farm.rq.lpos(queue.intermediate_queue_key, job.id) is None
+    # A second pass finds nothing more to do.
+    _backdate(state, job_id, 60)
+    assert requeue_lost(farm, job_id) == 0
