@@ -35,6 +35,9 @@ class FarmSettings(BaseSettings):
     heartbeat_ttl: float = 12.0
     reaper_interval: float = 4.0
     reconcile_interval: float = 15.0
+    # Rendering yields the CPU to what shares the host with it (the API, Redis, the worker's own
+    # heartbeat thread): work horses run at this niceness. Alone on a host they still get it all.
+    horse_nice: int = Field(default=10, ge=0, le=19, description="niceness of work horses (0-19)")
     # Per-task caps enforced by the worker on its work horse.
     task_timeout: int = Field(default=1800, description="wall-clock seconds per task")
     task_memory_mb: int = Field(default=4096, description="private memory per work horse, MiB")

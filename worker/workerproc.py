@@ -171,6 +171,8 @@ class FarmWorker(Worker):
 
     def main_work_horse(self, job, queue):
         _die_with_parent()
+        if self.settings.horse_nice:
+            os.nice(self.settings.horse_nice)
         from worker import tasks
 
         signal.signal(signal.SIGUSR1, lambda *_: tasks.STOP_REQUESTED.set())

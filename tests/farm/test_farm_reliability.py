@@ -10,6 +10,8 @@ import signal
 import time
 from pathlib import Path
 
+import psutil
+
 from tests.farm.conftest import wait_for
 from tests.farm.helpers import assert_same_frames, reference, wait_job, windows_done
 from worker.spec import JobSpec
@@ -70,6 +72,9 @@ def test_killed_work_horse_is_retried_at_once(harness, tmp_path):
                    interval=0.02)
     horses = worker.horse_pids()
     assert horses
+    # The horse renders at the settings' niceness; the worker (heartbeats, reaper) does not.
+    assert psutil.Process(horses[0]).nice() == harness.settings().horse_nice > 0
+    assert psutil.Process(worker.proc.pid).nice() == 0
     os.kill(horses[0], signal.SIGKILL)  # as the OOM killer would
     killed_at = time.time()
     wait_for(lambda: state.failures(job_id, tid), 10, "the failure to be recorded", harness)
