@@ -350,7 +350,21 @@ def main() -> int:
     header = ["# Hierarchical polygon tiling: benchmarks", "",
               ("Made by `bench/tiling.py` (issue 3); each section below says the command that made it. "
                "Rerun everything with `.venv/bin/python bench/tiling.py` (or `--parts cube,tower,office,peer`, "
-               "any subset; `--quick` for a small smoke run)."), ""]
+               "any subset; `--quick` for a small smoke run)."), "",
+              "Notes:",
+              ("- Painter's algorithm (`_core.painter`, renderer/core/src/painter.h): the same clipped, snapped "
+               "primitives and the same jittered 4096 x 4096 samples as `zbuffer` and `tiling`, sorted back to front "
+               "by their farthest vertex and painted with no depth test, then box filtered. That order is exact for "
+               "the color cube (front faces of one convex solid never overlap on screen), not in general "
+               "(interpenetration, cyclic overlaps). The seed ran its painter on 2048^2 samples for lack of memory; "
+               "here it gets the same 64 samples per pixel as tiling."),
+              ("- Tower (renderer/scenes/tower.py): one 32,352-triangle story of a 16 m bay (about 16,000 quads: "
+               "the office's cubicles in four pods, columns, closed slab, bookcases), 10,344 instances in "
+               "Empire-State setbacks (11 x 7 bays for stories 1-20, 9 x 7 to 36, 5 x 5 to 336, 5 x 3 to 352, "
+               "1 x 1 to 408), 167.3M quads, no shell. The seed's timings (3.21 s box, 4.42 s cosine, 1.10 cells "
+               "per pixel) are for its interior view (Figure 4); the exterior view is its Figure 6 kind of frame."),
+              ("- Peer: Mitsuba renders depth only; tiling resolves color, coverage, Z and ids in the same time "
+               "budget. Both use both cores, measured in this one run."), ""]
     machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {platform.system()}, "
                f"Python {platform.python_version()}")
     sections = {}
