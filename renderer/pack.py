@@ -39,6 +39,14 @@ class PackFormatError(ValueError):
     """The file is not a scene pack this version of hiviz can read."""
 
 
+def core_structures(core_scene) -> np.ndarray:
+    """All the core builds for a scene, for a pack: the octrees and tiling's octrees of BSP
+    trees (which the core otherwise builds on a first tiling render), so that no render from the
+    pack, in whatever process maps it, builds anything again."""
+    core_scene.tiling_info  # noqa: B018 (builds them)
+    return core_scene.octree_blob()
+
+
 def write_pack(scene: Scene, path: str | os.PathLike, octree_blob: np.ndarray | None = None,
                extra: dict[str, Any] | None = None) -> Path:
     """Write `scene` (and the core's octree blob, if built) to `path` atomically."""

@@ -86,7 +86,7 @@ def builtin_pack(ref: str, cache_dir: str | os.PathLike) -> Path | None:
     that needs it: the others map it instead of generating the geometry and octrees again.
     Keyed by the generator's source, so a changed generator never serves a stale pack."""
     import renderer.scenes
-    from renderer.pack import PACK_FORMAT_VERSION, write_pack
+    from renderer.pack import PACK_FORMAT_VERSION, core_structures, write_pack
     from renderer.scenes import load_scene_spec
 
     if not _PROCEDURAL_SPEC(ref):
@@ -105,7 +105,7 @@ def builtin_pack(ref: str, cache_dir: str | os.PathLike) -> Path | None:
         if not target.exists():
             scene = load_scene_spec(ref)
             tmp = cache / f".{target.stem}.{uuid.uuid4().hex}.hvpack"
-            write_pack(scene, tmp, scene.to_core().octree_blob())
+            write_pack(scene, tmp, core_structures(scene.to_core()))
             os.replace(tmp, target)
     return target
 

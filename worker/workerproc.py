@@ -160,8 +160,10 @@ class FarmWorker(Worker):
             storage_url = state.r.hget(state.job_key(job_id), "storage_url")
             if raw:
                 spec = JobSpec.model_validate_json(raw)
-                SCENES.get(spec.scene, Storage(storage_url, self.settings.storage_options),
-                           self.settings.cache_dir)
+                loaded = SCENES.get(spec.scene, Storage(storage_url, self.settings.storage_options),
+                                    self.settings.cache_dir)
+                if spec.algorithm == "tiling":  # a pack without them: build them once, here
+                    loaded.core.tiling_info  # noqa: B018
         except Exception as exc:  # noqa: BLE001 (the horse loads it again and fails with the reason)
             log.warning("could not preload the scene of job %s: %s", job_id, exc)
 

@@ -56,7 +56,7 @@ def load_scene_file(path: str | os.PathLike, **kwargs: Any) -> Scene:
 def ingest_bundle(path: str | os.PathLike, out_pack: str | os.PathLike, *,
                   build_octrees: bool = True, **kwargs: Any) -> dict[str, Any]:
     """Parse a bundle (sandboxed), build the core's octrees once, and write the scene pack."""
-    from renderer.pack import write_pack
+    from renderer.pack import core_structures, write_pack
 
     t0 = _time.perf_counter()
     scene = load_scene_file(path, **kwargs)
@@ -64,7 +64,7 @@ def ingest_bundle(path: str | os.PathLike, out_pack: str | os.PathLike, *,
     blob, build_info = None, {}
     if build_octrees:
         core_scene = scene.to_core()
-        blob = core_scene.octree_blob()
+        blob = core_structures(core_scene)
         build_info = dict(getattr(core_scene, "build_info", {}) or {})
     t2 = _time.perf_counter()
     write_pack(scene, out_pack, octree_blob=blob, extra={"source": Path(path).name})

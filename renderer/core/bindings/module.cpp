@@ -279,8 +279,17 @@ NB_MODULE(_core, m) {
              },
              "All octrees as bytes, to store in a scene pack and pass back as `octrees`.")
         .def_prop_ro("build_info", [](const PyScene& ps) { return build_info_dict(ps.scene.build_info); })
-        .def_prop_ro("tiling_info", [](const PyScene& ps) { return tiling_info_dict(ps.scene.tiling.info()); },
-                     "The octrees of BSP trees and the instance order tree of the tiling algorithm.")
+        .def_prop_ro("tiling_info",
+                     [](const PyScene& ps) {
+                         nb::gil_scoped_release unlocked;
+                         const BspBuildInfo info = ps.scene.tiling().info();
+                         nb::gil_scoped_acquire locked;
+                         return tiling_info_dict(info);
+                     },
+                     "The octrees of BSP trees and the instance order tree of the tiling algorithm "
+                     "(built now if not yet: they are built on first use, or loaded with the octrees).")
+        .def_prop_ro("tiling_built", [](const PyScene& ps) { return ps.scene.tiling_built(); },
+                     "Whether tiling's structures exist yet (octree_blob() includes them only then).")
         .def_prop_ro("triangle_count", [](const PyScene& ps) { return ps.scene.triangle_count(); })
         .def_prop_ro("instance_count", [](const PyScene& ps) { return ps.scene.n_instances; })
         .def_prop_ro("prototype_count", [](const PyScene& ps) { return ps.scene.prototypes.size(); });

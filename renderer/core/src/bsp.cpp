@@ -420,6 +420,7 @@ void TilingStructures::build(const Scene& scene, const BspBuildParams& params) {
     m_kd = view_of(m_owned_kd);
     m_kd_items = view_of(m_owned_kd_items);
     summarize();
+    m_built = true;
 }
 
 bool TilingStructures::available(const Scene& scene, size_t prototype) const {
@@ -470,6 +471,7 @@ size_t TilingStructures::load(const Scene& scene, const uint8_t* bytes, size_t s
     HIVIZ_CHECK_EQ(h.version, kSectionVersion, "tiling data was written by another core version");
     HIVIZ_CHECK_EQ(h.n_prototypes, uint32_t(scene.prototypes.size()), "tiling data is for a different scene");
     at = sizeof h;
+    m_built = false;
     m_owned.clear();
     m_protos.clear();
     for (size_t p = 0; p < scene.prototypes.size(); ++p) {
@@ -526,6 +528,7 @@ size_t TilingStructures::load(const Scene& scene, const uint8_t* bytes, size_t s
     m_info = {};
     m_info.conflict_groups = groups[0];
     summarize();
+    m_built = true;
     return at;
 }
 

@@ -106,6 +106,7 @@ public:
     ArrayView<InstanceKdNode> kd_nodes() const { return m_kd; }
     ArrayView<uint32_t> kd_items() const { return m_kd_items; }
     const BspBuildInfo& info() const { return m_info; }
+    bool built() const { return m_built; }  // by build() or load(); else empty
     // A prototype with triangles but no fragments could not be ordered within the piece budget.
     bool available(const Scene& scene, size_t prototype) const;
 
@@ -124,6 +125,7 @@ private:
     ArrayView<InstanceKdNode> m_kd;
     ArrayView<uint32_t> m_kd_items;
     BspBuildInfo m_info;
+    bool m_built = false;
     void summarize();
 };
 

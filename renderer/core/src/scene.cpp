@@ -105,9 +105,19 @@ void Scene::build_octrees(const OctreeParams& params) {
     ip.leaf_size = 8;   // instances are whole octrees: fewer per leaf than primitives
     ip.merge_below = 4;
     instance_octree = Octree::build(inst, ip);
-    tiling.build(*this, BspBuildParams{});
     build_info.build_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     summarize();
+}
+
+const TilingStructures& Scene::tiling() const {
+    std::lock_guard<std::mutex> lock(*m_tiling_mutex);
+    if (!m_tiling.built()) m_tiling.build(*this, BspBuildParams{});
+    return m_tiling;
+}
+
+bool Scene::tiling_built() const {
+    std::lock_guard<std::mutex> lock(*m_tiling_mutex);
+    return m_tiling.built();
 }
 
 void Scene::summarize() {
@@ -145,7 +155,8 @@ void Scene::serialize_octrees(std::vector<uint8_t>& out) const {
     };
     for (const Prototype& p : prototypes) put(p.octree);
     put(instance_octree);
-    tiling.serialize(out);
+    // The tiling section only once built (a blob without it loads, and tiling builds on demand).
+    if (tiling_built()) m_tiling.serialize(out);
 }
 
 void Scene::load_octrees(const uint8_t* bytes, size_t size) {
@@ -171,7 +182,7 @@ void Scene::load_octrees(const uint8_t* bytes, size_t size) {
     instance_octree = take(n_instances);
     at = align16(at);
     HIVIZ_CHECK(at <= size, "octree data is truncated");
-    tiling.load(*this, bytes + at, size - at);
+    if (at < size) m_tiling.load(*this, bytes + at, size - at);
     build_info.build_seconds = 0;
     summarize();
 }

@@ -4,6 +4,8 @@
 #pragma once
 
 #include <cstdint>
+#include <memory>
+#include <mutex>
 #include <string>
 #include <vector>
 
@@ -41,7 +43,6 @@ struct Scene {
     uint32_t n_materials = 0;
 
     Octree instance_octree;
-    TilingStructures tiling;  // octrees of BSP trees and the instance order tree (bsp.h)
     std::vector<Box3> instance_bounds;  // world-space bounds of each instance
     BuildInfo build_info;
     uint64_t scene_id = 0;              // distinguishes scenes for visible sets
@@ -56,7 +57,17 @@ struct Scene {
     uint64_t triangle_count() const;
     void summarize();  // fills build_info from the octrees
 
+    // Tiling's octrees of BSP trees and instance order tree (bsp.h), built on first use unless
+    // loaded with the octrees: a zbuffer or hzb render of a large flat mesh never pays for them
+    // (office-flat:7: 160 s and 1.9 GB). Thread-safe; windows on several threads share one build.
+    const TilingStructures& tiling() const;
+    bool tiling_built() const;
+
     AffineD instance_affine(uint32_t i) const { return AffineD::from(instance_transform + 12 * size_t(i)); }
+
+private:
+    mutable TilingStructures m_tiling;
+    std::shared_ptr<std::mutex> m_tiling_mutex = std::make_shared<std::mutex>();
 };
 
 }  // namespace hiviz

@@ -84,7 +84,7 @@ struct ZBlock {
 class Tiler {
 public:
     Tiler(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options)
-        : m_scene(scene), m_camera(camera), m_options(options), m_window(window), m_order(center_order()) {
+        : m_scene(scene), m_tiling(scene.tiling()), m_camera(camera), m_options(options), m_window(window), m_order(center_order()) {
         m_point = options.samples_per_side == 1;
         m_exact = options.exact_masks;
         const bool cosine = !m_point && options.filter == Filter::Cosine;
@@ -138,7 +138,7 @@ public:
     }
 
     void render() {
-        const ArrayView<InstanceKdNode> kd = m_scene.tiling.kd_nodes();
+        const ArrayView<InstanceKdNode> kd = m_tiling.kd_nodes();
         if (kd.size) visit_kd(0);
         // The background through the root mask (4.5): an edgeless polygon tiles every vacant sample.
         TilePoly bg;
@@ -212,13 +212,13 @@ private:
     }
 
     void visit_kd(uint32_t index) {
-        const InstanceKdNode& n = m_scene.tiling.kd_nodes()[index];
+        const InstanceKdNode& n = m_tiling.kd_nodes()[index];
         Box3 box;
         box.lo = {n.lo[0], n.lo[1], n.lo[2]};
         box.hi = {n.hi[0], n.hi[1], n.hi[2]};
         if (box_visibility(box, world_view()) != Visibility::Visible) return;
         if (n.axis == kKdLeaf) {
-            const uint32_t* items = m_scene.tiling.kd_items().data + n.item_begin;
+            const uint32_t* items = m_tiling.kd_items().data + n.item_begin;
             if (n.item_count == 1) {
                 visit_instance(items[0], Mode::Tile);
             } else {
@@ -237,7 +237,7 @@ private:
 
     void visit_instance(uint32_t inst, Mode mode) {
         const InstanceView view = instance_view(inst);
-        const BspOctree& tree = m_scene.tiling.prototype(m_scene.instance_prototype[inst]);
+        const BspOctree& tree = m_tiling.prototype(m_scene.instance_prototype[inst]);
         if (tree.empty()) return;
         ++stats.instances_visited;
         m_view = &view;
@@ -900,6 +900,7 @@ private:
     };
 
     const Scene& m_scene;
+    const TilingStructures& m_tiling;
     const Camera& m_camera;
     const RenderOptions& m_options;
     Window m_window;
@@ -943,7 +944,7 @@ void render_tiling(const Scene& scene, const Camera& camera, const Window& windo
     HIVIZ_CHECK(options.samples_per_side == 1 || options.samples_per_side == kCellSide,
                 "tiling renders 1 (point sampled) or 64 (8 x 8 oversampled) samples per pixel");
     for (size_t p = 0; p < scene.prototypes.size(); ++p)
-        HIVIZ_CHECK(scene.tiling.available(scene, p),
+        HIVIZ_CHECK(scene.tiling().available(scene, p),
                     "tiling cannot order prototype " + std::to_string(p) +
                         ": its triangles cut each other into too many pieces for an octree of BSP trees "
                         "(seed 5.1); render this scene with hzb or zbuffer");
