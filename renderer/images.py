@@ -1,14 +1,17 @@
 """Image files of a render, through OpenImageIO: the frame EXR, previews, work images.
 
-The frame EXR has two parts (OpenEXR multi-part, OIIO subimages), because one part cannot be
-written with mixed float and integer channels from Python: OpenEXR itself allows HALF, FLOAT and
-UINT channels side by side, but OIIO's Python binding takes one buffer type per write and
-converts integers to floats (and back) as normalized values, so ids above 2^24 or stored as
-floats would not survive. Parts:
+The frame EXR has two parts (OpenEXR multi-part, OIIO subimages), RGBA + Z and the ids, as
+compositors expect them. Parts:
 - part 0, named "rgba": R, G, B, A (linear, premultiplied; half by default) and Z (float,
   distance along the view axis, +inf where nothing was hit);
 - part 1, named "id": id.prim and id.instance (uint32, 0xFFFFFFFF where nothing was hit).
 Compositors (Nuke, Blender) read multi-part EXRs; `read_exr` returns the channels of all parts.
+
+EXRs are written with the OpenEXR library's own binding, one numpy array per channel in its
+stored type: OIIO's Python binding takes one buffer type per write, so a part of half and float
+channels costs a per-channel conversion pass that doubled the write time (98 ms against 47 ms of
+CPU for a 512 x 512 frame EXR, same zip compression, same pixels), and it would convert integer
+ids as normalized values. PNGs and all reading go through OIIO.
 
 Every write goes to a temporary name in the target's folder and is renamed over the target, so a
 reader never sees a half-written file (the farm may run a task twice, DESIGN.md "Jobs").
@@ -23,6 +26,7 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
+import OpenEXR
 import OpenImageIO as oiio
 
 # Work PNGs map a count c to intensity log(1 + c) / log(1 + WORK_PNG_VMAX): with 255, each eighth
@@ -30,14 +34,23 @@ import OpenImageIO as oiio
 # seed's hzb total (2.96, grey 0.25) and its naive depth complexity (83.7, grey 0.8) are legible.
 # Fixed, so the images of all frames and all runs are comparable.
 WORK_PNG_VMAX = 255.0
-EXR_COMPRESSION = "zip"  # lossless, and good on id and count channels
-# Measured on rendered 512x512 previews: level 6 (libpng's default) takes 1.7x as long for files
-# 2% smaller.
-PNG_COMPRESSION_LEVEL = 1
+# zip: lossless and good on id and count channels; read by every compositor. On a 512 x 512 frame
+# (office, 16 samples) no compression writes 4x the bytes (5.3 MB) for 35 ms less CPU, rle 2.5x
+# the bytes, piz and zips are slower for larger files.
+EXR_COMPRESSION = OpenEXR.ZIP_COMPRESSION
+# Encode in the calling thread: farm workers already keep every core busy with windows, and a
+# forked work horse must not inherit a thread pool whose threads did not survive the fork.
+EXR_THREADS = 0
+# PNG rows unfiltered, deflated at level 2. Measured on a rendered 512 x 512 office frame: libpng's
+# adaptive filtering (tries five filters per row) took 2.4x the CPU of no filter (14.4 against
+# 5.9 ms for the preview) for a preview 6 % *larger* at these settings, a work PNG 10 % smaller;
+# level 6 (libpng's default) took 1.7x as long as level 1 for files 2 % smaller.
+PNG_COMPRESSION_LEVEL = 2
+PNG_FILTER_NONE = 8  # libpng's PNG_FILTER_NONE, for OIIO's "png:filter"
 RGBA_PART, ID_PART = "rgba", "id"
 NO_HIT = np.uint32(0xFFFFFFFF)
 
-_FORMATS = {"half": oiio.HALF, "float": oiio.FLOAT}
+_FORMATS = {"half": np.float16, "float": np.float32}
 _NUMPY_OF = {
     "half": np.float16,
     "float": np.float32,
@@ -63,52 +76,38 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         temporary.unlink(missing_ok=True)
 
 
-def _write_parts(path: str | os.PathLike, parts: list[tuple[oiio.ImageSpec, np.ndarray]]) -> None:
-    """Write one image file of one or more parts (subimages), atomically."""
+def _write_png(path: str | os.PathLike, pixels: np.ndarray, names: tuple[str, ...]) -> None:
+    """An 8-bit PNG of (h, w, channels) uint8 `pixels`, atomically."""
+    height, width = pixels.shape[:2]
+    spec = oiio.ImageSpec(width, height, len(names), oiio.UINT8)
+    spec.channelnames = names
+    spec.attribute("png:compressionLevel", PNG_COMPRESSION_LEVEL)
+    spec.attribute("png:filter", PNG_FILTER_NONE)
     with atomic_path(path) as temporary:
         out = oiio.ImageOutput.create(str(temporary))
         if out is None:
             raise OSError(f"cannot write {path}: {oiio.geterror()}")
         try:
-            specs = tuple(spec for spec, _ in parts)
-            ok = (
-                out.open(str(temporary), specs)
-                if len(parts) > 1
-                else out.open(str(temporary), specs[0])
-            )
-            for index, (spec, pixels) in enumerate(parts):
-                if ok and index > 0:
-                    ok = out.open(str(temporary), spec, "AppendSubimage")
-                ok = ok and out.write_image(np.ascontiguousarray(pixels))
+            ok = out.open(str(temporary), spec) and out.write_image(np.ascontiguousarray(pixels))
             if not ok:
                 raise OSError(f"cannot write {path}: {out.geterror()}")
         finally:
             out.close()
 
 
-def _spec(
-    width: int,
-    height: int,
-    names: tuple[str, ...],
-    formats: tuple,
-    part_name: str | None,
-    compression: str | None = EXR_COMPRESSION,
-) -> oiio.ImageSpec:
-    spec = oiio.ImageSpec(width, height, len(names), formats[0])
-    spec.channelnames = names
-    if len(set(formats)) > 1:
-        spec.channelformats = formats
-    if part_name is not None:
-        spec.attribute("oiio:subimagename", part_name)
-    if compression is not None:
-        spec.attribute("compression", compression)
-    return spec
+def _exr_header(extra: Mapping[str, str | int | float] | None = None) -> dict:
+    return {"compression": EXR_COMPRESSION, "type": OpenEXR.scanlineimage, **dict(extra or {})}
 
 
-def _png_spec(width: int, height: int, names: tuple[str, ...]) -> oiio.ImageSpec:
-    spec = _spec(width, height, names, (oiio.UINT8,), None, None)
-    spec.attribute("png:compressionLevel", PNG_COMPRESSION_LEVEL)
-    return spec
+def _write_exr_parts(path: str | os.PathLike, parts: list[OpenEXR.Part]) -> None:
+    """Write one EXR of one or more parts, atomically. Channel arrays must be C-contiguous: the
+    binding reads them as packed rows whatever their strides."""
+    with atomic_path(path) as temporary, OpenEXR.File(parts, num_threads=EXR_THREADS) as exr:
+        exr.write(str(temporary))
+
+
+def _channel(array: np.ndarray, dtype) -> np.ndarray:
+    return np.ascontiguousarray(array, dtype=dtype)
 
 
 def _image(array, name: str, shape: tuple[int, ...] | None = None, dtype=None) -> np.ndarray:
@@ -145,17 +144,19 @@ def write_exr(
     prim_id = _image(prim_id, "prim_id", (height, width), np.uint32)
     instance_id = _image(instance_id, "instance_id", (height, width), np.uint32)
 
-    color_spec = _spec(
-        width, height, ("R", "G", "B", "A", "Z"), (_FORMATS[color],) * 4 + (oiio.FLOAT,), RGBA_PART
+    # One pass from interleaved (h, w, 4) to four packed channel planes in the stored type.
+    # Through float32 first, as the values were always converted, so float64 input rounds alike.
+    planes = _channel(np.moveaxis(rgba.astype(np.float32, copy=False), 2, 0), _FORMATS[color])
+    color_channels = {name: planes[i] for i, name in enumerate("RGBA")}
+    color_channels["Z"] = _channel(z, np.float32)
+    ids = {"id.prim": _channel(prim_id, np.uint32), "id.instance": _channel(instance_id, np.uint32)}
+    _write_exr_parts(
+        path,
+        [
+            OpenEXR.Part(_exr_header(metadata), color_channels, name=RGBA_PART),
+            OpenEXR.Part(_exr_header(), ids, name=ID_PART),
+        ],
     )
-    for name, value in (metadata or {}).items():
-        color_spec.attribute(name, value)
-    color_pixels = np.concatenate(
-        [rgba.astype(np.float32), z.astype(np.float32)[..., None]], axis=2
-    )
-    id_spec = _spec(width, height, ("id.prim", "id.instance"), (oiio.UINT, oiio.UINT), ID_PART)
-    id_pixels = np.stack([prim_id, instance_id], axis=2)
-    _write_parts(path, [(color_spec, color_pixels), (id_spec, id_pixels)])
 
 
 def read_exr(path) -> dict[str, np.ndarray]:
@@ -200,9 +201,50 @@ def _srgb_decode(encoded: np.ndarray) -> np.ndarray:
 _SRGB8_THRESHOLDS = _srgb_decode((np.arange(1, 256) - 0.5) / 255.0)
 
 
+def _srgb8_buckets() -> tuple[np.ndarray, np.ndarray]:
+    """Tables that give srgb8 of a float32 from its top 16 bits (sign, exponent, 7 mantissa
+    bits) and one comparison. Such a bucket spans at most 0.8 % of its value, less than the
+    distance between two sRGB thresholds anywhere (1.1 % below 1.0, the narrowest), so it holds
+    at most one threshold: code = base[bucket] + (v >= step[bucket]). `step` is the smallest
+    float32 at or above the bucket's threshold (the same comparison for float32 values), NaN
+    where the bucket has none (v >= NaN is false). Exactly the search in _SRGB8_THRESHOLDS for
+    every one of the 2^32 float32 values (checked once exhaustively; tests check the edges)."""
+    bucket = np.arange(1 << 16, dtype=np.uint32) << 16
+    first, last = bucket.view(np.float32), (bucket | 0xFFFF).view(np.float32)
+    with np.errstate(invalid="ignore"):
+        lo, hi = (
+            np.searchsorted(_SRGB8_THRESHOLDS, v.astype(np.float64), side="right")
+            for v in (first, last)
+        )
+    ordinary = ~np.isnan(first) & ~np.isnan(last)
+    if np.any(hi[ordinary] - lo[ordinary] > 1):
+        raise AssertionError("an sRGB bucket holds more than one threshold")
+    has_step = ordinary & (hi == lo + 1)
+    step = np.full(1 << 16, np.nan, dtype=np.float32)
+    threshold = _SRGB8_THRESHOLDS[lo[has_step]]
+    above = threshold.astype(np.float32)
+    above = np.where(above < threshold, np.nextafter(above, np.float32(np.inf)), above)
+    step[has_step] = above
+    base = lo.astype(np.uint8)
+    # The bucket of -inf also holds negative NaNs, which the search puts last (255) while -inf is
+    # 0: base 255 plus (v >= -inf) wraps to 0 in uint8 for -inf alone.
+    minus_inf = np.float32(-np.inf).view(np.uint32) >> 16
+    base[minus_inf], step[minus_inf] = 255, -np.inf
+    return base, step
+
+
+_SRGB8_BASE, _SRGB8_STEP = _srgb8_buckets()
+
+
 def srgb8(linear: np.ndarray) -> np.ndarray:
     """8-bit sRGB codes of linear values (clipped to [0, 1]), rounded to nearest."""
-    return np.searchsorted(_SRGB8_THRESHOLDS, linear, side="right").astype(np.uint8)
+    linear = np.asarray(linear)
+    if linear.dtype != np.float32:
+        return np.searchsorted(_SRGB8_THRESHOLDS, linear, side="right").astype(np.uint8)
+    bucket = np.right_shift(linear.view(np.uint32), 16)
+    codes = np.take(_SRGB8_BASE, bucket)
+    codes += np.greater_equal(linear, np.take(_SRGB8_STEP, bucket))
+    return codes
 
 
 def _to_uint8(values: np.ndarray) -> np.ndarray:
@@ -216,9 +258,7 @@ def write_png_preview(path, rgba, background=(0.18, 0.18, 0.2)) -> None:
         raise ValueError(f"rgba must have shape (height, width, 4), got {rgba.shape}")
     rgba = rgba.astype(np.float32, copy=False)
     over = rgba[..., :3] + (1.0 - rgba[..., 3:4]) * np.asarray(background, dtype=np.float32)
-    pixels = srgb8(over)
-    height, width = pixels.shape[:2]
-    _write_parts(path, [(_png_spec(width, height, ("R", "G", "B")), pixels)])
+    _write_png(path, srgb8(over), ("R", "G", "B"))
 
 
 def work_intensity(work: np.ndarray, vmax: float | None = None) -> np.ndarray:
@@ -236,9 +276,7 @@ def write_work_png(path, work, vmax: float | None = None) -> None:
     work = _image(work, "work")
     if work.ndim != 2:
         raise ValueError(f"work must have shape (height, width), got {work.shape}")
-    pixels = _to_uint8(work_intensity(work, vmax))
-    height, width = pixels.shape
-    _write_parts(path, [(_png_spec(width, height, ("Y",)), pixels[..., None])])
+    _write_png(path, _to_uint8(work_intensity(work, vmax))[..., None], ("Y",))
 
 
 def write_work_exr(path, images: Mapping[str, np.ndarray]) -> None:
@@ -252,6 +290,5 @@ def write_work_exr(path, images: Mapping[str, np.ndarray]) -> None:
         raise ValueError(
             f"work images must share one (height, width) shape, got {[a.shape for a in arrays]}"
         )
-    pixels = np.stack([a.astype(np.float32) for a in arrays], axis=2)
-    spec = _spec(shape[1], shape[0], names, (oiio.FLOAT,) * len(names), None)
-    _write_parts(path, [(spec, pixels)])
+    channels = {name: _channel(a, np.float32) for name, a in zip(names, arrays, strict=True)}
+    _write_exr_parts(path, [OpenEXR.Part(_exr_header(), channels)])

@@ -130,12 +130,14 @@ def sum_counters(windows: Sequence[WindowRecord]) -> dict[str, float]:
     }
 
 
-def depth_complexity(frame: FrameImages) -> dict[str, float]:
-    """Per-pixel averages of each work image and of their total (seed 4.3)."""
+def depth_complexity(frame: FrameImages, total: np.ndarray | None = None) -> dict[str, float]:
+    """Per-pixel averages of each work image and of their total (seed 4.3); `total` is
+    `frame.total_work()` when the caller has it already."""
     averages = {
         name: float(np.mean(values, dtype=np.float64)) for name, values in frame.work.items()
     }
-    averages["total"] = float(np.mean(frame.total_work(), dtype=np.float64))
+    total = frame.total_work() if total is None else total
+    averages["total"] = float(np.mean(total, dtype=np.float64))
     return averages
 
 
@@ -144,6 +146,7 @@ def frame_stats(
     frame: FrameImages,
     windows: Sequence[WindowRecord],
     info: Mapping[str, Any] | None = None,
+    total: np.ndarray | None = None,
 ) -> dict[str, Any]:
     width, height = frame.size
     window_ms = [record.render_ms for record in windows]
@@ -154,7 +157,7 @@ def frame_stats(
         **dict(info or {}),
         "windows": len(windows),
         "window_ms": {"sum": float(sum(window_ms)), "max": float(max(window_ms, default=0.0))},
-        "depth_complexity": depth_complexity(frame),
+        "depth_complexity": depth_complexity(frame, total),
         "counters": sum_counters(windows),
     }
 
@@ -191,7 +194,7 @@ def write_outputs(
     images.write_png_preview(out / "frames" / f"{name}.png", frame_images.rgba)
     images.write_work_png(out / "work" / f"{name}.png", total)
     images.write_work_exr(out / "work" / f"{name}.exr", {**frame_images.work, "total": total})
-    stats = frame_stats(frame, frame_images, windows, info)
+    stats = frame_stats(frame, frame_images, windows, info, total)
     write_json(out / "stats" / f"{name}.json", stats)
     return stats
 
