@@ -1,10 +1,14 @@
 """Farm benchmark: one 48-frame 512 x 512 office job with 1 and with 2 worker processes.
 
     .venv/bin/python bench/farm.py [--scene office:6] [--samples 16] [--frames 48] [--json out.json]
+                                   [--no-warm]
 
 Starts its own redis-server (AOF on, noeviction) and storage in a temporary folder, runs the job
 with one worker and then with two (fresh job ids, same spec), and reports from job.json and
 windows.json:
+- cold start: with --warm (the default) the scene pack is built into the host's pack cache before
+  the timed runs, as ingestion precedes jobs in real use, and its time is reported on its own
+  line; with --no-warm the first run's first worker builds it (its wall time includes it);
 - throughput: frames per second of wall time (submit to finished), and the 2 : 1 ratio;
 - farm overhead: worker time not spent rendering windows, i.e. workers x wall - sum of window
   render times, split into frame assembly (reading parts, stitching, publishing) and encoding
@@ -36,9 +40,27 @@ from worker.spec import JobSpec
 from worker.state import FarmState
 
 
+def cache_dir(tmp: Path) -> Path:
+    """The host's pack cache of the benchmark's workers (HIVIZ_CACHE_DIR)."""
+    return tmp / "cache"
+
+
+def warm_pack(scene: str, storage_url: str, cache_dir: Path) -> float:
+    """Build (or fetch) the scene's pack into the host cache the workers use; seconds taken."""
+    from worker.scenes import builtin_pack, fetch_pack, is_builtin
+    from worker.storage import Storage
+
+    clock = time.perf_counter()
+    if not is_builtin(scene):
+        fetch_pack(scene, Storage(storage_url), cache_dir)
+    elif builtin_pack(scene, cache_dir) is None:
+        print(f"note: {scene} is a scene file, not a procedural scene: nothing to pre-build")
+    return time.perf_counter() - clock
+
+
 def run(spec: JobSpec, workers: int, server: RedisServer, storage_url: str, tmp: Path) -> dict:
     env = {**os.environ, "HIVIZ_REDIS_URL": server.url, "HIVIZ_STORAGE_URL": storage_url,
-           "HIVIZ_CACHE_DIR": str(tmp / "cache")}
+           "HIVIZ_CACHE_DIR": str(cache_dir(tmp))}
     logs = [open(tmp / f"worker{workers}-{i}.log", "w") for i in range(workers)]  # noqa: SIM115
     procs = [subprocess.Popen([sys.executable, "-m", "worker.workerproc", "--url", server.url,
                                "--name", f"bench{workers}-{i + 1}"], env=env, cwd=ROOT,
@@ -107,22 +129,30 @@ def main() -> None:
     ap.add_argument("--window", default="128")
     ap.add_argument("--chunk", type=int, default=8)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--warm", action=argparse.BooleanOptionalAction, default=True,
+                    help="build the scene pack into the host cache before the timed runs")
     args = ap.parse_args()
     window = args.window if args.window == "auto" else int(args.window)
     spec = JobSpec(scene=args.scene, frames=(0, args.frames - 1), width=args.size, height=args.size,
                    samples=args.samples, window=window, chunk=args.chunk)
     with tempfile.TemporaryDirectory(prefix="hiviz-bench-") as tmp_name:
         tmp = Path(tmp_name)
+        storage_url = (tmp / "storage").as_uri()
+        cold_s = warm_pack(spec.scene, storage_url, cache_dir(tmp)) if args.warm else None
         server = RedisServer(tmp / "redis").start()
         try:
-            results = [run(spec, n, server, (tmp / "storage").as_uri(), tmp) for n in (1, 2)]
+            results = [run(spec, n, server, storage_url, tmp) for n in (1, 2)]
         finally:
             server.stop()
     one, two = results
-    summary = {"spec": spec.to_json(), "runs": results,
+    summary = {"spec": spec.to_json(), "runs": results, "warm": args.warm, "cold_start_s": cold_s,
                "throughput_ratio": two["frames_per_s"] / one["frames_per_s"]}
     print(json.dumps(summary, indent=1))
     print()
+    if cold_s is not None:
+        print(f"cold start (scene pack into the host cache, before the timed runs): {cold_s:.2f} s\n")
+    else:
+        print("cold start: not separated (--no-warm): the 1-worker run's wall time includes it\n")
     print("| workers | wall s | frames/s | sum of window renders s | overhead % (all) | "
           "assembly s | encoding s | rest s | farm overhead % (excl. encoding) | windows.json span s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
@@ -130,7 +160,11 @@ def main() -> None:
         print(f"| {r['workers']} | {r['wall_s']:.2f} | {r['frames_per_s']:.3f} | {r['render_s']:.2f} | "
               f"{r['overhead_pct']:.1f} | {r['assembly_s']:.2f} | {r['encode_s']:.2f} | {r['rest_s']:.2f} | "
               f"{r['farm_overhead_pct']:.1f} | {r['windows_span_s']:.2f} |")
-    print(f"\nthroughput 2 workers / 1 worker: {summary['throughput_ratio']:.2f}x")
+    for r in results:
+        print(f"\n{r['workers']} worker(s): first window {r['first_window_start_s']:.2f} s after submit; "
+              f"gap between frames inside a task {r['gap_within_task_ms']:.1f} ms, "
+              f"between tasks {r['gap_between_tasks_ms']:.1f} ms", end="")
+    print(f"\n\nthroughput 2 workers / 1 worker: {summary['throughput_ratio']:.2f}x")
     if args.json:
         args.json.write_text(json.dumps(summary, indent=1))
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -45,12 +45,17 @@ class WindowRecord:
     worker: str = ""
 
     def to_json(self) -> dict[str, Any]:
-        record = asdict(self)
-        record["rect"] = [int(v) for v in self.rect]
-        record["counters"] = {
-            name: _plain(value) for name, value in _numeric(self.counters).items()
+        # Field by field, not dataclasses.asdict: that deep-copies, 1/3 of writing windows.json.
+        return {
+            "frame": int(self.frame),
+            "window": int(self.window),
+            "rect": [int(v) for v in self.rect],
+            "start": self.start,
+            "end": self.end,
+            "render_ms": self.render_ms,
+            "counters": {name: _plain(value) for name, value in _numeric(self.counters).items()},
+            "worker": self.worker,
         }
-        return record
 
 
 @dataclass
@@ -208,4 +213,15 @@ def write_windows_json(
     records = sorted(
         (record.to_json() for record in windows), key=lambda r: (r["frame"], r["window"])
     )
-    write_json(Path(out_dir) / "windows.json", {**dict(info or {}), "windows": records})
+    with images.atomic_path(Path(out_dir) / "windows.json") as temporary:
+        temporary.write_text(json_with_rows({**dict(info or {}), "windows": records}, "windows"))
+
+
+def json_with_rows(data: Mapping[str, Any], key: str) -> str:
+    """JSON of `data` with the list `data[key]` (its last key) one item per line: readable, and
+    encoded by json's C encoder, which `indent=` turns off (5x slower on a 48-frame job)."""
+    if list(data)[-1] != key:
+        raise ValueError(f"{key!r} must be the last key")
+    head = json.dumps({**data, key: []}, allow_nan=False)  # ends with `[]}`
+    rows = ",\n".join(json.dumps(item, allow_nan=False) for item in data[key])
+    return f"{head[:-2]}\n{rows}\n]}}\n"

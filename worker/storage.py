@@ -37,6 +37,8 @@ FRAME_DIGITS = 4
 # than .npz, whose zip CRC runs over every byte of a part that lives only until assembly.
 PART_SUFFIX = ".part"
 PART_MAGIC = b"HVPART1\0"
+# Result files whose format compresses already: archive.zip stores them as they are.
+COMPRESSED_SUFFIXES = (".exr", ".png", ".zip", ".npz", ".gz", ".jpg", ".jpeg")
 
 
 def frame_name(frame: int) -> str:
@@ -253,7 +255,9 @@ class JobStore:
 
     # -- job files -------------------------------------------------------------------------
     def write_archive(self) -> None:
-        """`archive.zip` of every result (not parts or scratch), built locally then published."""
+        """`archive.zip` of every result (not parts or scratch), built locally then published
+        (renamed into place on a local store, not copied). Members compressed already (EXR,
+        PNG, zips) are stored, the rest (JSON, HTML) deflated."""
         with self.storage.staging_dir() as tmp:
             zpath = tmp / "archive.zip"
             with zipfile.ZipFile(zpath, "w", zipfile.ZIP_DEFLATED) as zf:
@@ -261,7 +265,7 @@ class JobStore:
                     top = rel.split("/", 1)[0]
                     if top in ("parts", ".staging") or rel == "archive.zip" or "/.tmp-" in f"/{rel}":
                         continue
-                    # EXR and PNG are compressed already: store them, deflate the text.
-                    packed = zipfile.ZIP_STORED if rel.endswith((".exr", ".png")) else zipfile.ZIP_DEFLATED
+                    packed = zipfile.ZIP_STORED if rel.endswith(COMPRESSED_SUFFIXES) else None
+                    # Whole reads: ZipFile.write streams in 8 KiB pieces, twice the CPU here.
                     zf.writestr(rel, self.storage.read_bytes(rel), compress_type=packed)
-            self.storage.put_file(zpath, "archive.zip")
+            self.storage.publish_tree(tmp)
