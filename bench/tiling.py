@@ -126,10 +126,29 @@ def pyramid_bits(result: WindowResult) -> float:
     return 8 * result.stats["coverage_pyramid_bytes"] / result.stats["samples"]
 
 
+def speedup(slow: float, fast: float) -> str:
+    """How much faster `fast` took than `slow` ("2.0x faster", or "1.5x slower")."""
+    return f"{slow / fast:.1f}x faster" if slow >= fast else f"{fast / slow:.1f}x slower"
+
+
 def diff_summary(a: WindowResult, b: WindowResult) -> str:
     d = np.abs(a.rgba.astype(np.float64) - b.rgba)
     return (f"{(d <= 2 / 255).mean() * 100:.3f}% of pixel channels within 2/255, "
             f"mean {d.mean() * 255:.4f}/255")
+
+
+def build_core(scene):
+    """The compiled scene with tiling's structures built: (core, octree seconds, tiling seconds).
+
+    The core builds tiling's octrees of BSP trees on first use; built here, they are timed apart
+    and stay out of the first tiling frame.
+    """
+    t = time.perf_counter()
+    core = scene.to_core()
+    t_octrees = time.perf_counter() - t
+    t = time.perf_counter()
+    _ = core.tiling_info  # reading it builds them
+    return core, t_octrees, time.perf_counter() - t
 
 
 def scene_camera(scene, name: str, size: int) -> Camera:
@@ -162,8 +181,8 @@ def cube_part(cfg: Settings, say) -> None:
     say(f"| tiling, point sampled | {t_pt * 1e3:.1f} | .087 s |")
     say(f"| zbuffer, 1 sample | {t_zb1 * 1e3:.1f} | |")
     say()
-    say(f"- tiling / zbuffer at 64 samples: {t_zb / t_tile:.1f}x faster")
-    say(f"- tiling / painter's at 64 samples: {t_pa / t_tile:.1f}x faster (seed: 5.3x, with painter's "
+    say(f"- tiling / zbuffer at 64 samples: {speedup(t_zb, t_tile)}")
+    say(f"- tiling / painter's at 64 samples: {speedup(t_pa, t_tile)} (seed: 5.3x, with painter's "
         "on a quarter of the samples, 2048^2; here both use the same 4096^2 jittered samples)")
     say(f"- painter's: {pa.stats['prims_tiled']:,} primitives sorted back to front and painted, "
         f"{pa.stats['samples_traversed'] / (S * S):.1f} sample writes per pixel; image vs zbuffer 64: "
@@ -184,16 +203,14 @@ def instanced_part(cfg: Settings, say, spec: str, views: list[tuple[str, str]]) 
     t = time.perf_counter()
     scene = load_scene_spec(spec)
     t_load = time.perf_counter() - t
-    t = time.perf_counter()
-    core = scene.to_core()
-    t_build = time.perf_counter() - t
+    core, t_octrees, t_tiling = build_core(scene)
     info = core.tiling_info
     for camera_name, title in views:
         say(f"## {title}: {spec}, {scene.triangle_count:,} triangles ({scene.triangle_count / 2e6:,.1f}M "
             f"quads), {scene.instance_count:,} instances, {camera_name} camera, {cfg.size} x {cfg.size}")
         say()
-        say(f"Scene load {t_load:.1f} s; core build (octrees, octrees of BSP trees, instance order) "
-            f"{t_build:.2f} s: {info['fragments']:,} BSP fragments from one "
+        say(f"Scene load {t_load:.1f} s; core build: octrees {t_octrees:.2f} s, then tiling's octrees of "
+            f"BSP trees and instance order {t_tiling:.2f} s: {info['fragments']:,} BSP fragments from one "
             f"{scene.prototypes[0].triangle_count:,}-triangle module, {info['cuts']:,} cuts, "
             f"{info['conflict_groups']} conflict groups, {info['bytes'] / 1e6:.1f} MB.")
         say()
@@ -228,7 +245,7 @@ def view_runs(cfg: Settings, say, core, cam: Camera) -> None:
     t_h64, h64 = results["hzb, 64 samples (8 x 8 supersampled)"]
     t_pt, _ = results["tiling, point sampled"]
     ct = cells_per_pixel(box, S * S)[2]
-    say(f"- tiling 64 (box) vs hzb 64: {t_h64 / t_box:.1f}x faster (issue target: at least 5x)")
+    say(f"- tiling 64 (box) vs hzb 64: {speedup(t_h64, t_box)} (issue target: at least 5x)")
     say(f"- cells visited per pixel, tiling 64 box: {ct:.2f} (issue target: at most 1.2; seed 1.10)")
     say(f"- cosine hump / box: {t_cos / t_box:.2f} (seed: 4.42 s / 3.21 s = 1.38)")
     say(f"- 64 samples / point sampled (tiling): {t_box / t_pt:.2f}")
@@ -271,10 +288,8 @@ def peer_part(cfg: Settings, say) -> None:
     spec = f"office-flat:{n}"
     # Mitsuba first, in its own process, before the core's structures take their memory.
     m64, m1 = mitsuba(spec, S, 64), mitsuba(spec, S, 1)
-    t = time.perf_counter()
     flat = office_flat_scene(n)
-    core = flat.to_core()
-    t_build = time.perf_counter() - t
+    core, t_octrees, t_tiling = build_core(flat)
     cam = camera_at(parse_camera_path(corridor_camera(n)), 0, S, S)
     box, one = RenderOptions(algorithm="tiling", samples=64), RenderOptions(algorithm="tiling", samples=1)
     frame(core, cam, box, 2)  # first touch
@@ -284,7 +299,7 @@ def peer_part(cfg: Settings, say) -> None:
     say(f"## Peer: Mitsuba 3 on {spec} ({flat.triangle_count:,} triangles in one mesh), corridor camera, "
         f"{S} x {S}, both cores")
     say()
-    say(f"Core build (octree and BSP trees of the one mesh) {t_build:.1f} s. Times are medians of {reps} "
+    say(f"Core build: octree {t_octrees:.1f} s, BSP trees of the one mesh {t_tiling:.1f} s. Times are medians of {reps} "
         "frames (Mitsuba: of 5 renders after one that compiles its kernel). Mitsuba renders depth only "
         "(`depth` integrator, `llvm_ad_rgb`, independent sampler); tiling resolves color, coverage, Z "
         "and ids. Tiling: 64-pixel windows on 2 threads.")
@@ -298,8 +313,10 @@ def peer_part(cfg: Settings, say) -> None:
         say("| Mitsuba 3, depth | not measured (see the run's output) | | |")
     say()
     if m64:
-        say(f"- tiling 64 (box) vs Mitsuba 64 spp: {m64['ms'] / (med64 * 1e3):.1f}x faster (issue target: at "
+        say(f"- tiling 64 (box) vs Mitsuba 64 spp: {speedup(m64['ms'], med64 * 1e3)} (issue target: at "
             f"least 10x, 35 ms or less; tiling took {med64 * 1e3:.1f} ms)")
+    say("- the issue's reference for Mitsuba on this machine: 347 ms at 64 spp, 26x its 1 spp cost "
+        "(compare with the row above, measured in this run)")
     say(f"- tiling 64 / tiling 1: {med64 / med1:.2f} (issue target: at most 3x"
         + (f"; Mitsuba 64 / 1 in this run: {m64['ms'] / m1['ms']:.1f}x" if m64 and m1 else "") + ")")
     say()
