@@ -17,6 +17,7 @@ import time
 
 from worker.assemble import finish_job, write_frame
 from worker.dispatch import Farm
+from worker.planner import Plan
 from worker.scenes import SCENES
 from worker.spec import JobSpec
 from worker.state import FINISH_TASK, new_token
@@ -48,14 +49,14 @@ def run_task(job_id: str, task_id: str, token: str) -> str:
     if verdict != "ok":
         log.info("task %s/%s not run: %s", job_id, task_id, verdict)
         return verdict
-    kind = state.task(job_id, task_id).get("kind")
     try:
         limit_memory(farm.settings.task_memory_mb)
+        kind, context = _context(farm, job_id, task_id)
         if kind == "render":
-            return _render(farm, job_id, task_id, token, worker)
+            return _render(farm, context, job_id, task_id, token, worker)
         if kind == "assemble":
-            return _assemble(farm, job_id, task_id, token)
-        return _finish(farm, job_id, token)
+            return _assemble(farm, context, job_id, task_id, token)
+        return _finish(farm, context, job_id, token)
     except Exception as exc:
         reason, permanent = describe_failure(exc, farm)
         outcome = state.record_failure(job_id, task_id, token, worker, reason, permanent=permanent,
@@ -117,17 +118,24 @@ def _hand_to_another_worker(farm: Farm, job_id: str, task_id: str, token: str) -
     return "banned"
 
 
-def _context(farm: Farm, job_id: str):
-    job = farm.state.job(job_id)
-    spec = JobSpec.model_validate_json(job["spec"])
-    plan = farm.state.plan(job_id)
-    store = farm.store(job_id, job["storage_url"])
-    return job, spec, plan, store
-
-
-def _render(farm: Farm, job_id: str, task_id: str, token: str, worker: str) -> str:
+def _context(farm: Farm, job_id: str, task_id: str):
+    """The task's kind and its job's record, spec, plan and store, in one round trip (the job's
+    hash holds the spec and the plan)."""
     state = farm.state
-    job, spec, plan, store = _context(farm, job_id)
+    p = state.r.pipeline(transaction=False)
+    p.hget(state.task_key(job_id, task_id), "kind")
+    p.hgetall(state.job_key(job_id))
+    kind, job = p.execute()
+    if not job:
+        raise LookupError(f"job {job_id} is not in the farm state")
+    spec = JobSpec.model_validate_json(job["spec"])
+    plan = Plan.from_json(json.loads(job["plan"]))
+    return kind, (job, spec, plan, farm.store(job_id, job["storage_url"]))
+
+
+def _render(farm: Farm, context, job_id: str, task_id: str, token: str, worker: str) -> str:
+    state = farm.state
+    job, spec, plan, store = context
     task = plan.task(task_id)
     window = plan.windows[task.window]
     # Frames this window already has (a retry resumes where the last attempt stopped).
@@ -169,9 +177,9 @@ def _render(farm: Farm, job_id: str, task_id: str, token: str, worker: str) -> s
     return "done"
 
 
-def _assemble(farm: Farm, job_id: str, task_id: str, token: str) -> str:
+def _assemble(farm: Farm, context, job_id: str, task_id: str, token: str) -> str:
     state = farm.state
-    job, spec, plan, store = _context(farm, job_id)
+    job, spec, plan, store = context
     frame = int(task_id[1:])
     clock = time.perf_counter()
     parts = [WindowPart.from_stored(*store.read_part(frame, w.key)) for w in plan.windows]
@@ -186,9 +194,9 @@ def _assemble(farm: Farm, job_id: str, task_id: str, token: str) -> str:
     return "assembled"
 
 
-def _finish(farm: Farm, job_id: str, token: str) -> str:
+def _finish(farm: Farm, context, job_id: str, token: str) -> str:
     state = farm.state
-    job, spec, plan, store = _context(farm, job_id)
+    job, spec, plan, store = context
     record = {"id": job_id, "tenant": job.get("tenant", ""), "queue": job.get("queue", ""),
               "created_at": float(job["created_at"]),
               "started_at": float(job["started_at"] or job["created_at"]),
