@@ -32,8 +32,8 @@ from worker.spec import JobSpec
 from worker.state import TERMINAL, FarmState
 
 SCENE_ID = re.compile(r"^[0-9a-f]{32}$")
-SCENE_REF = re.compile(r"^([0-9a-f]{32}|office(-flat)?:[0-9]{1,3})$")
-BUILTIN = re.compile(r"^(office|office-flat):(\d{1,3})$")
+SCENE_REF = re.compile(r"^([0-9a-f]{32}|(office|office-flat|tower):[0-9]{1,3})$")
+BUILTIN = re.compile(r"^(office|office-flat|tower):(\d{1,3})$")
 RESERVATION_GRACE_S = 120.0  # a reservation without a job yet may be a submit under way
 IDEMPOTENT_WAIT_S = 10.0
 
@@ -45,7 +45,8 @@ class JobRequest(JobSpec):
     scene: str = Field(
         json_schema_extra={"pattern": SCENE_REF.pattern},
         description="a scene id from `POST /v1/scenes` (state ready), or a built-in scene: "
-        "`office:N` (the seed's office block, N^3 modules) or `office-flat:N`",
+        "`office:N` (the seed's office block, N^3 modules), `office-flat:N` or `tower:N` (the "
+        "lowest N stories of the tiling paper's 408-story tower)",
         examples=["office:1"])
 
     @field_validator("scene")
@@ -53,7 +54,7 @@ class JobRequest(JobSpec):
     def _scene_is_id_or_builtin(cls, value: str) -> str:
         if not SCENE_REF.match(value):
             raise ValueError("a scene is a scene id (32 hex digits, from POST /v1/scenes) or "
-                             "office:N / office-flat:N; paths and URLs are not accepted")
+                             "office:N / office-flat:N / tower:N; paths and URLs are not accepted")
         return value
 
 
@@ -61,10 +62,10 @@ def resolve_scene(ctx: Context, tenant: str, req: JobRequest) -> tuple[str, dict
     """The farm's scene string for the request, and the scene's summary when uploaded."""
     builtin = BUILTIN.match(req.scene)
     if builtin:
-        from renderer.scenes import MAX_OFFICE_FLAT_N, MAX_OFFICE_N
+        from renderer.scenes import MAX_OFFICE_FLAT_N, MAX_OFFICE_N, TOWER_STORIES
 
         n = int(builtin[2])
-        top = MAX_OFFICE_N if builtin[1] == "office" else MAX_OFFICE_FLAT_N
+        top = {"office": MAX_OFFICE_N, "office-flat": MAX_OFFICE_FLAT_N, "tower": TOWER_STORIES}[builtin[1]]
         if not 1 <= n <= top:
             raise _invalid("scene", f"{builtin[1]}:N needs 1 <= N <= {top}, got {n}")
         return req.scene, None

@@ -125,7 +125,7 @@ def _load_scene(spec: str):
 
 def render(
     scene: Annotated[
-        str, typer.Argument(metavar="SCENE", help="office:N, office-flat:N, or a .npz of arrays")
+        str, typer.Argument(metavar="SCENE", help="office:N, office-flat:N, tower:N, a scene file (.glb, .gltf, .usd*, .zip), a .pack or a .npz of arrays")
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="output folder", file_okay=False)],
     camera: Annotated[
@@ -185,8 +185,8 @@ def render(
         except ValueError as exc:
             raise typer.BadParameter(f"{exc}: give --frames", param_hint="--frames") from None
 
-    spec = _job_spec(scene, given_path, parse_frames(frames) if frames is not None else None,
-                     width, height, algorithm.value, samples, filter, window, chunk, temporal)
+    spec = _job_spec(scene, given_path, frame_numbers, width, height, algorithm.value, samples,
+                     filter, window, chunk, temporal)
     redis_url = farm or os.environ.get("HIVIZ_REDIS_URL")
     console.print(f"[bold]{scene}[/]: {loaded.triangle_count:,} triangles in "
                   f"{loaded.instance_count:,} instances (loaded in {load_seconds:.2f} s)")

@@ -139,7 +139,7 @@ def _resolve_scene(client: HivizClient, scene: str) -> str:
 def submit(
     scene: Annotated[str, typer.Argument(
         metavar="SCENE", help="a bundle to upload (.glb .gltf .usd* .usdz .zip), a scene id, or "
-        "office:N / office-flat:N")],
+        "office:N / office-flat:N / tower:N")],
     camera: Annotated[Path | None, typer.Option(
         help="camera path JSON (schema version 1); default: the scene's first camera")] = None,
     frames: Annotated[str | None, typer.Option(help="FIRST-LAST (inclusive) or one frame")] = None,

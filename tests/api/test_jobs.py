@@ -30,6 +30,17 @@ def test_invalid_spec_lists_every_error_with_its_path(tenant):
     assert tenant.get("/v1/jobs").json()["total"] == 0  # nothing was queued
 
 
+def test_built_in_scenes_are_bounded_and_the_tower_is_one_of_them(tenant):
+    for scene, bound in (("office:65", "1 <= N <= 64"), ("office-flat:11", "1 <= N <= 10"),
+                         ("tower:409", "1 <= N <= 408")):
+        response = tenant.post("/v1/jobs", json={**SMALL_JOB, "scene": scene})
+        assert response.status_code == 422, scene
+        assert bound in response.json()["errors"][0]["message"]
+    accepted = tenant.post("/v1/jobs", json={**SMALL_JOB, "scene": "tower:2"})
+    assert accepted.status_code == 201
+    assert tenant.post(f"/v1/jobs/{accepted.json()['id']}/cancel").status_code == 200
+
+
 def test_unknown_scene_and_missing_scene_camera(tenant, workers):
     response = tenant.post("/v1/jobs", json={"scene": "0" * 32, "frames": [0, 0]})
     assert response.status_code == 422 and response.json()["errors"][0]["path"] == "body.scene"

@@ -220,6 +220,14 @@ def test_office_renders_from_its_own_camera(hiviz, tmp_path):
     assert sorted(p.name for p in (tmp_path / "stats").iterdir()) == ["0003.json", "0004.json"]
 
 
+def test_a_one_frame_scene_camera_needs_no_frames_option(hiviz, tmp_path):
+    result = hiviz("render", "tower:2", "--size", "48x32", "--window", 32, "-o", tmp_path)
+    assert "scene camera 'exterior'" in result.stderr
+    assert sorted(p.name for p in (tmp_path / "stats").iterdir()) == ["0000.json"]
+    channels = images.read_exr(tmp_path / "frames/0000.exr")
+    assert (channels["id.prim"] != images.NO_HIT).any()  # the building is in view
+
+
 def test_scene_camera_by_name_and_unknown_names(hiviz, scene_npz, tmp_path):
     named = tmp_path / "named.json"
     named.write_text(json.dumps({"version": 1, "scene_camera": "walkthrough"}))
