@@ -41,7 +41,10 @@ def main() -> None:
                    "near_clip": cam.near, "far_clip": cam.far,
                    "to_world": mi.ScalarTransform4f().look_at(origin=eye.tolist(), target=(eye + forward).tolist(),
                                                               up=up.tolist()),
-                   "film": {"type": "hdrfilm", "width": size, "height": size, "pixel_format": "luminance"},
+                   # A box filter, as tiling's A-buffer and the supersampled z-buffers use (the
+                   # default Gaussian splats each sample over several pixels).
+                   "film": {"type": "hdrfilm", "width": size, "height": size, "pixel_format": "luminance",
+                            "rfilter": {"type": "box"}},
                    "sampler": {"type": "independent", "sample_count": spp}},
     })
     img = mi.render(scene_mi, spp=spp)  # first call compiles the kernel
