@@ -1,4 +1,4 @@
-"""Image files of a render, through OpenImageIO: the frame EXR, previews, work images.
+"""Image files of a render, through OpenEXR and OpenImageIO: the frame EXR, previews, work images.
 
 The frame EXR has two parts (OpenEXR multi-part, OIIO subimages), RGBA + Z and the ids, as
 compositors expect them. Parts:
@@ -205,7 +205,7 @@ _SRGB8_THRESHOLDS = _srgb_decode((np.arange(1, 256) - 0.5) / 255.0)
 def _srgb8_buckets() -> tuple[np.ndarray, np.ndarray]:
     """Tables that give srgb8 of a float32 from its top 16 bits (sign, exponent, 7 mantissa
     bits) and one comparison. Such a bucket spans at most 0.8 % of its value, less than the
-    distance between two sRGB thresholds anywhere (1.1 % below 1.0, the narrowest), so it holds
+    distance between two sRGB thresholds anywhere (0.89 % just below 1.0, the narrowest), so it holds
     at most one threshold: code = base[bucket] + (v >= step[bucket]). `step` is the smallest
     float32 at or above the bucket's threshold (the same comparison for float32 values), NaN
     where the bucket has none (v >= NaN is false). Exactly the search in _SRGB8_THRESHOLDS for
