@@ -205,8 +205,8 @@ _SRGB8_THRESHOLDS = _srgb_decode((np.arange(1, 256) - 0.5) / 255.0)
 def _srgb8_buckets() -> tuple[np.ndarray, np.ndarray]:
     """Tables that give srgb8 of a float32 from its top 16 bits (sign, exponent, 7 mantissa
     bits) and one comparison. Such a bucket spans at most 0.8 % of its value, less than the
-    distance between two sRGB thresholds anywhere (0.89 % just below 1.0, the narrowest), so it holds
-    at most one threshold: code = base[bucket] + (v >= step[bucket]). `step` is the smallest
+    distance between two sRGB thresholds anywhere (0.89 % just below 1.0, the narrowest), so it
+    holds at most one threshold: code = base[bucket] + (v >= step[bucket]). `step` is the smallest
     float32 at or above the bucket's threshold (the same comparison for float32 values), NaN
     where the bucket has none (v >= NaN is false). Exactly the search in _SRGB8_THRESHOLDS for
     every one of the 2^32 float32 values (checked once exhaustively; tests check the edges)."""
