@@ -13,7 +13,9 @@ windows.json:
 - farm overhead: worker time not spent rendering windows, i.e. workers x wall - sum of window
   render times, split into frame assembly (reading parts, stitching, publishing) and encoding
   (EXR/PNG/stats writers, which a whole-frame render pays too) and the rest (queueing, forks,
-  task bookkeeping, part writes, idle tail), as a share of the sum of window render times;
+  task bookkeeping, part writes, idle tail), as a share of the sum of window render times; the
+  idle tail (a worker with nothing left while another still renders: load imbalance, not
+  queueing, storage or stitching) is also shown apart;
 - agreement of windows.json with the wall time: its first start to last end span against the
   job's wall time, and the sum of render times over workers against it.
 """
@@ -100,6 +102,10 @@ def metrics(job: dict, windows: list[dict], workers: int) -> dict:
     encode_s = asm["encode_s"]
     overhead_s = workers * wall - render_s
     span = max(w["end"] for w in windows) - min(w["start"] for w in windows)
+    # Load imbalance at the end: a worker with no task left while another still renders.
+    last_end = max(w["end"] for w in windows)
+    tail_idle_s = sum(last_end - max(w["end"] for w in windows if w["worker"] == name)
+                      for name in {w["worker"] for w in windows})
     within, between = [], []  # gaps between one window render and the next on the same worker
     for name in {w["worker"] for w in windows}:
         mine = sorted((w for w in windows if w["worker"] == name), key=lambda w: w["start"])
@@ -113,6 +119,8 @@ def metrics(job: dict, windows: list[dict], workers: int) -> dict:
         "assembly_s": assembly_s, "encode_s": encode_s,
         "rest_s": overhead_s - assembly_s - encode_s,
         "farm_overhead_pct": 100 * (overhead_s - encode_s) / render_s,
+        "tail_idle_s": tail_idle_s,
+        "farm_overhead_busy_pct": 100 * (overhead_s - encode_s - tail_idle_s) / render_s,
         "windows_span_s": span, "render_s_per_worker": render_s / workers,
         "first_window_start_s": min(w["start"] for w in windows),
         "gap_within_task_ms": sum(within) / max(1, len(within)),
@@ -126,7 +134,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=48)
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--samples", type=int, default=16)
-    ap.add_argument("--window", default="128")
+    ap.add_argument("--window", default="256", help="pixels, or auto (256 is what auto picks for two workers here)")
     ap.add_argument("--chunk", type=int, default=8)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--warm", action=argparse.BooleanOptionalAction, default=True,
@@ -154,12 +162,14 @@ def main() -> None:
     else:
         print("cold start: not separated (--no-warm): the 1-worker run's wall time includes it\n")
     print("| workers | wall s | frames/s | sum of window renders s | overhead % (all) | "
-          "assembly s | encoding s | rest s | farm overhead % (excl. encoding) | windows.json span s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "assembly s | encoding s | rest s | of which idle at the tail s | "
+          "farm overhead % (excl. encoding) | same, excl. the idle tail | windows.json span s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         print(f"| {r['workers']} | {r['wall_s']:.2f} | {r['frames_per_s']:.3f} | {r['render_s']:.2f} | "
               f"{r['overhead_pct']:.1f} | {r['assembly_s']:.2f} | {r['encode_s']:.2f} | {r['rest_s']:.2f} | "
-              f"{r['farm_overhead_pct']:.1f} | {r['windows_span_s']:.2f} |")
+              f"{r['tail_idle_s']:.2f} | {r['farm_overhead_pct']:.1f} | {r['farm_overhead_busy_pct']:.1f} | "
+              f"{r['windows_span_s']:.2f} |")
     for r in results:
         print(f"\n{r['workers']} worker(s): first window {r['first_window_start_s']:.2f} s after submit; "
               f"gap between frames inside a task {r['gap_within_task_ms']:.1f} ms, "

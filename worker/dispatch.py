@@ -197,9 +197,6 @@ class Farm:
         store.storage.write_json("job.json", data)
 
     # -- follow-ups ------------------------------------------------------------------------
-    def assembly_due(self, job_id: str, frame: int) -> None:
-        self.enqueue(job_id, assemble_task_id(frame), at_front=True)
-
     def finish_due(self, job_id: str) -> None:
         self.enqueue(job_id, FINISH_TASK, at_front=True)
 

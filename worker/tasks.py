@@ -3,6 +3,8 @@
 It claims the task in the farm state (the token fences off stale copies), does the work of its
 kind (render a window over a chunk of frames, assemble a frame, finish the job) and records the
 outcome. A failure is recorded with its reason; the farm state decides whether RQ retries it.
+The render task that stores a frame's last window also stitches that frame, under the assembly
+task's own token, so a frame costs no RQ job of its own; a re-queued assembly runs as an RQ task.
 Callable directly in tests: it needs only Redis and storage.
 """
 
@@ -20,7 +22,7 @@ from worker.dispatch import Farm
 from worker.planner import Plan
 from worker.scenes import SCENES
 from worker.spec import JobSpec
-from worker.state import FINISH_TASK, new_token
+from worker.state import FINISH_TASK, assemble_task_id, new_token
 from worker.storage import Storage
 from worker.windows import WindowPart, render_window_frames
 
@@ -160,7 +162,7 @@ def _render(farm: Farm, context, job_id: str, task_id: str, token: str, worker: 
         store.write_part(part.frame, window.key, part.arrays(), part.meta())
         due, stop["job"] = state.window_stored(job_id, part.frame, window.key, part.meta())
         if due:
-            farm.assembly_due(job_id, part.frame)
+            _assemble_here(farm, context, job_id, part.frame, worker)
     why = stop["why"]
     if why == "shutdown":
         fresh = new_token(job_id, task_id)
@@ -175,6 +177,33 @@ def _render(farm: Farm, context, job_id: str, task_id: str, token: str, worker: 
         return why
     state.complete(job_id, task_id, token)
     return "done"
+
+
+def _assemble_here(farm: Farm, context, job_id: str, frame: int, worker: str) -> None:
+    """The task whose window completed a frame stitches it at once, in its own work horse: no
+    RQ job and no fork per frame (about 40 ms each, a tenth of a 512 x 512 frame's farm time).
+    The assembly keeps its own task in the farm state, queued, claimed and completed under a
+    token, so a horse that dies mid-way leaves it running on a lost worker, and the reaper and
+    reconciler re-queue it like any other task; a failure here is counted and re-queued."""
+    state = farm.state
+    task_id = assemble_task_id(frame)
+    token = new_token(job_id, task_id)
+    if not state.mark_queued(job_id, task_id, token):
+        return
+    if state.claim(job_id, task_id, token, worker) != "ok":
+        return  # the job was paused or cancelled meanwhile: the claim filed the task accordingly
+    try:
+        _assemble(farm, context, job_id, task_id, token)
+    except Exception as exc:  # noqa: BLE001 (counted with its reason and re-queued, or the job fails)
+        reason, permanent = describe_failure(exc, farm)
+        fresh = new_token(job_id, task_id)
+        outcome = state.record_failure(job_id, task_id, token, worker, reason, permanent=permanent,
+                                       max_attempts=farm.settings.max_attempts, requeue_token=fresh)
+        log.warning("assembly %s/%s failed (%s): %s", job_id, task_id, outcome, reason)
+        if outcome == "requeued":
+            farm.push(job_id, task_id, fresh, at_front=True)
+        elif outcome == "failed":
+            _job_failed(farm, job_id)
 
 
 def _assemble(farm: Farm, context, job_id: str, task_id: str, token: str) -> str:
