@@ -188,6 +188,26 @@ def test_a_broken_scene_fails_the_job_with_the_reason_and_stops(harness):
     assert not state.running(job_id)
 
 
+def test_a_frame_that_cannot_be_stored_fails_the_job_with_the_reason(harness):
+    # The render task that completes a frame stitches it; when that fails, the assembly is
+    # counted and re-queued like any task, and a failure that repeats fails the job, once.
+    farm = harness.farm()
+    job_id = farm.submit(JobSpec(scene="office:1", frames=(0, 1), width=64, height=64, window=32,
+                                 chunk=2))
+    (storage_root(harness) / "jobs" / job_id / "frames").write_text("a file where a folder goes")
+    for _ in range(2):
+        harness.start_worker()
+    state = farm.state
+    assert wait_job(state, job_id, 90, harness) == "failed"
+    reason = state.job(job_id)["reason"]
+    assert reason.startswith("assemble task a000"), reason
+    failures = [f for tid in state.tasks(job_id) if tid.startswith("a")
+                for f in state.failures(job_id, tid)]
+    assert 2 <= len(failures) <= farm.settings.max_attempts * 2
+    assert all(not tid.startswith("r") or t["state"] == "done" for tid, t in state.tasks(job_id).items())
+    assert not state.running(job_id)
+
+
 def test_a_worker_that_keeps_failing_is_kept_off_the_job(harness, tmp_path):
     # w1's scene cache is unusable (a file where its folder should be): every task fails there.
     (tmp_path / "not-a-folder").write_text("")
