@@ -76,7 +76,7 @@ class Context:
         self._window_times = _Lru(512)
         self._workers: tuple[float, dict] = (0.0, {})
         self._scenes = _Lru(4096)
-        self.job_json = _Lru(1024)  # job id -> (version, JSON) of the last answer
+        self.job_json = _Lru(1024)  # job id -> (version, JSON, monotonic time built) of the last answer
         self._frame_counts = self.r.register_script(_FRAME_COUNTS)
 
     def frame_counts(self, job_id: str, frames) -> tuple[list[int], set[int]]:

@@ -242,9 +242,21 @@ async def owned_job_json(ctx: Context, tenant: str, job_id: str) -> tuple[str, s
         wt = await ctx.awindow_times(job_id)
     version = f"{wt.cursor}.{job['state']}"
     cached = ctx.job_json.get(job_id)
-    if cached is not None and cached[0] == version:
-        return cached[1], version
+    if cached is not None and (cached[0] == version or _fresh_enough(cached, job["state"])):
+        return cached[1], cached[0]
     return await run_in_threadpool(job_json, ctx, job_id, job)
+
+
+# A running job changes with every window stored (dozens a second on a busy farm); rebuilding
+# its answer each time cost more CPU than the requests themselves and queued them behind it.
+# Progress may be this old; a change of the job's state is always answered at once, and the
+# event stream (`/events`) carries every window as it lands.
+JOB_JSON_MAX_AGE_S = 0.25
+
+
+def _fresh_enough(cached: tuple[str, str, float], state: str) -> bool:
+    version, _data, built_at = cached
+    return version.rpartition(".")[2] == state and time.monotonic() - built_at < JOB_JSON_MAX_AGE_S
 
 
 def job_json(ctx: Context, job_id: str, job: dict[str, Any]) -> tuple[str, str]:
@@ -260,7 +272,7 @@ def job_json(ctx: Context, job_id: str, job: dict[str, Any]) -> tuple[str, str]:
     if cached is not None and cached[0] == version:
         return cached[1], version
     data = job_out(ctx, job_id, job).model_dump_json()
-    ctx.job_json.put(job_id, (version, data))
+    ctx.job_json.put(job_id, (version, data, time.monotonic()))
     return data, version
 
 
