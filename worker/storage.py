@@ -11,8 +11,10 @@ Every write goes to a temporary name first and is then renamed into place, so a 
 retried task) never sees half a file. Results that are a pure function of the job (window parts,
 frames) are published *write-once*: if the final name exists, the new copy is dropped, so a late
 duplicate of a task never replaces what is there. On a local folder that is `link()` (atomic,
-fails if the name exists); on object stores, where a PUT is atomic anyway, it is an existence check
-followed by a copy.
+fails if the name exists). On object stores a PUT is atomic already (an object appears whole or
+not at all, multipart uploads included), and a "rename" is a copy and a delete, so an object is
+PUT at its final name directly, after an existence check when write-once (two racing duplicates
+then write the same bytes): two requests per result instead of four or five.
 """
 
 from __future__ import annotations
@@ -121,6 +123,11 @@ class Storage:
         Returns whether this call's bytes are now at `rel`.
         """
         final = self.path(rel)
+        if not self.local:
+            if once and self.fs.exists(final):
+                return False
+            self.fs.pipe_file(final, data)  # atomic: see the module docstring
+            return True
         parent = final.rsplit("/", 1)[0]
         self.fs.makedirs(parent, exist_ok=True)
         tmp = f"{parent}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[-1]}"
@@ -132,32 +139,29 @@ class Storage:
 
     def put_file(self, local_path: str | Path, rel: str, *, once: bool = False) -> bool:
         final = self.path(rel)
+        if not self.local:
+            if once and self.fs.exists(final):
+                return False
+            self.fs.put_file(str(local_path), final)  # atomic: see the module docstring
+            return True
         parent = final.rsplit("/", 1)[0]
         self.fs.makedirs(parent, exist_ok=True)
         tmp = f"{parent}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[-1]}"
-        if self.local:
-            shutil.copyfile(local_path, tmp)
-        else:
-            self.fs.put_file(str(local_path), tmp)
+        shutil.copyfile(local_path, tmp)
         return self._publish(tmp, final, once)
 
     def _publish(self, tmp: str, final: str, once: bool) -> bool:
-        if self.local:
-            if not once:
-                os.replace(tmp, final)
-                return True
-            try:
-                os.link(tmp, final)  # atomic and never clobbers
-                return True
-            except FileExistsError:
-                return False
-            finally:
-                os.unlink(tmp)
-        if once and self.fs.exists(final):
-            self.fs.rm_file(tmp)
+        """A local temporary file into place: replaced, or linked once (never clobbers)."""
+        if not once:
+            os.replace(tmp, final)
+            return True
+        try:
+            os.link(tmp, final)
+            return True
+        except FileExistsError:
             return False
-        self.fs.mv(tmp, final)  # object stores: server-side copy, then delete
-        return True
+        finally:
+            os.unlink(tmp)
 
     def delete(self, rel: str, recursive: bool = True) -> None:
         if self.exists(rel):

@@ -95,8 +95,9 @@ class MultiHostFarm:
                 "boto3.client('s3', aws_access_key_id=o['key'], aws_secret_access_key=o['secret'],"
                 f" **o['client_kwargs']).create_bucket(Bucket={BUCKET!r})"
             )
-            made = lab.call(client, [sys.executable, "-c", make_bucket], env)
-            assert made.returncode == 0, made.stderr
+            if env["HIVIZ_STORAGE_URL"].startswith("s3://"):  # else a shared folder (bench)
+                made = lab.call(client, [sys.executable, "-c", make_bucket], env)
+                assert made.returncode == 0, made.stderr
             return cls(lab, store, client, env)
         except BaseException:
             lab.close()
