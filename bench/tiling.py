@@ -392,12 +392,14 @@ def main() -> int:
             print(text, flush=True)
             lines.append(text)
 
+        load_before = os.getloadavg()[0]
         RUNNERS[name](cfg, say)
         threads = 2 if name == "peer" else cfg.threads
         # Under the part's heading: how it was made.
         lines[2:2] = [f"Command: `{command.strip()}` ({time.strftime('%Y-%m-%d')})  ",
-                      (f"Machine: {machine}; best of {cfg.repeat} unless said, {threads} thread(s). The "
-                       "machine is shared with other work, so absolute times vary by tens of percent."), ""]
+                      (f"Machine: {machine}; best of {cfg.repeat} unless said, {threads} thread(s); load "
+                       f"average {load_before:.2f} before the part, {os.getloadavg()[0]:.2f} after (2 cores: "
+                       "above 2, other work shared them and times are not comparable)."), ""]
         sections[name] = lines
     if out is not None:
         write_sections(out, header, sections)

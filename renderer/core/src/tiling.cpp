@@ -412,6 +412,18 @@ private:
         // Beyond the far plane the z-buffer draws nothing (per sample); tiling does the same.
         if (wmax < double(m_w_far) * (1 - kDepthSlack)) return;
         tp.far_test = wmin < double(m_w_far) * (1 + kDepthSlack);
+        const bool whole = f.facet_begin == kNone;
+        if (!whole && m_leaf_bounds_valid) {  // a piece lies in its leaf cube
+            tp.minX = std::max(tp.minX, m_leaf_bounds.minX); tp.maxX = std::min(tp.maxX, m_leaf_bounds.maxX);
+            tp.minY = std::max(tp.minY, m_leaf_bounds.minY); tp.maxY = std::min(tp.maxY, m_leaf_bounds.maxY);
+            if (tp.minX > tp.maxX || tp.minY > tp.maxY) return;
+        }
+        if (!overlaps_region(tp)) return;
+        ++stats.prims_tiled;
+        // The bounding-box test (4.3) before anything else is set up: most fragments that reach
+        // here are hidden, and their edges and cuts would be computed for nothing.
+        const Placement at = place(tp, mode, m_visits_poly);
+        if (at.verdict == Placement::Hidden) return;
 
         // The depth plane of the (first fan) triangle, after raster.h's swap to positive area.
         {
@@ -436,7 +448,6 @@ private:
         auto add_edge = [&tp](const ScreenVertex& a, const ScreenVertex& b) {
             if (tp.n < kMaxEdges) tp.e[tp.n++] = fill_rule_edge(a, b);
         };
-        const bool whole = f.facet_begin == kNone;
         const uint32_t* facets = whole ? nullptr : m_tree->facets.data + f.facet_begin + 1;
         const uint32_t n_facets = whole ? 0 : m_tree->facets[f.facet_begin];
         for (int k = 0; k < count; ++k) {
@@ -494,18 +505,11 @@ private:
                 // Left of P -> Q in the triangle's winding is side `sigma` on screen.
                 if ((side == 1) == (sigma > 0)) add_edge(sp, sq); else add_edge(sq, sp);
             }
-            if (m_leaf_bounds_valid) {  // a piece lies in its leaf cube
-                tp.minX = std::max(tp.minX, m_leaf_bounds.minX); tp.maxX = std::min(tp.maxX, m_leaf_bounds.maxX);
-                tp.minY = std::max(tp.minY, m_leaf_bounds.minY); tp.maxY = std::min(tp.maxY, m_leaf_bounds.maxY);
-                if (tp.minX > tp.maxX || tp.minY > tp.maxY) return;
-            }
         }
-        if (!overlaps_region(tp)) return;
         const Vec3 rgb = shade(cam, f.prim);
         tp.rgb[0] = rgb.x; tp.rgb[1] = rgb.y; tp.rgb[2] = rgb.z;
         tp.color = quantize_color(rgb.x, rgb.y, rgb.z, 1.f);
-        ++stats.prims_tiled;
-        tile_into_pyramid(tp, mode, m_visits_poly);
+        tile_placed(tp, at, mode, m_visits_poly);
     }
 
     // Clips the segment seg[0] seg[1] to the near plane and guard band; returns 2 if some is left.
@@ -529,12 +533,22 @@ private:
 
     // --- into the pyramid (4.3, 9) --------------------------------------------------------------
 
-    // Tiles `tp` into the smallest pyramid cell enclosing its bounds, after the bounding-box
-    // test; in probe mode, returns whether it covers a vacant sample.
-    bool tile_into_pyramid(TilePoly& tp, Mode mode, std::vector<std::vector<uint32_t>>& visits) {
+    // Where `tp` goes in the pyramid: its smallest enclosing cell, and what the bounding-box test
+    // (4.3) said on the way there.
+    struct Placement {
+        int l = 0, cx = 0, cy = 0;
+        enum Verdict { Hidden, ShowsVacant, Tile } verdict = Tile;
+    };
+
+    // The path from the root to the smallest cell enclosing `tp`'s bounds, then the bounding-box
+    // test: a covered ancestor or a rectangle with no vacant sample hides the polygon; a vacant
+    // ancestor means the whole enclosing cell is vacant (its masks pristine). Needs only the
+    // bounds, so a fragment is placed before its edges are set up, and a hidden one never is.
+    Placement place(TilePoly& tp, Mode mode, std::vector<std::vector<uint32_t>>& visits) {
         m_visits = &visits;
         m_poly = &tp;
         m_mode = mode;
+        Placement at;
         int fxa = 0, fya = 0, fxb = m_pyr.nx(0) - 1, fyb = m_pyr.ny(0) - 1;
         if (tp.inst != kNone || mode == Mode::Probe) {
             fxa = int(std::clamp<int64_t>(floor_div(tp.minX - m_OX, m_S0), 0, fxb));
@@ -544,9 +558,9 @@ private:
         }
         int l = 0;
         while (l < m_pyr.root() && ((fxa >> (3 * l)) != (fxb >> (3 * l)) || (fya >> (3 * l)) != (fyb >> (3 * l)))) ++l;
-        const int cx = fxa >> (3 * l), cy = fya >> (3 * l);
-        // The path from the root: a covered ancestor hides the polygon; a vacant one means the
-        // whole enclosing cell is vacant (its masks pristine).
+        at.l = l;
+        at.cx = fxa >> (3 * l);
+        at.cy = fya >> (3 * l);
         bool vacant_path = false;
         for (int a = m_pyr.root(); a > l; --a) {
             const int ax = fxa >> (3 * a), ay = fya >> (3 * a);
@@ -556,24 +570,40 @@ private:
             const int bx = (fxa >> (3 * (a - 1))) & 7, by = (fya >> (3 * (a - 1))) & 7;
             const Mask64 bit = Mask64(1) << (by * 8 + bx);
             const TriageMask& m = m_pyr.triage(a, ax, ay);
-            if (m.c & bit) return false;
+            if (m.c & bit) { at.verdict = Placement::Hidden; return at; }
             if (m.v & bit) { vacant_path = true; break; }
         }
-        if (mode == Mode::Probe && vacant_path) return true;
+        if (mode == Mode::Probe && vacant_path) { at.verdict = Placement::ShowsVacant; return at; }
         if (tp.inst != kNone && !vacant_path) {
             ++stats.prims_tested;
             m_rx = {fxa, fya, fxb, fyb};
-            if (!rect_visible(l, cx, cy)) return false;
+            if (!rect_visible(l, at.cx, at.cy)) at.verdict = Placement::Hidden;
         }
+        return at;
+    }
+
+    // tile_poly from the placed cell (LISTING 1); in probe mode, whether it covers a vacant sample.
+    bool tile_placed(TilePoly& tp, const Placement& at, Mode mode, std::vector<std::vector<uint32_t>>& visits) {
+        if (at.verdict != Placement::Tile) return at.verdict == Placement::ShowsVacant;
+        m_visits = &visits;
+        m_poly = &tp;
+        m_mode = mode;
         // Edge values at the enclosing cell's top-left corner.
-        const int64_t S = m_S0 << (3 * l);
-        const int64_t X0 = m_OX + cx * S, Y0 = m_OY + cy * S;
+        const int64_t S = m_S0 << (3 * at.l);
+        const int64_t X0 = m_OX + at.cx * S, Y0 = m_OY + at.cy * S;
         int64_t E[kMaxEdges];
         for (int i = 0; i < tp.n; ++i) E[i] = tp.e[i].at(X0, Y0);
         const uint32_t all = tp.n == 32 ? 0xFFFFFFFFu : ((1u << tp.n) - 1);
-        const bool r = l == 0 ? tile_fine(cx, cy, all, E) : tile(l, cx, cy, all, E);
-        if (mode == Mode::Tile) m_pyr.propagate_up(l, cx, cy);
+        const bool r = at.l == 0 ? tile_fine(at.cx, at.cy, all, E) : tile(at.l, at.cx, at.cy, all, E);
+        if (mode == Mode::Tile) m_pyr.propagate_up(at.l, at.cx, at.cy);
         return r;
+    }
+
+    // Tiles `tp` into the smallest pyramid cell enclosing its bounds, after the bounding-box
+    // test; in probe mode, returns whether it covers a vacant sample.
+    bool tile_into_pyramid(TilePoly& tp, Mode mode, std::vector<std::vector<uint32_t>>& visits) {
+        const Placement at = place(tp, mode, visits);
+        return tile_placed(tp, at, mode, visits);
     }
 
     void count_visit(int l, int x, int y) {
