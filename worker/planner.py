@@ -119,23 +119,3 @@ def plan_job(spec: JobSpec, workers: int = 1) -> Plan:
         TaskPlan(f"r{w.index:04d}-{c:04d}", w.index, chunk)
         for c, chunk in enumerate(chunks) for w in windows)
     return Plan(spec.width, spec.height, spec.apron, size, windows, tuple(frames), tasks)
-
-
-def recut(windows: tuple[Window, ...], cost_ms: dict[int, float]) -> tuple[Window, ...]:
-    """Split windows that cost more than twice the mean into halves or quadrants of >= 32 px.
-
-    Used after a first frame has been measured, so expensive regions get smaller windows; the
-    result still tiles the frame exactly (each split window is replaced by its parts).
-    """
-    if not cost_ms:
-        return windows
-    mean = sum(cost_ms.values()) / len(cost_ms)
-    out: list[tuple[int, int, int, int]] = []
-    for win in windows:
-        expensive = cost_ms.get(win.index, 0.0) > 2.0 * mean
-        split_x = expensive and win.w >= 2 * MIN_WINDOW
-        split_y = expensive and win.h >= 2 * MIN_WINDOW
-        xs = [(win.x, win.w // 2), (win.x + win.w // 2, win.w - win.w // 2)] if split_x else [(win.x, win.w)]
-        ys = [(win.y, win.h // 2), (win.y + win.h // 2, win.h - win.h // 2)] if split_y else [(win.y, win.h)]
-        out.extend((x, y, w, h) for y, h in ys for x, w in xs)
-    return tuple(Window(i, x, y, w, h) for i, (x, y, w, h) in enumerate(out))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from worker.planner import auto_window_size, frame_chunks, plan_job, recut, window_grid
+from worker.planner import auto_window_size, frame_chunks, plan_job, window_grid
 from worker.spec import JobSpec
 
 ORBIT = {"version": 1, "fps": 24, "frames": [0, 11],
@@ -74,14 +74,3 @@ def test_tasks_cover_every_window_of_every_frame_once():
     assert len({t.id for t in plan.tasks}) == len(plan.tasks)
 
 
-def test_recut_splits_expensive_windows_but_keeps_32():
-    windows = window_grid(128, 128, 64)
-    cut = recut(windows, {0: 100.0, 1: 1.0, 2: 1.0, 3: 1.0})
-    assert len(cut) == 7  # window 0 became four 32x32 windows
-    assert min(min(w.w, w.h) for w in cut) == 32
-    cover = np.zeros((128, 128), dtype=int)
-    for w in cut:
-        cover[w.y:w.y + w.h, w.x:w.x + w.w] += 1
-    assert (cover == 1).all()
-    small = window_grid(96, 32, 32)
-    assert recut(small, {0: 100.0, 1: 1.0, 2: 1.0}) == small  # nothing can split below 32
