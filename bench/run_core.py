@@ -152,10 +152,10 @@ def main() -> None:
     flat = office_flat_scene(args.flat_n)
     flat_core = flat.to_core()
     cam = camera_at(parse_camera_path(corridor_camera(args.flat_n)), 0, SIZE, SIZE)
-    render_frame(flat_core, cam, RenderOptions(), window=64, threads=2)  # warm
+    render_frame(flat_core, cam, RenderOptions(), window=128, threads=2)  # warm
     both = []
     for _ in range(5):
-        _, ms2 = timed(lambda: render_frame(flat_core, cam, RenderOptions(temporal=False), window=64, threads=2))
+        _, ms2 = timed(lambda: render_frame(flat_core, cam, RenderOptions(temporal=False), window=128, threads=2))
         both.append(ms2)
     one = []
     for _ in range(3):
@@ -189,7 +189,7 @@ def write_markdown(res: dict) -> None:
         f"{s['build']['nodes']} nodes, {s['build']['bytes'] / 1024:.0f} KiB, {s['build']['items_per_leaf']:.1f} primitives per leaf, "
         f"{s['build']['refs_per_primitive']:.2f} nodes per primitive (seed: 31.3 and 1.9).",
         f"- Peak RSS after office:33 and all its frames: {res['peak_rss_mib_after_office']:.0f} MiB (target < 2 GiB). The whole process"
-        f" peaked at {res['peak_rss_mib']:.0f} MiB later, building office-flat:7 (5.2M triangles in one mesh) with its BSP trees for tiling.",
+        f" peaked at {res['peak_rss_mib']:.0f} MiB later, building office-flat:7 (5.2M triangles in one mesh); tiling's BSP trees are not built for hzb (they are built on a first tiling render).",
         f"- hzb per frame over the {len(res['hzb_ms'])}-frame walk-through: median {med(res['hzb_ms']):.1f} ms, max {max(res['hzb_ms']):.1f} ms"
         f" (target < 150 ms). Temporal coherence (frames 1..): median {med(res['temporal_ms'][1:]):.1f} ms.",
         "",
@@ -225,7 +225,7 @@ def write_markdown(res: dict) -> None:
     lines += [
         "",
         f"Peer: office-flat ({f['triangles']:,} triangles in one mesh, no instancing), corridor camera, depth only, 1 sample:",
-        f"hzb {f['hzb_two_cores_ms']:.1f} ms with both cores (64-pixel windows on 2 threads), {f['hzb_one_core_ms']:.1f} ms on one;"
+        f"hzb {f['hzb_two_cores_ms']:.1f} ms with both cores (128-pixel windows on 2 threads), {f['hzb_one_core_ms']:.1f} ms on one;"
         + (f" Mitsuba 3 llvm_ad_rgb {m['ms']:.1f} ms (both cores, median of 5 after a compile run)." if m else " Mitsuba not measured."),
         "<!-- core:end -->",
     ]
