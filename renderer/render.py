@@ -6,6 +6,7 @@ rendered anywhere (threads here, farm workers elsewhere) and stitched by plain c
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -90,6 +91,20 @@ def stitch(width: int, height: int, parts: list[WindowResult]) -> WindowResult:
     return WindowResult((0, 0, width, height), rgba, z, prim, inst, work, stats, None)
 
 
+_POOLS: dict[tuple[int, int], ThreadPoolExecutor] = {}
+
+
+def _thread_pool(threads: int) -> ThreadPoolExecutor:
+    """Render threads kept for the life of the process: the core's per-thread scratch (mailboxes
+    sized to the scene) is set up once per thread, not once per frame, which cost a fresh pool
+    more than the frame itself on a 5M-triangle mesh. Keyed by pid: threads do not survive a fork."""
+    key = (os.getpid(), threads)
+    pool = _POOLS.get(key)
+    if pool is None:
+        pool = _POOLS[key] = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="hiviz-render")
+    return pool
+
+
 def render_frame(core_scene, camera: Camera, options: RenderOptions, window: int | None = None,
                  threads: int = 1, previous: dict | None = None) -> WindowResult:
     """Render the whole frame, as one window or as a grid of `window`-pixel windows on threads.
@@ -107,8 +122,7 @@ def render_frame(core_scene, camera: Camera, options: RenderOptions, window: int
         return render_window(core_scene, camera, rect, options, previous.get(rect))
 
     if threads > 1 and len(windows) > 1:
-        with ThreadPoolExecutor(max_workers=threads) as pool:
-            parts = list(pool.map(one, windows))
+        parts = list(_thread_pool(threads).map(one, windows))
     else:
         parts = [one(r) for r in windows]
     if len(parts) == 1:
