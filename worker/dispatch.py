@@ -131,26 +131,33 @@ class Farm:
         return self.enqueue_pending(job_id)
 
     def retry_failed(self, job_id: str) -> int:
-        """Run again what a failed job left undone (failed tasks and those it cancelled); windows
-        already stored are kept, so a render task resumes at its first missing frame."""
+        """Run again what a failed job left undone (failed tasks, those it cancelled, and RQ
+        retries still scheduled when it failed); windows already stored are kept, so a render
+        task resumes at its first missing frame.
+
+        Each task is reset (compare-and-set, dropping its token) while the job is still failed,
+        so a claim racing with the retry either finds the job failed first (and the reset then
+        takes the task it cancelled) or finds its token stale; only then does the job run again.
+        """
         state = self.state
-        tasks = state.tasks(job_id)
-        undone = {tid: t for tid, t in tasks.items() if t.get("state") in ("failed", "cancelled")}
-        if not undone or not state.set_job_state(job_id, "running", expect=("failed",), reason=""):
+        lock = f"retry:{job_id}"
+        if state.job_state(job_id) != "failed" or not state.try_lock(lock, "retry", 30):
             return 0
-        p = state.r.pipeline()
-        for tid, t in undone.items():
-            # Assemblies wait for their frame again; the reconciler's rule promotes ready ones.
-            again = "pending" if t.get("kind") == "render" else "waiting"
-            p.hset(state.task_key(job_id, tid), mapping={"state": again, "token": "", "attempts": 0,
-                                                          "reason": ""})
-            p.delete(state._k(job_id, f"failures:{tid}"))
-        p.delete(state._k(job_id, "worker-fails"))
-        p.execute()
-        self.mark_active(job_id)
-        self._write_state(job_id, "running")
-        self.promote_ready(job_id)
-        return self.enqueue_pending(job_id)
+        try:
+            reset = 0
+            for tid, t in state.tasks(job_id).items():
+                # Assemblies wait for their frame again; promote_ready moves complete ones on.
+                again = "pending" if t.get("kind") == "render" else "waiting"
+                reset += state.reset_for_retry(job_id, tid, again)
+            if not reset or not state.set_job_state(job_id, "running", expect=("failed",), reason=""):
+                return 0
+            state.r.delete(state._k(job_id, "worker-fails"))
+            self.mark_active(job_id)
+            self._write_state(job_id, "running")
+            self.promote_ready(job_id)
+            return self.enqueue_pending(job_id)
+        finally:
+            state.release_lock(lock)
 
     def promote_ready(self, job_id: str) -> None:
         """Waiting assemblies whose frame is complete (and the finish task, when all frames are

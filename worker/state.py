@@ -212,6 +212,20 @@ class FarmState:
 
         return self.r.transaction(tx, tkey, jkey, value_from_callable=True)
 
+    def reset_for_retry(self, job_id: str, task_id: str, to_state: str) -> bool:
+        """A failed job's undone task, back to `to_state` ('pending' or 'waiting') with no token
+        and no failures: failed, cancelled, and also queued ones (an RQ retry scheduled before
+        the job failed), whose old token a late claim then finds stale."""
+        fails_key = self._k(job_id, f"failures:{task_id}")
+
+        def decide(task, job_state):
+            if not task or task["state"] not in ("failed", "cancelled", "queued", "pending"):
+                return False, None, None
+            return True, {"state": to_state, "token": "", "attempts": 0, "reason": ""}, \
+                lambda p: p.delete(fails_key)
+
+        return self._task_cas(job_id, task_id, decide)
+
     def mark_queued(self, job_id: str, task_id: str, token: str,
                     expect: Iterable[str] = ("pending",)) -> bool:
         """Give the task a fresh token before its RQ job is enqueued under that id."""
@@ -438,6 +452,9 @@ class FarmState:
     # -- locks -----------------------------------------------------------------------------
     def try_lock(self, name: str, holder: str, ttl: float) -> bool:
         return bool(self.r.set(f"{PREFIX}:lock:{name}", holder, nx=True, px=int(ttl * 1000)))
+
+    def release_lock(self, name: str) -> None:
+        self.r.delete(f"{PREFIX}:lock:{name}")
 
 
 def _task_fields(kind: str, state: str) -> dict[str, Any]:

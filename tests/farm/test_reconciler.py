@@ -42,3 +42,25 @@ def test_a_task_dequeued_by_a_worker_that_died_before_starting_it_is_requeued(ha
     # A second pass finds nothing more to do.
     _backdate(state, job_id, 60)
     assert requeue_lost(farm, job_id) == 0
+
+
+def test_retry_takes_the_rq_retries_a_failed_job_left_scheduled(harness):
+    farm = harness.farm()
+    job_id = farm.submit(SPEC)
+    state = farm.state
+    tasks = sorted(t for t in state.tasks(job_id) if t.startswith("r"))
+    failed, scheduled = tasks[0], tasks[1]
+    old = state.task(job_id, scheduled)["token"]
+    assert state.claim(job_id, failed, state.task(job_id, failed)["token"], "w-a") == "ok"
+    # The job fails on one task while another waits for an RQ retry under its old token.
+    assert state.record_failure(job_id, failed, state.task(job_id, failed)["token"], "w-a",
+                                "ValueError: broken", permanent=True, max_attempts=3) == "failed"
+    assert state.job_state(job_id) == "failed" and state.task(job_id, scheduled)["state"] == "queued"
+
+    assert farm.retry_failed(job_id) >= 2
+    assert state.job_state(job_id) == "running"
+    for tid in (failed, scheduled):
+        task = state.task(job_id, tid)
+        assert task["state"] == "queued" and task["token"] not in ("", old)
+    assert state.claim(job_id, scheduled, old, "w-b") == "stale"  # the late RQ retry
+    assert farm.retry_failed(job_id) == 0  # not failed any more
