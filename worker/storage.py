@@ -7,14 +7,15 @@ Layout under one prefix per job (`<storage>/jobs/<id>/`, or the OUT/ folder of a
     timing/<frame>.json          per-window timings of one frame (merged into windows.json)
     parts/<frame>/<window>.part  a rendered window, until its frame is assembled
 
-Every write goes to a temporary name first and is then renamed into place, so a reader (or a
-retried task) never sees half a file. Results that are a pure function of the job (window parts,
-frames) are published *write-once*: if the final name exists, the new copy is dropped, so a late
-duplicate of a task never replaces what is there. On a local folder that is `link()` (atomic,
-fails if the name exists). On object stores a PUT is atomic already (an object appears whole or
-not at all, multipart uploads included), and a "rename" is a copy and a delete, so an object is
-PUT at its final name directly, after an existence check when write-once (two racing duplicates
-then write the same bytes): two requests per result instead of four or five.
+A reader (or a retried task) never sees half a file: on a local folder every write goes to a
+temporary name first and is then renamed into place (object stores: below). Results that are a
+pure function of the job (window parts, frames) are published *write-once*: if the final name
+exists, the new copy is dropped, so a late duplicate of a task never replaces what is there. On
+a local folder that is `link()` (atomic, fails if the name exists). On object stores a PUT is
+atomic already (an object appears whole or not at all, multipart uploads included), and a
+"rename" is a copy and a delete, so an object is PUT at its final name directly, after an
+existence check when write-once (two racing duplicates then write the same bytes): two requests
+per result instead of four or five.
 """
 
 from __future__ import annotations
