@@ -155,67 +155,20 @@ Filter parse_filter(const std::string& name) {
     throw std::invalid_argument("unknown filter '" + name + "' (expected 'box' or 'cosine')");
 }
 
-nb::dict render_window(const PyScene& ps, const Camera& camera, std::tuple<int, int, int, int> window,
-                       const std::string& algorithm, int samples, bool cull_backfaces, bool use_pyramid,
-                       float ambient, std::tuple<float, float, float, float> background,
-                       std::shared_ptr<VisibleSet> previous, const std::string& filter, bool exact_masks) {
-    RenderOptions o;
-    o.algorithm = parse_algorithm(algorithm);
-    int side = 0;
+int samples_per_side(int samples) {
     for (int k = 1; k <= kMaxSamplesPerSide; k *= 2)
-        if (k * k == samples) side = k;
-    if (!side) throw std::invalid_argument("samples must be 1, 4, 16 or 64, got " + std::to_string(samples));
-    o.samples_per_side = side;
-    o.cull_backfaces = cull_backfaces;
-    o.use_pyramid = use_pyramid;
-    o.ambient = ambient;
-    o.filter = parse_filter(filter);
-    o.exact_masks = exact_masks;
-    std::tie(o.background[0], o.background[1], o.background[2], o.background[3]) = background;
-    Window w;
-    std::tie(w.x0, w.y0, w.w, w.h) = window;
-
-    RenderResult r;
-    {
-        nb::gil_scoped_release release;
-        r = render(ps.scene, camera, w, o, previous.get());
-    }
-    const size_t H = size_t(r.height), W = size_t(r.width);
-    nb::dict out;
-    out["rgba"] = adopt(r.rgba, {H, W, 4});
-    out["z"] = adopt(r.z, {H, W});
-    out["prim_id"] = adopt(r.prim_id, {H, W});
-    out["instance_id"] = adopt(r.instance_id, {H, W});
-    nb::dict work;
-    work["pyramid"] = adopt(r.work_pyramid, {H, W});
-    work["polygon"] = adopt(r.work_polygon, {H, W});
-    work["cube"] = adopt(r.work_cube, {H, W});
-    out["work"] = work;
-    out["stats"] = stats_dict(r.stats);
-    out["visible"] = r.visible;
-    return out;
+        if (k * k == samples) return k;
+    throw std::invalid_argument("samples must be 1, 4, 16 or 64, got " + std::to_string(samples));
 }
 
-// The painter's-algorithm baseline of the tiling benchmark (painter.h): same arguments and
-// result as render() for what it supports; no occlusion culling, no visible set.
-nb::dict painter_window(const PyScene& ps, const Camera& camera, std::tuple<int, int, int, int> window, int samples,
-                        bool cull_backfaces, float ambient, std::tuple<float, float, float, float> background) {
-    RenderOptions o;
-    int side = 0;
-    for (int k = 1; k <= kMaxSamplesPerSide; k *= 2)
-        if (k * k == samples) side = k;
-    if (!side) throw std::invalid_argument("samples must be 1, 4, 16 or 64, got " + std::to_string(samples));
-    o.samples_per_side = side;
-    o.cull_backfaces = cull_backfaces;
-    o.ambient = ambient;
-    std::tie(o.background[0], o.background[1], o.background[2], o.background[3]) = background;
+Window window_of(std::tuple<int, int, int, int> window) {
     Window w;
     std::tie(w.x0, w.y0, w.w, w.h) = window;
-    RenderResult r;
-    {
-        nb::gil_scoped_release release;
-        r = render_painter(ps.scene, camera, w, o);
-    }
+    return w;
+}
+
+// The result's buffers handed to numpy without copies, with work images, stats and visible set.
+nb::dict result_dict(RenderResult& r) {
     const size_t H = size_t(r.height), W = size_t(r.width);
     nb::dict out, work;
     out["rgba"] = adopt(r.rgba, {H, W, 4});
@@ -229,6 +182,46 @@ nb::dict painter_window(const PyScene& ps, const Camera& camera, std::tuple<int,
     out["stats"] = stats_dict(r.stats);
     out["visible"] = r.visible;
     return out;
+}
+
+nb::dict render_window(const PyScene& ps, const Camera& camera, std::tuple<int, int, int, int> window,
+                       const std::string& algorithm, int samples, bool cull_backfaces, bool use_pyramid,
+                       float ambient, std::tuple<float, float, float, float> background,
+                       std::shared_ptr<VisibleSet> previous, const std::string& filter, bool exact_masks) {
+    RenderOptions o;
+    o.algorithm = parse_algorithm(algorithm);
+    o.samples_per_side = samples_per_side(samples);
+    o.cull_backfaces = cull_backfaces;
+    o.use_pyramid = use_pyramid;
+    o.ambient = ambient;
+    o.filter = parse_filter(filter);
+    o.exact_masks = exact_masks;
+    std::tie(o.background[0], o.background[1], o.background[2], o.background[3]) = background;
+    const Window w = window_of(window);
+    RenderResult r;
+    {
+        nb::gil_scoped_release release;
+        r = render(ps.scene, camera, w, o, previous.get());
+    }
+    return result_dict(r);
+}
+
+// The painter's-algorithm baseline of the tiling benchmark (painter.h): same arguments and
+// result as render() for what it supports; no occlusion culling, no visible set.
+nb::dict painter_window(const PyScene& ps, const Camera& camera, std::tuple<int, int, int, int> window, int samples,
+                        bool cull_backfaces, float ambient, std::tuple<float, float, float, float> background) {
+    RenderOptions o;
+    o.samples_per_side = samples_per_side(samples);
+    o.cull_backfaces = cull_backfaces;
+    o.ambient = ambient;
+    std::tie(o.background[0], o.background[1], o.background[2], o.background[3]) = background;
+    const Window w = window_of(window);
+    RenderResult r;
+    {
+        nb::gil_scoped_release release;
+        r = render_painter(ps.scene, camera, w, o);
+    }
+    return result_dict(r);
 }
 
 }  // namespace
