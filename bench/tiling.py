@@ -83,9 +83,9 @@ def color_cube(squares_per_side: int = 8):
 
 # --- measuring -----------------------------------------------------------------------------------
 
-def frame(core, camera: Camera, options: RenderOptions, threads: int) -> WindowResult:
-    """One frame: a single window on one thread, or 64-pixel windows on `threads` threads."""
-    return render_frame(core, camera, options, window=None if threads == 1 else 64, threads=threads)
+def frame(core, camera: Camera, options: RenderOptions, threads: int, window: int = 64) -> WindowResult:
+    """One frame: a single window on one thread, or `window`-pixel windows on `threads` threads."""
+    return render_frame(core, camera, options, window=None if threads == 1 else window, threads=threads)
 
 
 def painter_frame(core, camera: Camera, threads: int, samples: int = 64) -> WindowResult:
@@ -292,17 +292,21 @@ def peer_part(cfg: Settings, say) -> None:
     core, t_octrees, t_tiling = build_core(flat)
     cam = camera_at(parse_camera_path(corridor_camera(n)), 0, S, S)
     box, one = RenderOptions(algorithm="tiling", samples=64), RenderOptions(algorithm="tiling", samples=1)
-    frame(core, cam, box, 2)  # first touch
+    # 128-pixel windows: the fastest on this frame of 32, 64, 128 and 256 (131, 108, 102 and
+    # 102 ms before the x86-64-v2 build): fewer windows re-walk the octree's top and re-tile its
+    # cubes, and 16 windows still keep both threads busy.
+    win = 128
+    frame(core, cam, box, 2, win)  # first touch
     reps = max(cfg.repeat, 5)
-    b64, med64, _ = timed(lambda: frame(core, cam, box, 2), reps)
-    _, med1, _ = timed(lambda: frame(core, cam, one, 2), reps)
+    b64, med64, _ = timed(lambda: frame(core, cam, box, 2, win), reps)
+    _, med1, _ = timed(lambda: frame(core, cam, one, 2, win), reps)
     say(f"## Peer: Mitsuba 3 on {spec} ({flat.triangle_count:,} triangles in one mesh), corridor camera, "
         f"{S} x {S}, both cores")
     say()
     say(f"Core build: octree {t_octrees:.1f} s, BSP trees of the one mesh {t_tiling:.1f} s. Times are medians of {reps} "
         "frames (Mitsuba: of 5 renders after one that compiles its kernel). Mitsuba renders depth only "
         "(`depth` integrator, `llvm_ad_rgb`, independent sampler); tiling resolves color, coverage, Z "
-        "and ids. Tiling: 64-pixel windows on 2 threads.")
+        f"and ids. Tiling: {win}-pixel windows on 2 threads.")
     say()
     say("| renderer | 64 samples (ms) | 1 sample (ms) | 64 / 1 |")
     say("|---|---|---|---|")

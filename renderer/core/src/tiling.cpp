@@ -87,6 +87,9 @@ public:
         : m_scene(scene), m_tiling(scene.tiling()), m_camera(camera), m_options(options), m_window(window), m_order(center_order()) {
         m_point = options.samples_per_side == 1;
         m_exact = options.exact_masks;
+        // The mask tables, looked up once here: each lookup goes through a call_once (a lock
+        // and a thread-local), too dear per pyramid cell.
+        for (int p = 0; p < kJitterPatterns; ++p) m_fine_tables[p] = m_point ? &pixel_block_table() : &jittered_pixel_table(p);
         const bool cosine = !m_point && options.filter == Filter::Cosine;
         // The region tiled: the window, plus the cosine kernel's one-pixel apron (4.4).
         const int apron = cosine ? 1 : 0;
@@ -640,7 +643,7 @@ private:
         count_visit(l, cx, cy);
         const TilePoly& tp = *m_poly;
         const int64_t S = m_S0 << (3 * l), sub = S >> 3;
-        const TriageTable& table = triage_table();
+        const TriageTable& table = m_triage_table;
         Mask64 pc = kAllOnes, pv = 0;
         uint32_t crossing = 0;
         for (uint32_t rest = edges; rest; rest &= rest - 1) {
@@ -702,7 +705,7 @@ private:
         if (!vacant) return false;
         const int gx = m_fx0 + cx, gy = m_fy0 + cy;  // global pixel (or block)
         const int pattern = m_point ? 0 : jitter_pattern(gx, gy);
-        const FineTable& table = m_point ? pixel_block_table() : jittered_pixel_table(pattern);
+        const FineTable& table = *m_fine_tables[pattern];
         Mask64 sure = kAllOnes, possible = kAllOnes;
         uint32_t settle = 0;  // crossing edges settled exactly at their unsure samples
         for (uint32_t rest = edges; rest; rest &= rest - 1) {
@@ -935,6 +938,8 @@ private:
     const RenderOptions& m_options;
     Window m_window;
     const CenterOrder& m_order;
+    const TriageTable& m_triage_table = triage_table();
+    const FineTable* m_fine_tables[kJitterPatterns] = {};
     bool m_point = false, m_exact = true;
     int m_rx0 = 0, m_ry0 = 0, m_rw = 0, m_rh = 0;  // the region tiled (pixels, global)
     int m_cell_px = 1;                           // pixels per level-0 cell side
