@@ -364,31 +364,60 @@ private:
         return flat_shade(m_scene, m_options, *m_view->proto, m_view->mirrored, c, prim);
     }
 
-    void draw_fragment(const BspFragment& f, Mode mode) {
-        ++stats.prims_considered;
+    // What a fragment needs of its whole triangle: where it got to (the culling stage that
+    // stopped it, or kReady), its clipped and projected polygon, bounds, depth plane and color.
+    // Fragments of one triangle share it; a window keeps the last kTriangleSlots of them (about
+    // two thirds of the fragments drawn repeat a triangle drawn shortly before).
+    static constexpr int kTriangleSlots = 1024, kCachedVertices = 8;
+    enum Stage : uint8_t { kOutsideFrustum, kBackFacing, kNothingDrawn, kReady };
+    struct TriangleSetup {
+        uint64_t key = 0, window = 0;  // (instance, primitive) + 1, and the window's number
+        Stage stage = kOutsideFrustum;
+        bool clipped = false, far_test = false, shaded = false;
+        int count = 0, sigma = 1;
+        ScreenVertex v[kCachedVertices];
+        int64_t minX = 0, minY = 0, maxX = 0, maxY = 0;
+        Vec3 cam[3], normal{};  // camera-space vertices (float, as shading takes them)
+        double inner[3] = {0, 0, 0};  // a point of the triangle's visible part (camera space)
+        double aw = 0, A = 0, B = 0, ax = 0, ay = 0;
+        float rgb[3] = {0, 0, 0};
+        QuantColor color{};
+    };
+
+    // The triangle of `prim` in the current instance, set up (or found set up) for this window.
+    // The stages match the order of the checks, so the stats count every fragment as before.
+    TriangleSetup& triangle_setup(uint32_t prim) {
+        const uint64_t key = ((uint64_t(m_view->instance) << 32) | prim) + 1;
+        TriangleSetup& t = m_triangles[(key * 0x9E3779B97F4A7C15ull) >> (64 - 10)];
+        static_assert(kTriangleSlots == 1 << 10);
+        if (t.key == key && t.window == m_window_number) return t;
+        t.key = key;
+        t.window = m_window_number;
+        t.shaded = false;
         const Prototype& p = *m_view->proto;
-        const uint32_t* idx = p.indices + 3 * size_t(f.prim);
-        const Vec3 cam[3] = {m_view->cam_from_local.apply(p.vertex(idx[0])), m_view->cam_from_local.apply(p.vertex(idx[1])),
-                             m_view->cam_from_local.apply(p.vertex(idx[2]))};
+        const uint32_t* idx = p.indices + 3 * size_t(prim);
+        Vec3* cam = t.cam;
+        for (int k = 0; k < 3; ++k) cam[k] = m_view->cam_from_local.apply(p.vertex(idx[k]));
+        t.stage = kOutsideFrustum;
         for (const Plane& pl : m_cull_planes)
-            if (pl.evalf(cam[0]) < 0 && pl.evalf(cam[1]) < 0 && pl.evalf(cam[2]) < 0) return;
-        ++stats.prims_in_frustum;
-        const Vec3 normal = cross(cam[1] - cam[0], cam[2] - cam[0]);
-        const float facing = dot(normal, cam[0]);
+            if (pl.evalf(cam[0]) < 0 && pl.evalf(cam[1]) < 0 && pl.evalf(cam[2]) < 0) return t;
+        t.stage = kBackFacing;
+        t.normal = cross(cam[1] - cam[0], cam[2] - cam[0]);
+        const float facing = dot(t.normal, cam[0]);
         const bool front = m_view->mirrored ? facing > 0 : facing < 0;
-        const uint32_t material = p.materials[f.prim];
-        if (!front && m_options.cull_backfaces && !m_scene.material_double_sided[material]) return;
-        ++stats.prims_front_facing;
+        const uint32_t material = p.materials[prim];
+        if (!front && m_options.cull_backfaces && !m_scene.material_double_sided[material]) return t;
+        t.stage = kNothingDrawn;
 
         // The triangle clipped and projected exactly as the pipeline does.
         ClipVertex poly[16];
         for (int k = 0; k < 3; ++k) poly[k] = {{double(cam[k].x), double(cam[k].y), double(cam[k].z)}};
         const int count = clip(poly, 3);
-        if (count < 3) return;
-        const bool clipped = !(count == 3 && poly[0].p[0] == cam[0].x && poly[1].p[0] == cam[1].x && poly[2].p[0] == cam[2].x &&
-                               poly[0].p[2] == cam[0].z && poly[1].p[2] == cam[1].z && poly[2].p[2] == cam[2].z &&
-                               poly[0].p[1] == cam[0].y && poly[1].p[1] == cam[1].y && poly[2].p[1] == cam[2].y);
-        ScreenVertex v[16];
+        if (count < 3 || count > kCachedVertices) return t;  // a triangle clips to at most 3 + 5 vertices
+        t.clipped = !(count == 3 && poly[0].p[0] == cam[0].x && poly[1].p[0] == cam[1].x && poly[2].p[0] == cam[2].x &&
+                      poly[0].p[2] == cam[0].z && poly[1].p[2] == cam[1].z && poly[2].p[2] == cam[2].z &&
+                      poly[0].p[1] == cam[0].y && poly[1].p[1] == cam[1].y && poly[2].p[1] == cam[2].y);
+        ScreenVertex* v = t.v;
         for (int k = 0; k < count; ++k) project(poly[k].p, v[k]);
         // Orientation on screen (twice the signed area); zero covers no sample.
         int64_t area = 0;
@@ -398,23 +427,60 @@ private:
             area += a.X * b.Y - a.Y * b.X;
         }
         const int64_t tri_area = (v[1].X - v[0].X) * (v[2].Y - v[0].Y) - (v[1].Y - v[0].Y) * (v[2].X - v[0].X);
-        if (area == 0 || (!clipped && tri_area == 0)) return;
-        const int sigma = area > 0 ? 1 : -1;
+        if (area == 0 || (!t.clipped && tri_area == 0)) return t;
+        t.count = count;
+        t.sigma = area > 0 ? 1 : -1;
+        double wmin = INFINITY, wmax = 0;
+        t.minX = t.maxX = v[0].X;
+        t.minY = t.maxY = v[0].Y;
+        for (int k = 0; k < count; ++k) {
+            t.minX = std::min(t.minX, v[k].X); t.maxX = std::max(t.maxX, v[k].X);
+            t.minY = std::min(t.minY, v[k].Y); t.maxY = std::max(t.maxY, v[k].Y);
+            wmin = std::min(wmin, v[k].w); wmax = std::max(wmax, v[k].w);
+        }
+        // Beyond the far plane the z-buffer draws nothing (per sample); tiling does the same.
+        if (wmax < double(m_w_far) * (1 - kDepthSlack)) return t;
+        t.far_test = wmin < double(m_w_far) * (1 + kDepthSlack);
+        for (int a = 0; a < 3; ++a) t.inner[a] = 0;
+        for (int k = 0; k < count; ++k)
+            for (int a = 0; a < 3; ++a) t.inner[a] += poly[k].p[a] / count;
+        // The depth plane of the (first fan) triangle, after raster.h's swap to positive area.
+        {
+            ScreenVertex a = v[0], b = v[1], c = v[2];
+            const int64_t ar = (b.X - a.X) * (c.Y - a.Y) - (b.Y - a.Y) * (c.X - a.X);
+            if (ar < 0) std::swap(b, c);
+            const double inv_unit = 1.0 / double(kSubpixel);
+            const double dx1 = double(b.X - a.X) * inv_unit, dy1 = double(b.Y - a.Y) * inv_unit;
+            const double dx2 = double(c.X - a.X) * inv_unit, dy2 = double(c.Y - a.Y) * inv_unit;
+            const double det = dx1 * dy2 - dx2 * dy1;
+            const double dw1 = b.w - a.w, dw2 = c.w - a.w;
+            t.A = det == 0 ? 0 : (dw1 * dy2 - dw2 * dy1) / det;  // det == 0: a clipped sliver
+            t.B = det == 0 ? 0 : (dx1 * dw2 - dx2 * dw1) / det;
+            t.aw = a.w;
+            t.ax = double(a.X) * inv_unit;
+            t.ay = double(a.Y) * inv_unit;
+        }
+        t.stage = kReady;
+        return t;
+    }
+
+    void draw_fragment(const BspFragment& f, Mode mode) {
+        ++stats.prims_considered;
+        TriangleSetup& t = triangle_setup(f.prim);
+        if (t.stage == kOutsideFrustum) return;
+        ++stats.prims_in_frustum;
+        if (t.stage == kBackFacing) return;
+        ++stats.prims_front_facing;
+        if (t.stage != kReady) return;
+        const int count = t.count, sigma = t.sigma;
+        const ScreenVertex* v = t.v;
 
         TilePoly tp;
         tp.inst = m_view->instance;
         tp.prim = f.prim;
-        double wmin = INFINITY, wmax = 0;
-        tp.minX = tp.maxX = v[0].X;
-        tp.minY = tp.maxY = v[0].Y;
-        for (int k = 0; k < count; ++k) {
-            tp.minX = std::min(tp.minX, v[k].X); tp.maxX = std::max(tp.maxX, v[k].X);
-            tp.minY = std::min(tp.minY, v[k].Y); tp.maxY = std::max(tp.maxY, v[k].Y);
-            wmin = std::min(wmin, v[k].w); wmax = std::max(wmax, v[k].w);
-        }
-        // Beyond the far plane the z-buffer draws nothing (per sample); tiling does the same.
-        if (wmax < double(m_w_far) * (1 - kDepthSlack)) return;
-        tp.far_test = wmin < double(m_w_far) * (1 + kDepthSlack);
+        tp.minX = t.minX; tp.maxX = t.maxX;
+        tp.minY = t.minY; tp.maxY = t.maxY;
+        tp.far_test = t.far_test;
         const bool whole = f.facet_begin == kNone;
         if (!whole && m_leaf_bounds_valid) {  // a piece lies in its leaf cube
             tp.minX = std::max(tp.minX, m_leaf_bounds.minX); tp.maxX = std::min(tp.maxX, m_leaf_bounds.maxX);
@@ -427,23 +493,8 @@ private:
         // here are hidden, and their edges and cuts would be computed for nothing.
         const Placement at = place(tp, mode, m_visits_poly);
         if (at.verdict == Placement::Hidden) return;
-
-        // The depth plane of the (first fan) triangle, after raster.h's swap to positive area.
-        {
-            ScreenVertex a = v[0], b = v[1], c = v[2];
-            const int64_t ar = (b.X - a.X) * (c.Y - a.Y) - (b.Y - a.Y) * (c.X - a.X);
-            if (ar < 0) std::swap(b, c);
-            const double inv_unit = 1.0 / double(kSubpixel);
-            const double dx1 = double(b.X - a.X) * inv_unit, dy1 = double(b.Y - a.Y) * inv_unit;
-            const double dx2 = double(c.X - a.X) * inv_unit, dy2 = double(c.Y - a.Y) * inv_unit;
-            const double det = dx1 * dy2 - dx2 * dy1;
-            const double dw1 = b.w - a.w, dw2 = c.w - a.w;
-            tp.A = det == 0 ? 0 : (dw1 * dy2 - dw2 * dy1) / det;  // det == 0: a clipped sliver
-            tp.B = det == 0 ? 0 : (dx1 * dw2 - dx2 * dw1) / det;
-            tp.aw = a.w;
-            tp.ax = double(a.X) * inv_unit;
-            tp.ay = double(a.Y) * inv_unit;
-        }
+        tp.aw = t.aw; tp.A = t.A; tp.B = t.B; tp.ax = t.ax; tp.ay = t.ay;
+        const Vec3 normal = t.normal;
 
         // The region: all of the triangle's edges (the clipped polygon's when clipped), oriented
         // so the inside is E >= 0, with raster.h's fill rule. Every piece keeps them: a piece's
@@ -464,9 +515,7 @@ private:
         // ... and the cuts that bound the fragment: the shared snapped segment, oriented for this
         // side, so the pieces of a triangle partition its samples exactly (bsp.h).
         if (!whole) {
-            ClipVertex inner{};  // a point of the triangle's visible part, for cuts that are not
-            for (int k = 0; k < count; ++k)
-                for (int a = 0; a < 3; ++a) inner.p[a] += poly[k].p[a] / count;
+            const double* inner = t.inner;  // for cuts that are not seen
             for (uint32_t q = 0; q < n_facets; ++q) {
                 if (!facet_is_cut(facets[q])) continue;
                 const BspCut& cut = m_tree->cuts[facet_cut(facets[q])];
@@ -499,7 +548,7 @@ private:
                     // point): the visible part lies on one side; that piece keeps it, the other
                     // gets nothing.
                     const double d1[3] = {double(Q.x) - P.x, double(Q.y) - P.y, double(Q.z) - P.z};
-                    const double d2[3] = {inner.p[0] - P.x, inner.p[1] - P.y, inner.p[2] - P.z};
+                    const double d2[3] = {inner[0] - P.x, inner[1] - P.y, inner[2] - P.z};
                     const double cr[3] = {d1[1] * d2[2] - d1[2] * d2[1], d1[2] * d2[0] - d1[0] * d2[2], d1[0] * d2[1] - d1[1] * d2[0]};
                     const double s = cr[0] * normal.x + cr[1] * normal.y + cr[2] * normal.z;
                     if ((s > 0) != (side == 1)) return;
@@ -509,9 +558,14 @@ private:
                 if ((side == 1) == (sigma > 0)) add_edge(sp, sq); else add_edge(sq, sp);
             }
         }
-        const Vec3 rgb = shade(cam, f.prim);
-        tp.rgb[0] = rgb.x; tp.rgb[1] = rgb.y; tp.rgb[2] = rgb.z;
-        tp.color = quantize_color(rgb.x, rgb.y, rgb.z, 1.f);
+        if (!t.shaded) {
+            const Vec3 rgb = shade(t.cam, f.prim);
+            t.rgb[0] = rgb.x; t.rgb[1] = rgb.y; t.rgb[2] = rgb.z;
+            t.color = quantize_color(rgb.x, rgb.y, rgb.z, 1.f);
+            t.shaded = true;
+        }
+        for (int k = 0; k < 3; ++k) tp.rgb[k] = t.rgb[k];
+        tp.color = t.color;
         tile_placed(tp, at, mode, m_visits_poly);
     }
 
@@ -966,6 +1020,19 @@ private:
     TilePoly* m_poly = nullptr;
     Mode m_mode = Mode::Tile;
     CellRect m_rx{};
+
+    // The triangle slots, one set per thread (a window's would cost a 400 KB clear), told
+    // apart by a per-thread window number.
+    struct TriangleSlots {
+        std::unique_ptr<TriangleSetup[]> slots{new TriangleSetup[kTriangleSlots]};
+        uint64_t windows = 0;
+    };
+    static TriangleSlots& thread_triangles() {
+        thread_local TriangleSlots slots;
+        return slots;
+    }
+    TriangleSetup* m_triangles = thread_triangles().slots.get();
+    uint64_t m_window_number = ++thread_triangles().windows;
 
     // Lazy z-buffer blocks of the current conflict group.
     std::vector<uint32_t> m_lazy_index, m_lazy_cells;
