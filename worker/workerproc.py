@@ -80,6 +80,17 @@ def preload() -> None:
         log.warning("compiled core not importable: %s", exc)
 
 
+def _warm_report_templates() -> None:
+    """Compile the report's templates here, before any fork: each finish task's horse would
+    compile them again (a few hundred ms of every job's last step)."""
+    try:
+        from worker.report.figures import warm_report_templates
+
+        warm_report_templates()
+    except Exception as exc:  # noqa: BLE001 (the finish task compiles them itself, or fails with the reason)
+        log.warning("could not compile the report templates: %s", exc)
+
+
 class FarmWorker(Worker):
     def __init__(self, *args, settings: FarmSettings | None = None, **kwargs):
         kwargs.setdefault("job_monitoring_interval", 1)
@@ -98,6 +109,7 @@ class FarmWorker(Worker):
         self.maintenance.beat()
         self.maintenance.start()
         try:
+            _warm_report_templates()
             return super().work(*args, **kwargs)
         finally:
             self.maintenance.stop()

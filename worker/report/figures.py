@@ -8,6 +8,7 @@ so a report writer can call `job_view` on a finished output folder and render
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Sequence
@@ -250,6 +251,18 @@ def environment():
     return env
 
 
+@functools.cache
+def report_environment():
+    """The report's environment, one per process: compiling its templates takes a few hundred
+    ms, so a worker compiles them once before forking (`warm_report_templates`) and every finish
+    task's work horse inherits them."""
+    return environment()
+
+
+def warm_report_templates() -> None:
+    report_environment().get_template("report.html.j2")
+
+
 def render_report(job: dict[str, Any], windows: dict[str, Any], stats: Sequence[dict],
                   frames: Sequence[int] | None = None) -> str:
     """A finished job's report.html: the dashboard's job page, standalone (CSS and script
@@ -257,5 +270,5 @@ def render_report(job: dict[str, Any], windows: dict[str, Any], stats: Sequence[
     if frames is None:
         frames = sorted({r["frame"] for r in windows.get("windows", [])})
     view = job_view(job, windows, stats, frames=frames, embed_records=True)
-    return environment().get_template("report.html.j2").render(
+    return report_environment().get_template("report.html.j2").render(
         v=view, standalone=True, live=False, no_auth=False)
