@@ -23,7 +23,12 @@ import numpy as np
 
 from renderer.camera_path import camera_at, parse_camera_path
 from renderer.render import RenderOptions, render_frame, render_window, window_grid
-from renderer.scenes.office import corridor_camera, office_flat_scene, office_scene, walkthrough_path
+from renderer.scenes.office import (
+    corridor_camera,
+    office_flat_scene,
+    office_scene,
+    walkthrough_path,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 SIZE = 512
@@ -43,7 +48,7 @@ def walkthrough(core, cams, temporal: bool):
     opts = RenderOptions(algorithm="hzb", temporal=temporal)
     prev, times, stats = None, [], []
     for cam in cams:
-        r, ms = timed(lambda: render_frame(core, cam, opts, previous=prev))
+        r, ms = timed(lambda cam=cam, prev=prev: render_frame(core, cam, opts, previous=prev))
         prev = r.visible
         times.append(ms)
         stats.append(r.stats)
@@ -130,8 +135,8 @@ def main() -> None:
     picks = np.linspace(0, len(cams) - 1, args.zbuffer_frames).astype(int)
     ratios = []
     for f in picks:
-        zb, zb_ms = timed(lambda: render_frame(core, cams[f], RenderOptions(algorithm="zbuffer")))
-        hz, hz_ms = timed(lambda: render_frame(core, cams[f], RenderOptions(algorithm="hzb", temporal=False)))
+        zb, zb_ms = timed(lambda f=f: render_frame(core, cams[f], RenderOptions(algorithm="zbuffer")))
+        hz, hz_ms = timed(lambda f=f: render_frame(core, cams[f], RenderOptions(algorithm="hzb", temporal=False)))
         assert np.array_equal(zb.rgba, hz.rgba), "hzb must reproduce the z-buffer image"
         ratios.append({"frame": int(f), "zbuffer_ms": zb_ms, "hzb_ms": hz_ms, "ratio": zb_ms / hz_ms,
                        "prims_in_frustum": zb.stats["prims_in_frustum"], "hzb_prims_tiled": hz.stats["prims_tiled"]})
@@ -155,11 +160,11 @@ def main() -> None:
     render_frame(flat_core, cam, RenderOptions(), window=128, threads=2)  # warm
     both = []
     for _ in range(5):
-        _, ms2 = timed(lambda: render_frame(flat_core, cam, RenderOptions(temporal=False), window=128, threads=2))
+        _, ms2 = timed(lambda flat_core=flat_core: render_frame(flat_core, cam, RenderOptions(temporal=False), window=128, threads=2))
         both.append(ms2)
     one = []
     for _ in range(3):
-        _, ms1 = timed(lambda: render_frame(flat_core, cam, RenderOptions(temporal=False)))
+        _, ms1 = timed(lambda flat_core=flat_core: render_frame(flat_core, cam, RenderOptions(temporal=False)))
         one.append(ms1)
     res["flat"] = {"triangles": flat.triangle_count, "hzb_two_cores_ms": statistics.median(both),
                    "hzb_one_core_ms": statistics.median(one), "build_seconds": flat_core.build_info["build_seconds"]}
@@ -184,14 +189,14 @@ def write_markdown(res: dict) -> None:
         f"Command: `{res['command']}` on this machine ({res['machine']}). 512 x 512, point sampled,",
         "one core unless said; all figures from the same run.",
         "",
-        f"- Scene: office:{round(s['instances'] ** (1 / 3))}, {s['triangles']:,} triangles = {s['module_triangles']:,}-triangle module x "
+        (f"- Scene: office:{round(s['instances'] ** (1 / 3))}, {s['triangles']:,} triangles = {s['module_triangles']:,}-triangle module x "
         f"{s['instances']:,} instances. Octree build {s['build']['build_seconds'] * 1000:.1f} ms, "
         f"{s['build']['nodes']} nodes, {s['build']['bytes'] / 1024:.0f} KiB, {s['build']['items_per_leaf']:.1f} primitives per leaf, "
-        f"{s['build']['refs_per_primitive']:.2f} nodes per primitive (seed: 31.3 and 1.9).",
-        f"- Peak RSS after office:33 and all its frames: {res['peak_rss_mib_after_office']:.0f} MiB (target < 2 GiB). The whole process"
-        f" peaked at {res['peak_rss_mib']:.0f} MiB later, building office-flat:7 (5.2M triangles in one mesh); tiling's BSP trees are not built for hzb (they are built on a first tiling render).",
-        f"- hzb per frame over the {len(res['hzb_ms'])}-frame walk-through: median {med(res['hzb_ms']):.1f} ms, max {max(res['hzb_ms']):.1f} ms"
-        f" (target < 150 ms). Temporal coherence (frames 1..): median {med(res['temporal_ms'][1:]):.1f} ms.",
+        f"{s['build']['refs_per_primitive']:.2f} nodes per primitive (seed: 31.3 and 1.9)."),
+        (f"- Peak RSS after office:33 and all its frames: {res['peak_rss_mib_after_office']:.0f} MiB (target < 2 GiB). The whole process"
+        f" peaked at {res['peak_rss_mib']:.0f} MiB later, building office-flat:7 (5.2M triangles in one mesh); tiling's BSP trees are not built for hzb (they are built on a first tiling render)."),
+        (f"- hzb per frame over the {len(res['hzb_ms'])}-frame walk-through: median {med(res['hzb_ms']):.1f} ms, max {max(res['hzb_ms']):.1f} ms"
+        f" (target < 150 ms). Temporal coherence (frames 1..): median {med(res['temporal_ms'][1:]):.1f} ms."),
         "",
         "| frame | zbuffer ms | hzb ms | ratio | primitives in frustum | hzb primitives tiled |",
         "|---|---|---|---|---|---|",

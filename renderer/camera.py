@@ -24,7 +24,7 @@ class Camera:
 
     @staticmethod
     def look_at(position, target, up=(0.0, 1.0, 0.0), *, fov_y: float = 50.0, near: float = 0.1,
-                far: float = 1000.0, width: int = 512, height: int = 512) -> "Camera":
+                far: float = 1000.0, width: int = 512, height: int = 512) -> Camera:
         eye = np.asarray(position, dtype=np.float64)
         back = eye - np.asarray(target, dtype=np.float64)
         n = np.linalg.norm(back)
@@ -40,7 +40,7 @@ class Camera:
         return Camera(tuple(eye.tolist()), tuple(map(tuple, rot.tolist())), float(fov_y),
                       float(near), float(far), int(width), int(height))
 
-    def with_size(self, width: int, height: int) -> "Camera":
+    def with_size(self, width: int, height: int) -> Camera:
         return Camera(self.position, self.rotation, self.fov_y, self.near, self.far, width, height)
 
     def to_core(self):
@@ -49,7 +49,7 @@ class Camera:
 
 
 @functools.lru_cache(maxsize=256)
-def _core_camera(camera: "Camera"):
+def _core_camera(camera: Camera):
     from renderer import _core
 
     self = camera

@@ -386,17 +386,17 @@ def _sample_keys(path: CameraPath, t: np.ndarray) -> dict[str, np.ndarray]:
     """Interpolated key values at times t (seconds), one row per time."""
     keys = path.keys
     t = np.atleast_1d(np.asarray(t, dtype=np.float64))
-    column = lambda get: np.array([get(k) for k in keys], dtype=np.float64)  # noqa: E731
+    column = lambda get: np.array([get(k) for k in keys], dtype=np.float64)
     if len(keys) == 1:
         i, u = np.zeros(len(t), dtype=np.int64), np.zeros(len(t))
         times = np.array([keys[0].time, keys[0].time + 1.0])
-        pad = lambda a: np.concatenate([a, a[-1:]])  # noqa: E731
+        pad = lambda a: np.concatenate([a, a[-1:]])
     else:
         times = column(lambda k: k.time)
         i, u = _segments(times, t)
-        pad = lambda a: a  # noqa: E731
+        pad = lambda a: a
     catmull_rom = path.interpolation == "catmull-rom" and len(keys) > 2
-    lerp = lambda a: a[i] + u * (a[i + 1] - a[i])  # noqa: E731
+    lerp = lambda a: a[i] + u * (a[i + 1] - a[i])
     sample = {
         "position": _interpolate_points(
             times, pad(column(lambda k: k.position)), i, u, catmull_rom

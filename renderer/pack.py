@@ -80,7 +80,7 @@ def write_pack(scene: Scene, path: str | os.PathLike, octree_blob: np.ndarray | 
         "warnings": list(scene.warnings),
         "counts": {"triangles": scene.triangle_count, "instances": scene.instance_count,
                    "prototypes": len(protos), "stored_triangles": int(tcounts.sum()),
-                   "materials": int(len(scene.material_colors))},
+                   "materials": len(scene.material_colors)},
         "bounds": arrays["bounds"].tolist(),
         "has_octrees": octree_blob is not None and len(arrays["octree"]) > 0,
         **(extra or {}),

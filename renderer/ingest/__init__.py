@@ -88,7 +88,7 @@ def scene_summary(scene: Scene) -> dict[str, Any]:
         "stored_triangles": sum(p.triangle_count for p in scene.prototypes),
         "prototypes": len(scene.prototypes),
         "instances": scene.instance_count,
-        "materials": int(len(scene.material_colors)),
+        "materials": len(scene.material_colors),
         "bounds": scene.bounds().tolist(),
         "cameras": cameras,
         "warnings": list(scene.warnings),

@@ -15,8 +15,14 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from renderer.ingest.errors import (LimitExceeded, MagicMismatch, MalformedFile,
-                                    MissingReference, UnsafeReference, UnsupportedFormat)
+from renderer.ingest.errors import (
+    LimitExceeded,
+    MagicMismatch,
+    MalformedFile,
+    MissingReference,
+    UnsafeReference,
+    UnsupportedFormat,
+)
 from renderer.ingest.limits import IngestLimits
 
 SCENE_KINDS = {".glb": "glb", ".gltf": "gltf", ".usd": "usd", ".usda": "usda", ".usdc": "usdc",

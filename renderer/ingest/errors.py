@@ -53,7 +53,7 @@ class LimitExceeded(IngestError):
 
     code = "limit_exceeded"
 
-    def __init__(self, what: str, value: int | float, limit: int | float, hint: str = ""):
+    def __init__(self, what: str, value: float, limit: float, hint: str = ""):
         super().__init__(
             f"{what} is {value:,} but the limit is {limit:,}"
             + (f"; {hint}" if hint else "; simplify the scene or ask for a higher limit"))

@@ -71,7 +71,7 @@ class _Reader:
     def _split_glb(self, data: bytes) -> bytes:
         if len(data) < 20:
             raise MalformedFile(f"{self.name}: GLB shorter than its header")
-        magic, version, length = struct.unpack_from("<4sII", data, 0)
+        _magic, version, length = struct.unpack_from("<4sII", data, 0)
         if version != 2 or length > len(data):
             raise MalformedFile(f"{self.name}: GLB version {version}, declared length {length} "
                                 f"of {len(data)} bytes")

@@ -21,8 +21,13 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-from renderer.ingest.errors import (IngestError, ParserCrashed, ParserOutOfMemory, ParserTimeout,
-                                    rebuild)
+from renderer.ingest.errors import (
+    IngestError,
+    ParserCrashed,
+    ParserOutOfMemory,
+    ParserTimeout,
+    rebuild,
+)
 from renderer.ingest.limits import IngestLimits
 
 _PRELOAD = ["renderer.ingest.loaders"]
@@ -107,14 +112,14 @@ def _child_main(sender, path: str, work: str, out: str, limits: dict, options: d
         sender.send(("error", exc.code, exc.message))
     except MemoryError:
         sender.send(("error", ParserOutOfMemory.code,
-                     f"parsing {Path(path).name} ran out of its "
-                     f"{cap / 2**30:.1f} GiB memory cap; simplify the scene or raise the cap"))
+                     (f"parsing {Path(path).name} ran out of its "
+                      f"{cap / 2**30:.1f} GiB memory cap; simplify the scene or raise the cap")))
     except RecursionError:
         sender.send(("error", "malformed", f"{Path(path).name} is nested too deeply to parse"))
-    except Exception as exc:  # a parser bug on this input: report it, never crash the caller
+    except Exception as exc:  # noqa: BLE001 (a parser bug on this input: report it, never crash the caller)
         last = traceback.extract_tb(exc.__traceback__)[-1]
         sender.send(("error", "malformed",
-                     f"{Path(path).name} could not be parsed: {type(exc).__name__}: {exc} "
-                     f"(at {Path(last.filename).name}:{last.lineno})"))
+                     (f"{Path(path).name} could not be parsed: {type(exc).__name__}: {exc} "
+                      f"(at {Path(last.filename).name}:{last.lineno})")))
     finally:
         sender.close()

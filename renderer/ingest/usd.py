@@ -19,17 +19,27 @@ from pathlib import Path
 
 import numpy as np
 
-from renderer.ingest.build import (DEFAULT_COLOR, SceneBuilder, camera_frame, camera_path,
-                                   fan_triangulate)
+from renderer.ingest.build import (
+    DEFAULT_COLOR,
+    SceneBuilder,
+    camera_frame,
+    camera_path,
+    fan_triangulate,
+)
 from renderer.ingest.bundle import Bundle
-from renderer.ingest.errors import (CycleError, InvalidGeometry, LimitExceeded, MalformedFile,
-                                    UnsafeReference)
+from renderer.ingest.errors import (
+    CycleError,
+    InvalidGeometry,
+    LimitExceeded,
+    MalformedFile,
+    UnsafeReference,
+)
 from renderer.ingest.tessellate import gprim_mesh
 from renderer.scene import Scene
 
 os.environ.pop("PXR_AR_DEFAULT_SEARCH_PATH", None)  # no resolver search outside the bundle
 
-from pxr import Gf, Pcp, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdUtils  # noqa: E402
+from pxr import Gf, Pcp, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdUtils
 
 _LAYER_EXTS = {".usd", ".usda", ".usdc", ".usdz"}
 _GPRIMS = ("Cube", "Sphere", "Cylinder", "Cone", "Capsule", "Plane")
@@ -320,7 +330,7 @@ class _StageReader:
         double = bool(gprim.GetDoubleSidedAttr().Get())
         if type_name in _GPRIMS:
             return self._gprim(prim, type_name, double)
-        key = ("mesh", str(prim.GetPath()) if not prim.IsInPrototype() else str(prim.GetPath()))
+        key = ("mesh", str(prim.GetPath()))  # a prim in a prototype is keyed by its prototype path
         if key not in self.proto_cache:
             self.proto_cache[key] = self._mesh(prim, double)
         return self.proto_cache[key]
@@ -460,7 +470,7 @@ class _StageReader:
                 frames.append(camera_frame(world, fov, near * self.units[0],
                                            far * self.units[0]))
             else:
-                first = int(round(times[0])) if times[0] is not None else 0
+                first = int(round(times[0])) if times[0] is not None else 0  # noqa: RUF046 (times may be numpy floats)
                 self.builder.add_camera(str(prim.GetPath()), camera_path(frames, tcps, first))
 
     def _camera_times(self, prim: Usd.Prim) -> list:

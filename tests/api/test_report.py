@@ -9,9 +9,9 @@ import zipfile
 
 from playwright.sync_api import expect
 
-from worker.report.figures import render_report
 from tests.api.conftest import ARTIFACTS
 from tests.api.test_browser import browser  # noqa: F401 - the module's browser fixture
+from worker.report.figures import render_report
 
 
 def test_report_from_output_folder(finished_job, tmp_path, browser):  # noqa: F811

@@ -39,7 +39,7 @@ def test_design_example_parses():
                "fov_y": 50, "near": 0.1, "far": 500}]}"""
     path = parse_camera_path(text)
     assert isinstance(path, CameraPath)
-    assert path.frame_range() == range(0, 48)
+    assert path.frame_range() == range(48)
     assert path.interpolation == "catmull-rom"
     assert parse_camera_path(path.model_dump_json(exclude_none=True)) == path
 

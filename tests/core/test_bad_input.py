@@ -50,15 +50,15 @@ def test_bad_shapes():
 
 
 @pytest.mark.parametrize("kwargs,message", [
-    (dict(near=1.0, far=1.0), "near must be < far"),
-    (dict(near=2.0, far=1.0), "near must be < far"),
-    (dict(near=0.0), "near must be > 0"),
-    (dict(fov_y=0.0), r"fov_y must be in \(0, 180\)"),
-    (dict(fov_y=180.0), r"fov_y must be in \(0, 180\)"),
-    (dict(fov_y=float("nan")), r"fov_y must be in \(0, 180\)"),
+    ({"near": 1.0, "far": 1.0}, "near must be < far"),
+    ({"near": 2.0, "far": 1.0}, "near must be < far"),
+    ({"near": 0.0}, "near must be > 0"),
+    ({"fov_y": 0.0}, r"fov_y must be in \(0, 180\)"),
+    ({"fov_y": 180.0}, r"fov_y must be in \(0, 180\)"),
+    ({"fov_y": float("nan")}, r"fov_y must be in \(0, 180\)"),
 ])
 def test_impossible_cameras(kwargs, message):
-    base = dict(fov_y=50.0, near=0.1, far=100.0)
+    base = {"fov_y": 50.0, "near": 0.1, "far": 100.0}
     base.update(kwargs)
     cam = Camera((0.0, 0.0, 5.0), ((1, 0, 0), (0, 1, 0), (0, 0, 1)), base["fov_y"], base["near"], base["far"], 32, 32)
     with pytest.raises(ValueError, match=message):

@@ -102,8 +102,8 @@ def test_geometry_crossing_near_plane_is_clipped_not_dropped():
 
 @pytest.mark.parametrize("n", [2])
 def test_office(n):
-    from renderer.scenes.office import office_scene, walkthrough_path
     from renderer.camera_path import camera_at, parse_camera_path
+    from renderer.scenes.office import office_scene, walkthrough_path
 
     path = parse_camera_path(walkthrough_path(n, frames=6))
     cams = [camera_at(path, f, 160, 120) for f in list(path.frame_range())[:3]]

@@ -123,10 +123,9 @@ def test_a_failed_write_leaves_no_file_and_keeps_the_old_one(tmp_path):
     path = tmp_path / "0000.exr"
     images.write_exr(path, rgba, z, prim, inst)
     before = path.read_bytes()
-    with pytest.raises(RuntimeError):
-        with images.atomic_path(path) as temporary:
-            temporary.write_bytes(b"half a file")
-            raise RuntimeError("crash while writing")
+    with pytest.raises(RuntimeError), images.atomic_path(path) as temporary:
+        temporary.write_bytes(b"half a file")
+        raise RuntimeError("crash while writing")
     assert path.read_bytes() == before
     assert os.listdir(tmp_path) == ["0000.exr"]
 

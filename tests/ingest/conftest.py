@@ -64,9 +64,8 @@ def canary(tmp_path):
     """A canary next to the bundle folder, with content that would load if it were read."""
     c = Canary(tmp_path / "canary.bin", b"\x00" * 4096)
     assert not c.opened()
-    probe = open(c.path, "rb")  # prove the watch works before trusting a silence
-    probe.read(1)
-    probe.close()
+    with open(c.path, "rb") as probe:  # prove the watch works before trusting a silence
+        probe.read(1)
     assert c.opened()
     yield c
     c.close()

@@ -7,7 +7,6 @@ loader bug cannot hide behind itself.
 from __future__ import annotations
 
 import json
-import math
 import struct
 
 import numpy as np

@@ -2,20 +2,25 @@
 
 from __future__ import annotations
 
-import base64
 import json
-import os
 import zipfile
 
 import pytest
 
 from renderer.ingest import load_scene_file
-from renderer.ingest.errors import (CycleError, InvalidGeometry, LimitExceeded, MagicMismatch,
-                                    MalformedFile, ParserCrashed, ParserOutOfMemory, ParserTimeout,
-                                    UnsafeReference)
+from renderer.ingest.errors import (
+    CycleError,
+    InvalidGeometry,
+    LimitExceeded,
+    MagicMismatch,
+    MalformedFile,
+    ParserCrashed,
+    ParserOutOfMemory,
+    ParserTimeout,
+    UnsafeReference,
+)
 from tests.ingest.conftest import Canary
 from tests.ingest.hostile import gltf_document, usd_cube, usda, write_glb, write_gltf
-
 
 # ---- references out of the bundle -----------------------------------------------------------
 

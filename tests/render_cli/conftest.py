@@ -74,7 +74,7 @@ def camera_json(tmp_path_factory) -> Path:
 
 def _hiviz(*args, check=True) -> subprocess.CompletedProcess:
     result = subprocess.run(
-        [str(HIVIZ), *map(str, args)], capture_output=True, text=True, timeout=120
+        [str(HIVIZ), *map(str, args)], capture_output=True, text=True, timeout=120, check=False
     )
     if check and result.returncode != 0:
         raise AssertionError(

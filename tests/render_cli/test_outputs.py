@@ -11,7 +11,7 @@ from renderer.outputs import FrameImages, WindowRecord, write_outputs, write_win
 
 
 def window_result(rect, value):
-    x, y, w, h = rect
+    _, _, w, h = rect
     return SimpleNamespace(
         rgba=np.full((h, w, 4), value, np.float32),
         z=np.full((h, w), value, np.float32),
