@@ -207,10 +207,13 @@ private:
     uint32_t build_bsp(std::vector<BuildPoly>& polys, double eps) {
         if (polys.empty()) return kNone;
         if (m_cuts.size() > m_budget) throw BudgetExceeded{};
-        // Splitter: among a few candidates, the one that splits least and balances best.
+        // Splitter: among 32 candidates (a leaf's 100 polygons: every third), the one that splits
+        // least, then balances best. Every split adds a fragment and a cut edge to tile; against
+        // 8 candidates and splits weighted 4, tiling 64 on the tower interior went 191 -> 172 ms
+        // (office:33 214 -> 206 ms), for a 5M-triangle mesh's build 45 -> 59 s.
         size_t best = 0;
         long best_score = -1;
-        const size_t step = std::max<size_t>(1, polys.size() / 8);
+        const size_t step = std::max<size_t>(1, polys.size() / 32);
         for (size_t c = 0; c < polys.size(); c += step) {
             const uint32_t t = polys[c].prim;
             long front = 0, back = 0, splits = 0;
@@ -225,7 +228,7 @@ private:
                 front += f && !b;
                 back += b && !f;
             }
-            long score = 4 * splits + std::labs(front - back);
+            long score = 16 * splits + std::labs(front - back);
             if (best_score < 0 || score < best_score) { best_score = score; best = c; }
         }
         const uint32_t plane = polys[best].prim;
