@@ -96,3 +96,40 @@ def test_cosine_filter_is_normalized_and_smooths(crossing_scene, camera):
     assert np.abs(cos.rgba - box.rgba).max() > 0.05
     # Same ids and depth: they do not depend on the filter.
     assert np.array_equal(cos.prim_id, box.prim_id) and np.array_equal(cos.z, box.z)
+
+
+@pytest.fixture(scope="module")
+def office_block():
+    """office:2, eight instances of a 15K-triangle module: its octree of BSP trees is split
+    into cubes, so fragments are clipped to median planes and BSP subtrees culled by bounds."""
+    from renderer.camera_path import camera_at, parse_camera_path
+    from renderer.scenes.office import office_scene, walkthrough_path
+
+    scene = office_scene(2)
+    path = parse_camera_path(walkthrough_path(2, frames=6))
+    return scene.to_core(), [camera_at(path, f, 320, 240) for f in (0, 3)]
+
+
+def test_tiling_matches_zbuffer_through_split_cubes_and_culled_subtrees(office_block):
+    core, cams = office_block
+    info = core.tiling_info
+    assert info["octree_nodes"] > 8 and info["cuts"] > 1000  # the module's cubes were split
+    for cam in cams:
+        ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", samples=64))
+        got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=64))
+        diff = np.abs(got.rgba.astype(np.float64) - ref.rgba)
+        for c in range(4):
+            assert (diff[..., c] <= 2 / 255).mean() >= 0.999, f"channel {c}"
+            assert diff[..., c].mean() < 0.1 / 255, f"channel {c}"
+        assert np.abs(got.rgba[..., 3] - ref.rgba[..., 3]).max() < 1e-6
+        # Coverage is exact; a sample's owner may differ only where two surfaces meet (a part
+        # standing on the floor): there the z-buffer's depth rounding picks, tiling's BSP order
+        # is geometric. Those pixels lie on the z-buffer image's primitive boundaries.
+        ids = ref.prim_id.astype(np.int64) << 32 | ref.instance_id
+        differs = (diff[..., :3] > 2 / 255).any(axis=2)
+        assert not (differs & ~edge_pixels(ids, 1)).any()
+        assert got.stats["nodes_culled_occlusion"] > 0  # cubes or subtrees were culled
+        ref1 = render_frame(core, cam, RenderOptions(algorithm="zbuffer", samples=1))
+        got1 = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=1))
+        same = (got1.prim_id == ref1.prim_id) & (got1.instance_id == ref1.instance_id)
+        assert (~same).mean() <= 0.002

@@ -244,7 +244,13 @@ private:
         }
         polys.clear();
         const uint32_t index = uint32_t(m_bsp.size());
-        m_bsp.push_back({plane, kNone, kNone, 0, 0});
+        m_bsp.push_back({plane, kNone, kNone, 0, 0, 0, {0, 0, 0}, {0, 0, 0}});
+        double lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
+        for (const BuildPoly& q : coplanar)
+            for (const D3& v : q.v) {
+                const double c[3] = {v.x, v.y, v.z};
+                for (int a = 0; a < 3; ++a) { lo[a] = std::min(lo[a], c[a]); hi[a] = std::max(hi[a], c[a]); }
+            }
         // Overlapping polygons in one plane: the smaller primitive id first, as the z-buffer's
         // tie rule prefers it.
         std::sort(coplanar.begin(), coplanar.end(), [](const BuildPoly& a, const BuildPoly& b) { return a.prim < b.prim; });
@@ -255,6 +261,19 @@ private:
         m_bsp[index].front = f;
         const uint32_t b = build_bsp(back, eps);
         m_bsp[index].back = b;
+        BspNode& node = m_bsp[index];
+        node.subtree_fragments = uint32_t(coplanar.size());
+        for (const uint32_t child : {f, b}) {
+            if (child == kNone) continue;
+            const BspNode& c = m_bsp[child];
+            node.subtree_fragments += c.subtree_fragments;
+            for (int a = 0; a < 3; ++a) { lo[a] = std::min(lo[a], double(c.lo[a])); hi[a] = std::max(hi[a], double(c.hi[a])); }
+        }
+        // Rounded outward, so the float box holds every fragment.
+        for (int a = 0; a < 3; ++a) {
+            node.lo[a] = std::nextafter(float(lo[a]), -INFINITY);
+            node.hi[a] = std::nextafter(float(hi[a]), INFINITY);
+        }
         return index;
     }
 
@@ -362,7 +381,7 @@ struct SectionHeader {
     uint32_t n_prototypes;
     uint32_t pad;
 };
-constexpr uint32_t kSectionVersion = 1;
+constexpr uint32_t kSectionVersion = 2;  // 2: BSP nodes carry their subtree's bounds
 size_t align16(size_t n) { return (n + 15) & ~size_t(15); }
 
 template <class T>
@@ -471,7 +490,9 @@ size_t TilingStructures::load(const Scene& scene, const uint8_t* bytes, size_t s
     SectionHeader h;
     std::memcpy(&h, bytes, sizeof h);
     HIVIZ_CHECK(std::memcmp(h.magic, "HVTL", 4) == 0, "tiling data has a bad magic number");
-    HIVIZ_CHECK_EQ(h.version, kSectionVersion, "tiling data was written by another core version");
+    // Another core version's structures are dropped, not refused: tiling builds its own on
+    // first use, as for a pack written before any tiling render.
+    if (h.version != kSectionVersion) return 0;
     HIVIZ_CHECK_EQ(h.n_prototypes, uint32_t(scene.prototypes.size()), "tiling data is for a different scene");
     at = sizeof h;
     m_built = false;
@@ -499,6 +520,8 @@ size_t TilingStructures::load(const Scene& scene, const uint8_t* bytes, size_t s
             HIVIZ_CHECK(b.front == kNone || (b.front > i && b.front < t.bsp.size), "tiling data: bad BSP child");
             HIVIZ_CHECK(b.back == kNone || (b.back > i && b.back < t.bsp.size), "tiling data: bad BSP child");
             HIVIZ_CHECK(uint64_t(b.frag_begin) + b.frag_count <= t.fragments.size, "tiling data: bad BSP fragments");
+            for (int a = 0; a < 3; ++a)
+                HIVIZ_CHECK(std::isfinite(b.lo[a]) && std::isfinite(b.hi[a]) && b.lo[a] <= b.hi[a], "tiling data: bad BSP bounds");
         }
         for (uint32_t i = 0; i < t.fragments.size; ++i) {
             const BspFragment& f = t.fragments[i];

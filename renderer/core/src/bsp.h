@@ -2,7 +2,7 @@
 // (seed, "Hierarchical Polygon Tiling with Coverage Masks", 5.1) and an order tree of instances.
 //
 // Octree of BSP trees (5.1): polygons are inserted into a root cube; a cube holding more than
-// `leaf_size` (100) polygons is split into octants and its polygons clipped to the three median
+// `leaf_size` (1000) polygons is split into octants and its polygons clipped to the three median
 // planes, so polygons live in leaves only; each leaf's polygons are organized into a BSP tree.
 // Cubes front to back, then each leaf's BSP tree front to back, is a strict visibility order.
 //
@@ -38,6 +38,10 @@ struct BspNode {
     uint32_t plane_prim;            // the splitting plane is this triangle's plane
     uint32_t front, back;           // children (kNone when empty)
     uint32_t frag_begin, frag_count;  // fragments in the plane, by primitive id
+    // The subtree's fragments: how many, and their bounds (prototype space). Tiling culls a
+    // hidden subtree by its box as it culls octree cubes (5.2), with no clipping to pay.
+    uint32_t subtree_fragments;
+    float lo[3], hi[3];
 };
 
 struct BspFragment {
@@ -83,12 +87,13 @@ struct InstanceKdNode {
 constexpr uint32_t kKdLeaf = 3;
 
 struct BspBuildParams {
-    // Seed 5.1: "a specified threshold (e.g. 30)". 100 measured best for tiling 64 (tower
-    // interior / office:33 / tower exterior ms at 30: 211 / 259 / 3881; 60: 204 / 240; 90:
-    // 194 / 221; 100: - / - / 2692; 120: 194 / 215; 160: 209 / 226; 220: 227 / 238): every
-    // split clips polygons to the median planes, and the pieces' extra edges and set-up cost more
-    // than the finer culling saves. The flat 5M-triangle office builds in 45 s instead of 63.
-    uint32_t leaf_size = 100;
+    // Seed 5.1: "a specified threshold (e.g. 30)". Every split clips polygons to the median
+    // planes, and the pieces' extra edges and set-up cost more than finer cubes save once BSP
+    // subtrees are culled by their own bounds (BspNode). Tiling 64, tower interior / office:33 /
+    // tower exterior / flat 5M-triangle office on two cores, in ms: at 30 (no subtree culling)
+    // 211 / 259 / 3881 / 92.6; at 100, 158 / 185 / - / -; 400: 140 / 166 / 1612 / 63.8;
+    // 1000: 139 / 160 / 1591 / 60.1; 3000: 144 / 167; one BSP tree per module: 158 / 165.
+    uint32_t leaf_size = 1000;
     int max_depth = 10;
 };
 

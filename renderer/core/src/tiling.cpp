@@ -18,6 +18,7 @@
 #include <memory>
 #include <unordered_map>
 #include <vector>
+#include <cstdlib>
 
 #include "bsp.h"
 #include "coverage_masks.h"
@@ -271,18 +272,41 @@ private:
             if (uint32_t c = n.child(o); c != kNone) visit_cube(c, mode);
     }
 
-    // BSP front to back (5.1): the eye's side of the node's plane first.
-    void visit_bsp(uint32_t index, Mode mode) {
+    // BSP front to back (5.1): the eye's side of the node's plane first. A subtree of at least
+    // kCulledSubtree fragments below the leaf's root is culled by its bounding box like an octree
+    // cube (5.2), and a visible one's silhouette bounds its fragments tighter than the leaf's.
+    static constexpr uint32_t kCulledSubtree = 8;
+    void visit_bsp(uint32_t index, Mode mode, bool leaf_root = true) {
         const BspNode& b = m_tree->bsp[index];
+        const Bounds2 saved_bounds = m_leaf_bounds;
+        const bool saved_valid = m_leaf_bounds_valid;
+        if (!leaf_root && b.subtree_fragments >= kCulledSubtree) {
+            Box3 box;
+            box.lo = {b.lo[0], b.lo[1], b.lo[2]};
+            box.hi = {b.hi[0], b.hi[1], b.hi[2]};
+            if (box_visibility(box, *m_view) != Visibility::Visible) return;
+            if (m_last_silhouette_valid) {
+                if (!m_leaf_bounds_valid) m_leaf_bounds = m_last_silhouette;
+                m_leaf_bounds = {std::max(m_leaf_bounds.minX, m_last_silhouette.minX), std::max(m_leaf_bounds.minY, m_last_silhouette.minY),
+                                 std::min(m_leaf_bounds.maxX, m_last_silhouette.maxX), std::min(m_leaf_bounds.maxY, m_last_silhouette.maxY)};
+                m_leaf_bounds_valid = true;
+            }
+        }
+        visit_bsp_node(b, mode);
+        m_leaf_bounds = saved_bounds;
+        m_leaf_bounds_valid = saved_valid;
+    }
+
+    void visit_bsp_node(const BspNode& b, Mode mode) {
         const Prototype& p = *m_view->proto;
         const uint32_t* idx = p.indices + 3 * size_t(b.plane_prim);
         const Vec3 v0 = p.vertex(idx[0]), v1 = p.vertex(idx[1]), v2 = p.vertex(idx[2]);
         const Vec3 normal = cross(v1 - v0, v2 - v0);
         const bool eye_in_front = dot(normal, m_view->eye_local - v0) >= 0;
         const uint32_t first = eye_in_front ? b.front : b.back, second = eye_in_front ? b.back : b.front;
-        if (first != kNone) visit_bsp(first, mode);
+        if (first != kNone) visit_bsp(first, mode, false);
         for (uint32_t k = 0; k < b.frag_count; ++k) draw_fragment(m_tree->fragments[b.frag_begin + k], mode);
-        if (second != kNone) visit_bsp(second, mode);
+        if (second != kNone) visit_bsp(second, mode, false);
     }
 
     // --- cubes (5.2) ----------------------------------------------------------------------------
