@@ -225,7 +225,7 @@ def view_runs(cfg: Settings, say, core, cam: Camera) -> None:
             ("hzb, 64 samples (8 x 8 supersampled)", RenderOptions(algorithm="hzb", samples=64, temporal=False)),
             ("hzb, 1 sample", RenderOptions(algorithm="hzb", samples=1, temporal=False))]
     results = {}
-    say("| renderer | time (ms) | cells visited / pixel (cube + polygon) | primitives tiled | cubes culled |")
+    say("| renderer | time (ms) | cells visited / pixel (cube + polygon) | primitives tiled | cubes culled (tiling: and BSP subtrees) |")
     say("|---|---|---|---|---|")
     for label, opts in runs:
         # hzb at 64 samples is the slow reference: measured once.
@@ -385,7 +385,9 @@ def main() -> int:
                "1 x 1 to 408), 167.3M quads, no shell. The seed's timings (3.21 s box, 4.42 s cosine, 1.10 cells "
                "per pixel) are for its interior view (Figure 4); the exterior view is its Figure 6 kind of frame."),
               ("- Peer: Mitsuba renders depth only; tiling resolves color, coverage, Z and ids in the same time "
-               "budget. Both use both cores, measured in this one run."), ""]
+               "budget. Both use both cores, measured in this one run."),
+              ("- Tiling's cube work and cubes culled include the boxes of BSP subtrees, culled like octree cubes "
+               "(ARCHITECTURE.md, departures)."), ""]
     machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {platform.system()}, "
                f"Python {platform.python_version()}")
     sections = {}
