@@ -122,7 +122,7 @@ std::unique_ptr<TriageTable> build_triage() {
 
 std::unique_ptr<FineTable> build_fine(const P2 samples[64]) {
     auto t = std::make_unique<FineTable>();
-    for (FineEdgeMask& m : t->entries) m = {0, kAllOnes, 0};
+    for (int i = 0; i < kTableEntries; ++i) t->set(i, {0, kAllOnes, 0});
     for_each_pair([&](int a, int b) {
         const IntervalPair q(a, b);
         FineEdgeMask m{0, 0, 0};
@@ -136,7 +136,7 @@ std::unique_ptr<FineTable> build_fine(const P2 samples[64]) {
                 m.in |= bit;
             }
         }
-        t->entries[table_index(a, b)] = m;
+        t->set(table_index(a, b), m);
     });
     return t;
 }

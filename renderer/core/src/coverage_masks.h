@@ -96,12 +96,34 @@ struct FineEdgeMask {
     Mask64 mid;     // unsure samples inside the line through the interval midpoints (table mode)
 };
 
+// Stored as two arrays: `in` and `unsure` (all exact masks read), and `mid` apart (only the
+// table-mask mode reads it), so the part read per pyramid cell is 16 bytes an entry, not 24.
 struct FineTable {
-    FineEdgeMask entries[kTableEntries];
+    struct Sure {
+        Mask64 in, unsure;
+    };
+    Sure sure[kTableEntries];
+    Mask64 mid[kTableEntries];
+    void set(int index, const FineEdgeMask& m) {
+        sure[index] = {m.in, m.unsure};
+        mid[index] = m.mid;
+    }
+    // `in` and `unsure` only (`mid` left 0), for the exact masks.
+    FineEdgeMask lookup_exact(const EdgeCrossing& x) const {
+        if (x.entry < x.exit) {
+            const Sure& m = sure[table_index(x.entry, x.exit)];
+            return {m.in, m.unsure, 0};
+        }
+        const Sure& m = sure[table_index(x.exit, x.entry)];
+        return {~(m.in | m.unsure), m.unsure, 0};
+    }
     FineEdgeMask lookup(const EdgeCrossing& x) const {
-        if (x.entry < x.exit) return entries[table_index(x.entry, x.exit)];
-        const FineEdgeMask& m = entries[table_index(x.exit, x.entry)];
-        return {~(m.in | m.unsure), m.unsure, m.unsure & ~m.mid};
+        if (x.entry < x.exit) {
+            const int i = table_index(x.entry, x.exit);
+            return {sure[i].in, sure[i].unsure, mid[i]};
+        }
+        const int i = table_index(x.exit, x.entry);
+        return {~(sure[i].in | sure[i].unsure), sure[i].unsure, sure[i].unsure & ~mid[i]};
     }
 };
 

@@ -793,8 +793,9 @@ private:
             const EdgeCrossing x = classify_edge(E[i], E[i] + right, E[i] + right + down, E[i] + down);
             if (x.cls == EdgeClass::Outside) return false;
             if (x.cls == EdgeClass::Inside) continue;
-            const FineEdgeMask m = table.lookup(x);
-            if (m_exact || (tp.exact_edges >> i & 1)) {
+            const bool exact = m_exact || (tp.exact_edges >> i & 1);
+            const FineEdgeMask m = exact ? table.lookup_exact(x) : table.lookup(x);
+            if (exact) {
                 sure &= m.in;
                 possible &= m.in | m.unsure;
                 settle |= 1u << i;
