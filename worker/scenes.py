@@ -84,15 +84,19 @@ def load_scene(ref: str, storage: Storage | None, cache_dir: str | os.PathLike) 
 def builtin_pack(ref: str, cache_dir: str | os.PathLike) -> Path | None:
     """A procedural scene (`office:6`) as a pack in the host's cache, built by the first worker
     that needs it: the others map it instead of generating the geometry and octrees again.
-    Keyed by the generator's source, so a changed generator never serves a stale pack."""
+    Keyed by the generator's source and the core's structure recipe, so a changed generator or
+    core never serves a stale pack."""
     import renderer.scenes
+    from renderer import _core
     from renderer.pack import PACK_FORMAT_VERSION, core_structures, write_pack
     from renderer.scenes import load_scene_spec
 
     if not _PROCEDURAL_SPEC(ref):
         return None
     sources = sorted(Path(renderer.scenes.__file__).parent.glob("*.py"))
-    digest = hashlib.sha256(f"{ref}|{PACK_FORMAT_VERSION}".encode())
+    # The core's structure recipe too: a pack cached by another build of tiling's structures
+    # would be dropped and rebuilt by every worker process instead of once here.
+    digest = hashlib.sha256(f"{ref}|{PACK_FORMAT_VERSION}|{_core.TILING_STRUCTURES_VERSION}".encode())
     for path in sources:
         digest.update(path.read_bytes())
     cache = Path(cache_dir) / "packs"

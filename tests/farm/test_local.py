@@ -38,3 +38,16 @@ def test_a_second_run_into_the_same_folder_replaces_the_first(tmp_path):
     assert sorted(p.name for p in (tmp_path / "out" / "frames").iterdir()) == ["0000.exr", "0000.png"]
     stats = json.loads((tmp_path / "out" / "stats" / "0000.json").read_text())
     assert stats["samples"] == 4
+
+
+def test_a_builtin_pack_is_rebuilt_for_another_core_structure_recipe(tmp_path, monkeypatch):
+    """A cached built-in pack is keyed by the core's tiling-structure recipe as well as the
+    generator: a core that builds tiling's structures differently gets a pack of its own."""
+    from renderer import _core
+    from worker.scenes import builtin_pack
+
+    first = builtin_pack("office:1", tmp_path)
+    assert builtin_pack("office:1", tmp_path) == first  # cached
+    monkeypatch.setattr(_core, "TILING_STRUCTURES_VERSION", _core.TILING_STRUCTURES_VERSION + 1, raising=True)
+    other = builtin_pack("office:1", tmp_path)
+    assert other != first and other.exists() and first.exists()

@@ -230,6 +230,8 @@ nb::dict painter_window(const PyScene& ps, const Camera& camera, std::tuple<int,
 NB_MODULE(_core, m) {
     using namespace hiviz;
     m.doc() = "hiviz core: hierarchical z-buffer visibility (Greene). See renderer/core/src/camera.h for conventions.";
+    // The recipe of the structures scene packs carry (tiling's section): a cache of packs keys on it.
+    m.attr("TILING_STRUCTURES_VERSION") = kTilingStructuresVersion;
     nb::register_exception_translator([](const std::exception_ptr& p, void*) {
         try { std::rethrow_exception(p); } catch (const std::invalid_argument& e) { PyErr_SetString(PyExc_ValueError, e.what()); }
     });

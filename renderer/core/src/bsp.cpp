@@ -381,7 +381,7 @@ struct SectionHeader {
     uint32_t n_prototypes;
     uint32_t pad;
 };
-constexpr uint32_t kSectionVersion = 2;  // 2: BSP nodes carry their subtree's bounds
+constexpr uint32_t kSectionVersion = kTilingStructuresVersion;
 size_t align16(size_t n) { return (n + 15) & ~size_t(15); }
 
 template <class T>

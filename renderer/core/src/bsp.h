@@ -86,6 +86,10 @@ struct InstanceKdNode {
 };
 constexpr uint32_t kKdLeaf = 3;
 
+// The tiling section's format and build recipe: 2, BSP nodes carry their subtree's bounds and
+// leaves hold 1000 polygons. Bumped when either changes, so cached packs are rebuilt.
+constexpr uint32_t kTilingStructuresVersion = 2;
+
 struct BspBuildParams {
     // Seed 5.1: "a specified threshold (e.g. 30)". Every split clips polygons to the median
     // planes, and the pieces' extra edges and set-up cost more than finer cubes save once BSP
