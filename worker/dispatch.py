@@ -72,8 +72,11 @@ class Farm:
         store.storage.write_json("job.json", {"id": job_id, "spec": spec.to_json(), "state": "queued",
                                               "tenant": tenant, "created_at": time.time(),
                                               "queue": queue})
-        self.mark_active(job_id)
         self.state.create_job(job_id, spec.to_json(), plan, self.settings.storage_url, queue, tenant)
+        # Marked active only once Redis has it: a reconciler that finds an active job Redis does
+        # not know rebuilds it, and between these two steps that would be this very job (a CI
+        # run saw the rebuild replace the tokens and queue the tasks with another timeout).
+        self.mark_active(job_id)
         self.enqueue_many(job_id, [t.id for t in plan.tasks])
         return job_id
 

@@ -64,3 +64,27 @@ def test_retry_takes_the_rq_retries_a_failed_job_left_scheduled(harness):
         assert task["state"] == "queued" and task["token"] not in ("", old)
     assert state.claim(job_id, scheduled, old, "w-b") == "stale"  # the late RQ retry
     assert farm.retry_failed(job_id) == 0  # not failed any more
+
+
+def test_a_job_being_submitted_is_never_rebuilt_by_a_reconciler(harness):
+    """A reconciler that runs while a job is being submitted (its manifest written, its Redis
+    state not yet) must leave it alone: rebuilding it would replace its tasks' tokens and queue
+    them with the reconciler's own settings."""
+    from worker.reaper import reconcile
+
+    farm = harness.farm()
+    state = farm.state
+    seen = []
+    create_job = state.create_job
+
+    def create_job_after_a_reconcile(*args, **kwargs):
+        seen.append(reconcile(farm))  # what a worker's maintenance could do at this moment
+        return create_job(*args, **kwargs)
+
+    state.create_job = create_job_after_a_reconcile
+    job_id = farm.submit(SPEC)
+    state.create_job = create_job
+    assert seen == [{"rebuilt": 0, "requeued": 0}]
+    tasks = state.tasks(job_id)
+    assert tasks and all(t["state"] == "queued" for t in tasks.values() if t.get("kind") == "render")
+    assert reconcile(farm)["rebuilt"] == 0
