@@ -207,10 +207,11 @@ private:
     uint32_t build_bsp(std::vector<BuildPoly>& polys, double eps) {
         if (polys.empty()) return kNone;
         if (m_cuts.size() > m_budget) throw BudgetExceeded{};
-        // Splitter: among 32 candidates (a leaf's 100 polygons: every third), the one that splits
+        // Splitter: among 32 candidates (every n/32-th polygon of the n here), the one that splits
         // least, then balances best. Every split adds a fragment and a cut edge to tile; against
         // 8 candidates and splits weighted 4, tiling 64 on the tower interior went 191 -> 172 ms
-        // (office:33 214 -> 206 ms), for a 5M-triangle mesh's build 45 -> 59 s.
+        // (office:33 214 -> 206 ms), for a 5M-triangle mesh's build 45 -> 59 s (measured with
+        // 100-polygon leaves, before BSP subtrees were culled).
         size_t best = 0;
         long best_score = -1;
         const size_t step = std::max<size_t>(1, polys.size() / 32);
