@@ -94,8 +94,6 @@ def builtin_pack(ref: str, cache_dir: str | os.PathLike) -> Path | None:
     if not _PROCEDURAL_SPEC(ref):
         return None
     sources = sorted(Path(renderer.scenes.__file__).parent.glob("*.py"))
-    # The core's structure recipe too: a pack cached by another build of tiling's structures
-    # would be dropped and rebuilt by every worker process instead of once here.
     digest = hashlib.sha256(f"{ref}|{PACK_FORMAT_VERSION}|{_core.TILING_STRUCTURES_VERSION}".encode())
     for path in sources:
         digest.update(path.read_bytes())

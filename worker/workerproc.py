@@ -65,7 +65,8 @@ def check_redis_policy(conn: redis.Redis) -> None:
 
 
 def preload() -> None:
-    """Import what every task needs, once, before the first fork."""
+    """Import what every task needs, once, before the first fork; and compile the report's
+    templates, which each finish task's horse would otherwise compile again (about 55 ms)."""
     import numpy  # noqa: F401
     import OpenImageIO  # noqa: F401
 
@@ -73,22 +74,14 @@ def preload() -> None:
     import renderer.outputs
     import worker.assemble
     import worker.tasks  # noqa: F401
+    from worker.report.figures import warm_report_templates
+
+    warm_report_templates()
     try:
         import renderer.render  # noqa: F401
         from renderer import _core  # noqa: F401
     except ImportError as exc:  # the worker can still assemble; renders will fail with this
         log.warning("compiled core not importable: %s", exc)
-
-
-def _warm_report_templates() -> None:
-    """Compile the report's templates here, before any fork: each finish task's horse would
-    compile them again (a few hundred ms of every job's last step)."""
-    try:
-        from worker.report.figures import warm_report_templates
-
-        warm_report_templates()
-    except Exception as exc:  # noqa: BLE001 (the finish task compiles them itself, or fails with the reason)
-        log.warning("could not compile the report templates: %s", exc)
 
 
 class FarmWorker(Worker):
@@ -109,7 +102,6 @@ class FarmWorker(Worker):
         self.maintenance.beat()
         self.maintenance.start()
         try:
-            _warm_report_templates()
             return super().work(*args, **kwargs)
         finally:
             self.maintenance.stop()

@@ -253,9 +253,9 @@ def environment():
 
 @functools.cache
 def report_environment():
-    """The report's environment, one per process: compiling its templates takes a few hundred
-    ms, so a worker compiles them once before forking (`warm_report_templates`) and every finish
-    task's work horse inherits them."""
+    """The report's environment, one per process: a worker compiles its templates once before
+    forking (`warm_report_templates`, about 55 ms) and every finish task's work horse inherits
+    them."""
     return environment()
 
 

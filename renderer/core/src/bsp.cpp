@@ -382,7 +382,6 @@ struct SectionHeader {
     uint32_t n_prototypes;
     uint32_t pad;
 };
-constexpr uint32_t kSectionVersion = kTilingStructuresVersion;
 size_t align16(size_t n) { return (n + 15) & ~size_t(15); }
 
 template <class T>
@@ -468,7 +467,7 @@ void TilingStructures::summarize() {
 
 void TilingStructures::serialize(std::vector<uint8_t>& out) const {
     out.resize(align16(out.size()));
-    SectionHeader h{{'H', 'V', 'T', 'L'}, kSectionVersion, uint32_t(m_protos.size()), 0};
+    SectionHeader h{{'H', 'V', 'T', 'L'}, kTilingStructuresVersion, uint32_t(m_protos.size()), 0};
     const size_t at = out.size();
     out.resize(at + sizeof h);
     std::memcpy(out.data() + at, &h, sizeof h);
@@ -493,7 +492,7 @@ size_t TilingStructures::load(const Scene& scene, const uint8_t* bytes, size_t s
     HIVIZ_CHECK(std::memcmp(h.magic, "HVTL", 4) == 0, "tiling data has a bad magic number");
     // Another core version's structures are dropped, not refused: tiling builds its own on
     // first use, as for a pack written before any tiling render.
-    if (h.version != kSectionVersion) return 0;
+    if (h.version != kTilingStructuresVersion) return 0;
     HIVIZ_CHECK_EQ(h.n_prototypes, uint32_t(scene.prototypes.size()), "tiling data is for a different scene");
     at = sizeof h;
     m_built = false;

@@ -18,7 +18,6 @@
 #include <memory>
 #include <unordered_map>
 #include <vector>
-#include <cstdlib>
 
 #include "bsp.h"
 #include "coverage_masks.h"
@@ -278,20 +277,19 @@ private:
     static constexpr uint32_t kCulledSubtree = 8;
     void visit_bsp(uint32_t index, Mode mode, bool leaf_root = true) {
         const BspNode& b = m_tree->bsp[index];
+        if (leaf_root || b.subtree_fragments < kCulledSubtree) return visit_bsp_node(b, mode);
+        Box3 box;
+        box.lo = {b.lo[0], b.lo[1], b.lo[2]};
+        box.hi = {b.hi[0], b.hi[1], b.hi[2]};
+        if (box_visibility(box, *m_view) != Visibility::Visible) return;
+        if (!m_last_silhouette_valid) return visit_bsp_node(b, mode);
         const Bounds2 saved_bounds = m_leaf_bounds;
         const bool saved_valid = m_leaf_bounds_valid;
-        if (!leaf_root && b.subtree_fragments >= kCulledSubtree) {
-            Box3 box;
-            box.lo = {b.lo[0], b.lo[1], b.lo[2]};
-            box.hi = {b.hi[0], b.hi[1], b.hi[2]};
-            if (box_visibility(box, *m_view) != Visibility::Visible) return;
-            if (m_last_silhouette_valid) {
-                if (!m_leaf_bounds_valid) m_leaf_bounds = m_last_silhouette;
-                m_leaf_bounds = {std::max(m_leaf_bounds.minX, m_last_silhouette.minX), std::max(m_leaf_bounds.minY, m_last_silhouette.minY),
-                                 std::min(m_leaf_bounds.maxX, m_last_silhouette.maxX), std::min(m_leaf_bounds.maxY, m_last_silhouette.maxY)};
-                m_leaf_bounds_valid = true;
-            }
-        }
+        const Bounds2& s = m_last_silhouette;
+        m_leaf_bounds = !saved_valid ? s
+                                     : Bounds2{std::max(saved_bounds.minX, s.minX), std::max(saved_bounds.minY, s.minY),
+                                               std::min(saved_bounds.maxX, s.maxX), std::min(saved_bounds.maxY, s.maxY)};
+        m_leaf_bounds_valid = true;
         visit_bsp_node(b, mode);
         m_leaf_bounds = saved_bounds;
         m_leaf_bounds_valid = saved_valid;
@@ -397,7 +395,7 @@ private:
     struct TriangleSetup {
         uint64_t key = 0, window = 0;  // (instance, primitive) + 1, and the window's number
         Stage stage = kOutsideFrustum;
-        bool clipped = false, far_test = false, shaded = false;
+        bool far_test = false, shaded = false;
         int count = 0, sigma = 1;
         ScreenVertex v[kCachedVertices];
         int64_t minX = 0, minY = 0, maxX = 0, maxY = 0;
@@ -438,9 +436,9 @@ private:
         for (int k = 0; k < 3; ++k) poly[k] = {{double(cam[k].x), double(cam[k].y), double(cam[k].z)}};
         const int count = clip(poly, 3);
         if (count < 3 || count > kCachedVertices) return t;  // a triangle clips to at most 3 + 5 vertices
-        t.clipped = !(count == 3 && poly[0].p[0] == cam[0].x && poly[1].p[0] == cam[1].x && poly[2].p[0] == cam[2].x &&
-                      poly[0].p[2] == cam[0].z && poly[1].p[2] == cam[1].z && poly[2].p[2] == cam[2].z &&
-                      poly[0].p[1] == cam[0].y && poly[1].p[1] == cam[1].y && poly[2].p[1] == cam[2].y);
+        const bool clipped = !(count == 3 && poly[0].p[0] == cam[0].x && poly[1].p[0] == cam[1].x && poly[2].p[0] == cam[2].x &&
+                               poly[0].p[2] == cam[0].z && poly[1].p[2] == cam[1].z && poly[2].p[2] == cam[2].z &&
+                               poly[0].p[1] == cam[0].y && poly[1].p[1] == cam[1].y && poly[2].p[1] == cam[2].y);
         ScreenVertex* v = t.v;
         for (int k = 0; k < count; ++k) project(poly[k].p, v[k]);
         // Orientation on screen (twice the signed area); zero covers no sample.
@@ -451,7 +449,7 @@ private:
             area += a.X * b.Y - a.Y * b.X;
         }
         const int64_t tri_area = (v[1].X - v[0].X) * (v[2].Y - v[0].Y) - (v[1].Y - v[0].Y) * (v[2].X - v[0].X);
-        if (area == 0 || (!t.clipped && tri_area == 0)) return t;
+        if (area == 0 || (!clipped && tri_area == 0)) return t;
         t.count = count;
         t.sigma = area > 0 ? 1 : -1;
         double wmin = INFINITY, wmax = 0;
