@@ -83,6 +83,7 @@ std::unique_ptr<PyScene> make_scene(const std::vector<std::tuple<InArray<float>,
 
     s.validate();
     s.compute_bounds();
+    s.compute_faces();
     if (octrees) {
         s.load_octrees(octrees->data(), octrees->size());
         ps->keep_alive.push_back(nb::cast(*octrees));
@@ -103,6 +104,7 @@ nb::dict build_info_dict(const BuildInfo& b) {
     d["item_refs"] = b.item_refs;
     d["bytes"] = b.bytes;
     d["primitives"] = b.primitives;
+    d["faces"] = b.faces;
     d["items_per_leaf"] = b.items_per_leaf;
     d["refs_per_primitive"] = b.refs_per_primitive;
     return d;

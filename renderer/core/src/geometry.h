@@ -8,6 +8,7 @@
 #include <utility>
 
 #include "camera.h"
+#include "faces.h"
 #include "raster.h"
 #include "render.h"
 #include "scene.h"
@@ -98,6 +99,17 @@ inline Vec3 flat_shade(const Scene& scene, const RenderOptions& options, const P
     const float intensity = options.ambient + (1 - options.ambient) * std::max(cosine, 0.f);
     const float* rgb = scene.material_color + 3 * size_t(m);
     return {rgb[0] * intensity, rgb[1] * intensity, rgb[2] * intensity};
+}
+
+// A face is shaded once, by its first triangle (faces.h), so a quad shows no seam and every
+// algorithm gives its triangles the very same color.
+inline Vec3 shade_face(const Scene& scene, const RenderOptions& options, const Prototype& proto,
+                       const Affine& cam_from_local, bool mirrored, uint32_t prim) {
+    const uint32_t first = face_first(proto, prim);
+    const uint32_t* idx = proto.indices + 3 * size_t(first);
+    const Vec3 c[3] = {cam_from_local.apply(proto.vertex(idx[0])), cam_from_local.apply(proto.vertex(idx[1])),
+                       cam_from_local.apply(proto.vertex(idx[2]))};
+    return flat_shade(scene, options, proto, mirrored, c, first);
 }
 
 }  // namespace hiviz

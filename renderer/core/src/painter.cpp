@@ -60,8 +60,8 @@ bool box_outside(const PainterState& st, const Affine& cam_from_local, const Box
 
 // One triangle through the same steps as Pipeline::draw_triangle, minus every depth test:
 // frustum rejection, facing, clipping and snapping; kept for the sort if it reaches a sample.
-void collect_triangle(PainterState& st, const Prototype& p, bool mirrored, uint32_t inst, uint32_t prim,
-                      const Vec3 cam[3], const SampleRect& window_samples) {
+void collect_triangle(PainterState& st, const Prototype& p, const Affine& cam_from_local, bool mirrored, uint32_t inst,
+                      uint32_t prim, const Vec3 cam[3], const SampleRect& window_samples) {
     ++st.stats.prims_considered;
     for (const Plane& pl : st.window_planes)
         if (pl.evalf(cam[0]) < 0 && pl.evalf(cam[1]) < 0 && pl.evalf(cam[2]) < 0) return;
@@ -89,7 +89,7 @@ void collect_triangle(PainterState& st, const Prototype& p, bool mirrored, uint3
     }
     if (intersect(sample_rect_of(minX, minY, maxX, maxY, st.options.samples_per_side), window_samples).empty()) return;
     d.key = (uint64_t(inst) << 32) | prim;
-    d.rgb = flat_shade(st.scene, st.options, p, mirrored, cam, prim);
+    d.rgb = shade_face(st.scene, st.options, p, cam_from_local, mirrored, prim);
     st.prims.push_back(d);
 }
 
@@ -111,7 +111,7 @@ void collect(PainterState& st, const SampleRect& window_samples) {
         for (uint32_t t = 0; t < p.n_triangles; ++t) {
             const uint32_t* idx = p.indices + 3 * size_t(t);
             const Vec3 tri[3] = {cam[idx[0]], cam[idx[1]], cam[idx[2]]};
-            collect_triangle(st, p, mirrored, inst, t, tri, window_samples);
+            collect_triangle(st, p, cam_from_local, mirrored, inst, t, tri, window_samples);
         }
     }
 }

@@ -274,10 +274,7 @@ Vec3 Pipeline::shade(uint32_t instance, uint32_t prim) {
         m_shade_view.mirrored = m.det() < 0;
     }
     const InstanceView& view = m_shade_view;
-    const Prototype& p = *view.proto;
-    Vec3 c[3];
-    for (int k = 0; k < 3; ++k) c[k] = view.cam_from_local.apply(p.vertex(p.indices[3 * size_t(prim) + k]));
-    return flat_shade(scene, options, p, view.mirrored, c, prim);
+    return shade_face(scene, options, *view.proto, view.cam_from_local, view.mirrored, prim);
 }
 
 void Pipeline::resolve(RenderResult& out) {

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstring>
 
+#include "faces.h"
 #include "util/check.h"
 
 namespace hiviz {
@@ -50,6 +51,14 @@ void Scene::validate() const {
     }
     for (uint64_t i = 0; i < uint64_t(n_materials) * 3; ++i)
         HIVIZ_CHECK(std::isfinite(material_color[i]), "material colors must be finite");
+}
+
+void Scene::compute_faces() {
+    build_info.faces = 0;
+    for (Prototype& p : prototypes) {
+        hiviz::compute_faces(p);
+        for (uint8_t offset : p.face_offset) build_info.faces += offset == 0;
+    }
 }
 
 void Scene::compute_bounds() {

@@ -22,6 +22,7 @@ struct Prototype {
     uint32_t n_vertices = 0, n_triangles = 0;
     Box3 bounds;
     Octree octree;
+    std::vector<uint8_t> face_offset;  // faces.h: per triangle, how far back its face's first one is
 
     Vec3 vertex(uint32_t i) const { return {positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]}; }
 };
@@ -30,6 +31,7 @@ struct BuildInfo {
     double build_seconds = 0;
     uint64_t nodes = 0, leaves = 0, item_refs = 0, bytes = 0;
     uint64_t primitives = 0;  // distinct primitives over all prototypes
+    uint64_t faces = 0;       // the faces they form (faces.h)
     double items_per_leaf = 0, refs_per_primitive = 0;
 };
 
@@ -51,6 +53,7 @@ struct Scene {
     // Checks every array for what would make rendering wrong or unsafe; throws with a message.
     void validate() const;
     void compute_bounds();
+    void compute_faces();  // faces.h
     void build_octrees(const OctreeParams& params);
     void serialize_octrees(std::vector<uint8_t>& out) const;
     void load_octrees(const uint8_t* bytes, size_t size);  // views bytes; caller keeps them alive

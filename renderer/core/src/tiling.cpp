@@ -382,8 +382,8 @@ private:
 
     void project(const double p[3], ScreenVertex& v) const { v = snap_vertex(m_camera, p); }
 
-    Vec3 shade(const Vec3 c[3], uint32_t prim) const {
-        return flat_shade(m_scene, m_options, *m_view->proto, m_view->mirrored, c, prim);
+    Vec3 shade(uint32_t prim) const {
+        return shade_face(m_scene, m_options, *m_view->proto, m_view->cam_from_local, m_view->mirrored, prim);
     }
 
     // What a fragment needs of its whole triangle: where it got to (the culling stage that
@@ -581,7 +581,7 @@ private:
             }
         }
         if (!t.shaded) {
-            const Vec3 rgb = shade(t.cam, f.prim);
+            const Vec3 rgb = shade(f.prim);
             t.rgb[0] = rgb.x; t.rgb[1] = rgb.y; t.rgb[2] = rgb.z;
             t.color = quantize_color(rgb.x, rgb.y, rgb.z, 1.f);
             t.shaded = true;
@@ -995,11 +995,7 @@ private:
         const InstanceView view = instance_view(tp.inst);
         const InstanceView* saved = m_view;
         m_view = &view;
-        const Prototype& p = *view.proto;
-        const uint32_t* idx = p.indices + 3 * size_t(tp.prim);
-        const Vec3 cam[3] = {view.cam_from_local.apply(p.vertex(idx[0])), view.cam_from_local.apply(p.vertex(idx[1])),
-                             view.cam_from_local.apply(p.vertex(idx[2]))};
-        const Vec3 rgb = shade(cam, tp.prim);
+        const Vec3 rgb = shade(tp.prim);
         m_view = saved;
         tp.rgb[0] = rgb.x; tp.rgb[1] = rgb.y; tp.rgb[2] = rgb.z;
         tp.color = quantize_color(rgb.x, rgb.y, rgb.z, 1.f);
