@@ -52,7 +52,8 @@ def test_polygon_entirely_behind_another_touches_no_sample(samples):
     got = render_frame(core, square_camera(64), RenderOptions(algorithm="tiling", samples=samples))
     assert not (got.prim_id == 0).any()
     assert got.stats["pixels_written"] == 64 * 64 * samples  # each sample written once, by the front quad
-    assert got.stats["prims_tiled"] == 3
+    assert got.stats["prims_tiled"] == 2  # the front quad is one face (faces.h)
+    assert set(np.unique(got.prim_id)) == {1, 2}  # ... showing both its triangles' ids
 
 
 def test_hidden_instance_is_culled_by_its_silhouette():
@@ -68,7 +69,7 @@ def test_hidden_instance_is_culled_by_its_silhouette():
                   np.zeros(1, bool))
     got = render_frame(scene.to_core(), square_camera(64), RenderOptions(algorithm="tiling", samples=64))
     assert got.stats["nodes_culled_occlusion"] >= 1
-    assert got.stats["prims_considered"] == 2  # the hidden instance's triangle is never looked at
+    assert got.stats["prims_considered"] == 1  # the front quad (one face); the hidden triangle is never looked at
     assert not (got.instance_id == 1).any()
 
 

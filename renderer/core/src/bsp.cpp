@@ -33,7 +33,7 @@ enum class Side { Front, Back, Coplanar, Split };
 
 // Splits `in` by the plane n.x = d (front: n.x > d). A split records one cut, the segment where
 // the plane meets the polygon, directed as the front piece runs along it; the front piece lies
-// on its left (side 1) in the triangle's winding, the back piece on its right (side 0).
+// on its left (side 1) in the face's winding, the back piece on its right (side 0).
 Side split(const BuildPoly& in, D3 n, double d, double eps, D3 tri_normal, double tri_size, BuildPoly& front,
            BuildPoly& back, std::vector<BspCut>& cuts) {
     const size_t nv = in.v.size();
@@ -80,8 +80,8 @@ Side split(const BuildPoly& in, D3 n, double d, double eps, D3 tri_normal, doubl
         mid = (p + q) * 0.5;
     }
     // The stored cut is the line where the two planes meet, not the (possibly tiny) segment:
-    // centered on the segment, along cross(n_plane, n_triangle), which points so that the front
-    // piece lies on its left, and as long as the triangle, so its direction survives rounding.
+    // centered on the segment, along cross(n_plane, n_face), which points so that the front
+    // piece lies on its left, and as long as the face is wide, so its direction survives rounding.
     D3 t = cross(n, tri_normal);
     const double tl = std::sqrt(dot(t, t));
     t = tl > 0 ? t * (tri_size / tl) : t;
@@ -121,24 +121,31 @@ public:
         m_size.resize(p.n_triangles);
         std::vector<BuildPoly> polys;
         Box3 all;
-        for (uint32_t t = 0; t < p.n_triangles; ++t) {
-            D3 v[3];
-            for (int k = 0; k < 3; ++k) {
-                Vec3 f = p.vertex(p.indices[3 * size_t(t) + k]);
+        // The polygons are faces (faces.h), indexed by their first triangle, whose plane they take.
+        for (uint32_t t = 0; t < p.n_triangles; t += uint32_t(face_triangles(p, t))) {
+            const FaceLoop loop = face_loop(p, t);
+            if (loop.n == 0) continue;  // (never: compute_faces made the face)
+            D3 v[kMaxFaceVertices];
+            for (int k = 0; k < loop.n; ++k) {
+                const Vec3 f = p.vertex(loop.vertex[k]);
                 v[k] = {f.x, f.y, f.z};
             }
-            D3 n = cross(v[1] - v[0], v[2] - v[0]);
+            const uint8_t* c = loop.corner[0];
+            D3 n = cross(v[c[1]] - v[c[0]], v[c[2]] - v[c[0]]);
             const double len = std::sqrt(dot(n, n));
             if (!(len > 0)) continue;  // degenerate: covers no sample, orders nothing
             n = n * (1 / len);
             m_normal[t] = n;
-            m_offset[t] = dot(n, v[0]);
-            for (int k = 0; k < 3; ++k) {
-                const D3 e = v[(k + 1) % 3] - v[k];
-                m_size[t] = std::max(m_size[t], std::sqrt(dot(e, e)));
+            m_offset[t] = dot(n, v[c[0]]);
+            for (int a = 0; a < loop.n; ++a)  // the face's width: cuts are drawn this long
+                for (int b = a + 1; b < loop.n; ++b) m_size[t] = std::max(m_size[t], std::sqrt(dot(v[b] - v[a], v[b] - v[a])));
+            BuildPoly poly{t, {}, {}};
+            for (int k = 0; k < loop.n; ++k) {
+                poly.v.push_back(v[k]);
+                poly.src.push_back(uint32_t(k));
+                all.extend(Vec3(float(v[k].x), float(v[k].y), float(v[k].z)));
             }
-            polys.push_back({t, {v[0], v[1], v[2]}, {0, 1, 2}});
-            for (auto& x : v) all.extend(Vec3(float(x.x), float(x.y), float(x.z)));
+            polys.push_back(std::move(poly));
         }
         if (polys.empty()) return;
         double size = 0;
@@ -282,7 +289,8 @@ private:
         std::vector<uint32_t> facets = q.src;
         std::sort(facets.begin(), facets.end());
         facets.erase(std::unique(facets.begin(), facets.end()), facets.end());
-        const bool whole = facets.size() == 3 && facets[0] == 0 && facets[1] == 1 && facets[2] == 2;
+        // No cut left among its edges: the whole (convex) face.
+        const bool whole = std::none_of(facets.begin(), facets.end(), facet_is_cut);
         if (whole) {
             m_fragments.push_back({q.prim, kNone});
             return;
@@ -301,7 +309,7 @@ private:
     std::vector<BspCut>& m_cuts;
     std::vector<D3> m_normal;
     std::vector<double> m_offset;
-    std::vector<double> m_size;  // longest edge of each triangle
+    std::vector<double> m_size;  // width of each face (by its first triangle)
 };
 
 // The instance order tree: clean axis-aligned separations of instance bounds.
@@ -525,7 +533,7 @@ size_t TilingStructures::load(const Scene& scene, const uint8_t* bytes, size_t s
         }
         for (uint32_t i = 0; i < t.fragments.size; ++i) {
             const BspFragment& f = t.fragments[i];
-            HIVIZ_CHECK(f.prim < n_tri, "tiling data: bad fragment primitive");
+            HIVIZ_CHECK(f.prim < n_tri && face_first(scene.prototypes[p], f.prim) == f.prim, "tiling data: bad fragment primitive");
             if (f.facet_begin == kNone) continue;
             HIVIZ_CHECK(f.facet_begin < t.facets.size && uint64_t(f.facet_begin) + 1 + t.facets[f.facet_begin] <= t.facets.size,
                         "tiling data: bad fragment facets");

@@ -6,18 +6,19 @@
 // planes, so polygons live in leaves only; each leaf's polygons are organized into a BSP tree.
 // Cubes front to back, then each leaf's BSP tree front to back, is a strict visibility order.
 //
-// Fragments keep the exact coverage of their triangle. A fragment is not stored as its own
+// The polygons are faces (faces.h): a quad is one polygon, as in the seed's models, not two
+// triangles. Fragments keep the exact coverage of their face. A fragment is not stored as its own
 // clipped polygon (whose snapped vertices would crack or overlap its neighbours) but as its
-// triangle plus the cuts that bound it: a cut is the line where a splitting plane meets the
-// triangle's plane, stored once as a segment P -> Q (centered where the plane met the polygon,
-// as long as the triangle, so its direction is exact even when the plane grazes a corner) and
+// face plus the cuts that bound it: a cut is the line where a splitting plane meets the
+// face's plane, stored once as a segment P -> Q (centered where the plane met the polygon,
+// as long as the face is wide, so its direction is exact even when the plane grazes a corner) and
 // shared by the two pieces, which lie on its left (side 1) and right (side 0) with respect to
-// the triangle's winding. In screen space both pieces use the
+// the face's winding. In screen space both pieces use the
 // same projected, snapped segment with opposite orientations and the watertight fill rule, so
-// every sample of the triangle goes to exactly one fragment. Only cuts that are still edges of
+// every sample of the face goes to exactly one fragment. Only cuts that are still edges of
 // a fragment's polygon are kept (a convex polygon is the intersection of its edges' half-planes);
-// the renderer always adds the triangle's own edges, so a piece never reaches outside its
-// triangle even where the snapped cuts of a sliver are not quite the 3D ones.
+// the renderer always adds the face's own edges, so a piece never reaches outside its
+// face even where the snapped cuts of a sliver are not quite the 3D ones.
 //
 // Instances (departure, see render_tiling): the core's instance octree keeps instances that
 // straddle a dividing plane in inner nodes, which is not a strict order. For tiling, instances
@@ -29,13 +30,14 @@
 #include <cstdint>
 #include <vector>
 
+#include "faces.h"
 #include "octree.h"
 #include "util/math.h"
 
 namespace hiviz {
 
 struct BspNode {
-    uint32_t plane_prim;            // the splitting plane is this triangle's plane
+    uint32_t plane_prim;            // the splitting plane is this triangle's plane (a face's first)
     uint32_t front, back;           // children (kNone when empty)
     uint32_t frag_begin, frag_count;  // fragments in the plane, by primitive id
     // The subtree's fragments: how many, and their bounds (prototype space). Tiling culls a
@@ -45,12 +47,12 @@ struct BspNode {
 };
 
 struct BspFragment {
-    uint32_t prim;
-    uint32_t facet_begin;  // kNone: the whole triangle; else facets[facet_begin] = count, then facets
+    uint32_t prim;         // the first triangle of the fragment's face (faces.h)
+    uint32_t facet_begin;  // kNone: the whole face; else facets[facet_begin] = count, then facets
 };
 
-// A facet is a triangle edge (0: v0 -> v1, 1: v1 -> v2, 2: v2 -> v0) or a cut and a side.
-constexpr uint32_t kFacetCutBase = 3;
+// A facet is an edge of the fragment's face (k: loop vertex k -> k + 1, faces.h) or a cut and a side.
+constexpr uint32_t kFacetCutBase = kMaxFaceVertices;
 inline bool facet_is_cut(uint32_t f) { return f >= kFacetCutBase; }
 inline uint32_t facet_cut(uint32_t f) { return (f - kFacetCutBase) >> 1; }
 inline int facet_side(uint32_t f) { return int((f - kFacetCutBase) & 1); }
@@ -87,8 +89,9 @@ struct InstanceKdNode {
 constexpr uint32_t kKdLeaf = 3;
 
 // The tiling section's format and build recipe: 2, BSP nodes carry their subtree's bounds and
-// leaves hold 1000 polygons. Bumped when either changes, so cached packs are rebuilt.
-constexpr uint32_t kTilingStructuresVersion = 2;
+// leaves hold 1000 polygons; 3, the polygons are faces (faces.h), not triangles. Bumped when
+// either changes, so cached packs are rebuilt.
+constexpr uint32_t kTilingStructuresVersion = 3;
 
 struct BspBuildParams {
     // Seed 5.1: "a specified threshold (e.g. 30)". Every split clips polygons to the median

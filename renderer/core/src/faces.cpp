@@ -56,17 +56,6 @@ bool attach(const Prototype& p, FaceLoop& loop, uint32_t t) {
     return false;
 }
 
-FaceLoop triangle_loop(const Prototype& p, uint32_t t) {
-    FaceLoop loop;
-    loop.n = 3;
-    loop.triangles = 1;
-    for (int k = 0; k < 3; ++k) {
-        loop.vertex[k] = p.indices[3 * size_t(t) + k];
-        loop.corner[0][k] = uint8_t(k);
-    }
-    return loop;
-}
-
 // Is the loop a strictly convex polygon in the plane with normal n (every turn at least about
 // 0.06 degrees, so snapping rarely undoes it) with every vertex within 1e-6 of its size of the plane?
 bool convex_and_planar(const Prototype& p, const FaceLoop& loop, D3 n, D3 origin) {
@@ -87,6 +76,17 @@ bool convex_and_planar(const Prototype& p, const FaceLoop& loop, D3 n, D3 origin
 }
 
 }  // namespace
+
+FaceLoop triangle_loop(const Prototype& p, uint32_t t) {
+    FaceLoop loop;
+    loop.n = 3;
+    loop.triangles = 1;
+    for (int k = 0; k < 3; ++k) {
+        loop.vertex[k] = p.indices[3 * size_t(t) + k];
+        loop.corner[0][k] = uint8_t(k);
+    }
+    return loop;
+}
 
 void compute_faces(Prototype& p) {
     p.face_offset.assign(p.n_triangles, 0);

@@ -38,6 +38,9 @@ void compute_faces(Prototype& p);
 uint32_t face_first(const Prototype& p, uint32_t t);
 int face_triangles(const Prototype& p, uint32_t first);
 
+// Triangle t as a face of one.
+FaceLoop triangle_loop(const Prototype& p, uint32_t t);
+
 // The polygon of the face starting at `first` (a lone triangle: its three vertices); n == 0 if
 // the face's triangles no longer fit together (not for arrays compute_faces saw).
 FaceLoop face_loop(const Prototype& p, uint32_t first);

@@ -22,6 +22,7 @@
 #include "bsp.h"
 #include "coverage_masks.h"
 #include "coverage_pyramid.h"
+#include "faces.h"
 #include "filter.h"
 #include "pipeline.h"
 #include "raster.h"
@@ -57,21 +58,82 @@ TileEdge fill_rule_edge(const ScreenVertex& p, const ScreenVertex& q) {
 
 enum class Mode { Tile, Probe, ZCollect };
 
+// Depth w = 1/d over the screen, in raster.h's form, so samples get the z-buffer's very values:
+// the plane of the triangle a, b, c (after raster.h's swap to positive area).
+struct DepthPlane {
+    double aw = 0, A = 0, B = 0, ax = 0, ay = 0;
+
+    static DepthPlane of(ScreenVertex a, ScreenVertex b, ScreenVertex c) {
+        const int64_t ar = (b.X - a.X) * (c.Y - a.Y) - (b.Y - a.Y) * (c.X - a.X);
+        if (ar < 0) std::swap(b, c);
+        const double inv_unit = 1.0 / double(kSubpixel);
+        const double dx1 = double(b.X - a.X) * inv_unit, dy1 = double(b.Y - a.Y) * inv_unit;
+        const double dx2 = double(c.X - a.X) * inv_unit, dy2 = double(c.Y - a.Y) * inv_unit;
+        const double det = dx1 * dy2 - dx2 * dy1;
+        const double dw1 = b.w - a.w, dw2 = c.w - a.w;
+        DepthPlane d;
+        d.A = det == 0 ? 0 : (dw1 * dy2 - dw2 * dy1) / det;  // det == 0: a clipped sliver
+        d.B = det == 0 ? 0 : (dx1 * dw2 - dx2 * dw1) / det;
+        d.aw = a.w;
+        d.ax = double(a.X) * inv_unit;
+        d.ay = double(a.Y) * inv_unit;
+        return d;
+    }
+    float w_at(int64_t SX, int64_t SY) const {
+        const double inv = 1.0 / double(kSubpixel);
+        return float(aw + A * (double(SX) * inv - ax) + B * (double(SY) * inv - ay));
+    }
+};
+
+// A face of several triangles tiled whole (faces.h): which triangle a sample shows, for its id
+// and depth. A sample on one of the face's vertices is settled here too: it belongs to the face
+// when a triangle owns it, which the fill rule of a diagonal decides, not the face's own edges.
+struct FaceHit {
+    int triangles = 0, n = 0, sigma = 1;
+    ScreenVertex v[kMaxFaceVertices];
+    uint8_t corner[kMaxFaceTriangles][3] = {};
+    DepthPlane plane[kMaxFaceTriangles];
+
+    // The triangle (0, 1, ...) that owns the sample, by raster.h's predicate; -1 if none does.
+    int triangle_at(int64_t SX, int64_t SY) const {
+        for (int i = 0; i < triangles; ++i) {
+            bool in = true;
+            for (int k = 0; k < 3 && in; ++k) {
+                const ScreenVertex& a = v[corner[i][k]];
+                const ScreenVertex& b = v[corner[i][(k + 1) % 3]];
+                in = (sigma > 0 ? fill_rule_edge(a, b) : fill_rule_edge(b, a)).at(SX, SY) >= 0;
+            }
+            if (in) return i;
+        }
+        return -1;
+    }
+    bool at_vertex(int64_t SX, int64_t SY) const {
+        for (int k = 0; k < n; ++k)
+            if (v[k].X == SX && v[k].Y == SY) return true;
+        return false;
+    }
+};
+
 struct TilePoly {
     int n = 0;
     TileEdge e[kMaxEdges];
     int64_t minX = 0, minY = 0, maxX = 0, maxY = 0;  // fixed-point bounds of the region
     QuantColor color{};
     float rgb[3] = {0, 0, 0};
-    uint32_t inst = kNone, prim = kNone;  // kNone: the background
-    // Depth w = 1/d in raster.h's form, so samples get the z-buffer's very values.
-    double aw = 0, A = 0, B = 0, ax = 0, ay = 0;
+    uint32_t inst = kNone, prim = kNone;  // kNone: the background; a face: its first triangle
+    DepthPlane plane;
+    const FaceHit* face = nullptr;  // a face of several triangles
+    int face_edges = 0;             // e[0, face_edges) are the face's edges, the rest cuts
     bool far_test = false;  // some samples may lie beyond the far plane
     uint32_t exact_edges = ~0u;  // edges whose unsure samples are settled exactly (else: table)
 
-    float w_at(int64_t SX, int64_t SY) const {
-        const double inv = 1.0 / double(kSubpixel);
-        return float(aw + A * (double(SX) * inv - ax) + B * (double(SY) * inv - ay));
+    float w_at(int64_t SX, int64_t SY) const { return plane.w_at(SX, SY); }
+    // The primitive and depth a sample of the polygon shows.
+    uint32_t prim_at(int64_t SX, int64_t SY, float& w) const {
+        if (!face) { w = w_at(SX, SY); return prim; }
+        const int i = std::max(face->triangle_at(SX, SY), 0);
+        w = face->plane[i].w_at(SX, SY);
+        return prim + uint32_t(i);
     }
 };
 
@@ -386,59 +448,76 @@ private:
         return shade_face(m_scene, m_options, *m_view->proto, m_view->cam_from_local, m_view->mirrored, prim);
     }
 
-    // What a fragment needs of its whole triangle: where it got to (the culling stage that
-    // stopped it, or kReady), its clipped and projected polygon, bounds, depth plane and color.
-    // Fragments of one triangle share it; a window keeps the last kTriangleSlots of them (about
-    // two thirds of the fragments drawn repeat a triangle drawn shortly before).
-    static constexpr int kTriangleSlots = 1024, kCachedVertices = 8;
-    enum Stage : uint8_t { kOutsideFrustum, kBackFacing, kNothingDrawn, kReady };
+    // What a fragment needs of its whole face (faces.h; a lone triangle is a face of one): where
+    // it got to (the culling stage that stopped it, or kReady), its clipped and projected polygon,
+    // bounds, depth plane and color. Fragments of one face share it; a window keeps the last
+    // kTriangleSlots of them (about two thirds of the fragments drawn repeat a face drawn shortly
+    // before). A face of several triangles is drawn whole only where that covers exactly the
+    // samples its triangles cover (kSplitFace: else as its triangles, each with its own setup).
+    static constexpr int kTriangleSlots = 1024, kCachedVertices = kMaxFaceVertices + 5;
+    enum Stage : uint8_t { kOutsideFrustum, kBackFacing, kNothingDrawn, kSplitFace, kReady };
     struct TriangleSetup {
         uint64_t key = 0, window = 0;  // (instance, primitive) + 1, and the window's number
+        bool lone = false;             // set up as a lone triangle (a face's fallback)
         Stage stage = kOutsideFrustum;
         bool far_test = false, shaded = false;
         int count = 0, sigma = 1;
         ScreenVertex v[kCachedVertices];
         int64_t minX = 0, minY = 0, maxX = 0, maxY = 0;
-        Vec3 cam[3], normal{};  // camera-space vertices (float, as shading takes them)
-        double inner[3] = {0, 0, 0};  // a point of the triangle's visible part (camera space)
-        double aw = 0, A = 0, B = 0, ax = 0, ay = 0;
+        Vec3 normal{};                // of the first triangle, camera space (float, as culling takes it)
+        double inner[3] = {0, 0, 0};  // a point of the face's visible part (camera space)
+        DepthPlane plane;             // the first triangle's
+        FaceHit hit;                  // a whole face of several triangles: which one a sample shows
         float rgb[3] = {0, 0, 0};
         QuantColor color{};
     };
 
-    // The triangle of `prim` in the current instance, set up (or found set up) for this window.
-    // The stages match the order of the checks, so the stats count every fragment as before.
-    TriangleSetup& triangle_setup(uint32_t prim) {
+    // The face starting at triangle `prim` (or, `lone`, the triangle `prim` alone) in the current
+    // instance, set up (or found set up) for this window. The stages match the order of the
+    // checks, so the stats count every fragment as before.
+    TriangleSetup& face_setup(uint32_t prim, bool lone) {
         const uint64_t key = ((uint64_t(m_view->instance) << 32) | prim) + 1;
-        TriangleSetup& t = m_triangles[(key * 0x9E3779B97F4A7C15ull) >> (64 - 10)];
+        TriangleSetup& t = m_triangles[((key * 2 + lone) * 0x9E3779B97F4A7C15ull) >> (64 - 10)];
         static_assert(kTriangleSlots == 1 << 10);
-        if (t.key == key && t.window == m_window_number) return t;
+        if (t.key == key && t.lone == lone && t.window == m_window_number) return t;
         t.key = key;
+        t.lone = lone;
         t.window = m_window_number;
         t.shaded = false;
+        t.hit.triangles = 0;
         const Prototype& p = *m_view->proto;
-        const uint32_t* idx = p.indices + 3 * size_t(prim);
-        Vec3* cam = t.cam;
-        for (int k = 0; k < 3; ++k) cam[k] = m_view->cam_from_local.apply(p.vertex(idx[k]));
+        const FaceLoop loop = lone ? triangle_loop(p, prim) : face_loop(p, prim);
+        const int n = loop.n;
+        t.stage = kSplitFace;
+        if (n == 0) return t;  // (never: the face's triangles fit together)
+        Vec3 cam[kMaxFaceVertices];
+        for (int k = 0; k < n; ++k) cam[k] = m_view->cam_from_local.apply(p.vertex(loop.vertex[k]));
         t.stage = kOutsideFrustum;
-        for (const Plane& pl : m_cull_planes)
-            if (pl.evalf(cam[0]) < 0 && pl.evalf(cam[1]) < 0 && pl.evalf(cam[2]) < 0) return t;
+        for (const Plane& pl : m_cull_planes) {
+            bool all_out = true;
+            for (int k = 0; k < n && all_out; ++k) all_out = pl.evalf(cam[k]) < 0;
+            if (all_out) return t;
+        }
         t.stage = kBackFacing;
-        t.normal = cross(cam[1] - cam[0], cam[2] - cam[0]);
-        const float facing = dot(t.normal, cam[0]);
+        const uint8_t* c0 = loop.corner[0];
+        t.normal = cross(cam[c0[1]] - cam[c0[0]], cam[c0[2]] - cam[c0[0]]);
+        const float facing = dot(t.normal, cam[c0[0]]);
         const bool front = m_view->mirrored ? facing > 0 : facing < 0;
         const uint32_t material = p.materials[prim];
         if (!front && m_options.cull_backfaces && !m_scene.material_double_sided[material]) return t;
         t.stage = kNothingDrawn;
 
-        // The triangle clipped and projected exactly as the pipeline does.
+        // The face clipped and projected exactly as the pipeline does its triangles.
         ClipVertex poly[16];
-        for (int k = 0; k < 3; ++k) poly[k] = {{double(cam[k].x), double(cam[k].y), double(cam[k].z)}};
-        const int count = clip(poly, 3);
-        if (count < 3 || count > kCachedVertices) return t;  // a triangle clips to at most 3 + 5 vertices
-        const bool clipped = !(count == 3 && poly[0].p[0] == cam[0].x && poly[1].p[0] == cam[1].x && poly[2].p[0] == cam[2].x &&
-                               poly[0].p[2] == cam[0].z && poly[1].p[2] == cam[1].z && poly[2].p[2] == cam[2].z &&
-                               poly[0].p[1] == cam[0].y && poly[1].p[1] == cam[1].y && poly[2].p[1] == cam[2].y);
+        for (int k = 0; k < n; ++k) poly[k] = {{double(cam[k].x), double(cam[k].y), double(cam[k].z)}};
+        const int count = clip(poly, n);
+        if (count < 3 || count > kCachedVertices) return t;  // a face clips to at most n + 5 vertices
+        bool clipped = count != n;
+        for (int k = 0; k < n && !clipped; ++k)
+            clipped = poly[k].p[0] != cam[k].x || poly[k].p[1] != cam[k].y || poly[k].p[2] != cam[k].z;
+        // The pipeline clips each triangle on its own: a clipped face would meet the clip planes
+        // at other snapped points than its triangles do.
+        if (clipped && loop.triangles > 1) { t.stage = kSplitFace; return t; }
         ScreenVertex* v = t.v;
         for (int k = 0; k < count; ++k) project(poly[k].p, v[k]);
         // Orientation on screen (twice the signed area); zero covers no sample.
@@ -448,8 +527,15 @@ private:
             const ScreenVertex& b = v[(k + 1) % count];
             area += a.X * b.Y - a.Y * b.X;
         }
-        const int64_t tri_area = (v[1].X - v[0].X) * (v[2].Y - v[0].Y) - (v[1].Y - v[0].Y) * (v[2].X - v[0].X);
-        if (area == 0 || (!clipped && tri_area == 0)) return t;
+        if (loop.triangles > 1) {
+            // Whole only if the snapped polygon is still convex and each triangle keeps the
+            // face's orientation: then the face's samples are exactly its triangles' (but for
+            // samples on a vertex, which FaceHit settles).
+            if (area == 0 || !snapped_face_ok(loop, v, area > 0 ? 1 : -1)) { t.stage = kSplitFace; return t; }
+        } else {
+            const int64_t tri_area = (v[1].X - v[0].X) * (v[2].Y - v[0].Y) - (v[1].Y - v[0].Y) * (v[2].X - v[0].X);
+            if (area == 0 || (!clipped && tri_area == 0)) return t;
+        }
         t.count = count;
         t.sigma = area > 0 ? 1 : -1;
         double wmin = INFINITY, wmax = 0;
@@ -463,32 +549,59 @@ private:
         // Beyond the far plane the z-buffer draws nothing (per sample); tiling does the same.
         if (wmax < double(m_w_far) * (1 - kDepthSlack)) return t;
         t.far_test = wmin < double(m_w_far) * (1 + kDepthSlack);
+        // Samples tested against the far plane need their own triangle's depth.
+        if (t.far_test && loop.triangles > 1) { t.stage = kSplitFace; return t; }
         for (int a = 0; a < 3; ++a) t.inner[a] = 0;
         for (int k = 0; k < count; ++k)
             for (int a = 0; a < 3; ++a) t.inner[a] += poly[k].p[a] / count;
-        // The depth plane of the (first fan) triangle, after raster.h's swap to positive area.
-        {
-            ScreenVertex a = v[0], b = v[1], c = v[2];
-            const int64_t ar = (b.X - a.X) * (c.Y - a.Y) - (b.Y - a.Y) * (c.X - a.X);
-            if (ar < 0) std::swap(b, c);
-            const double inv_unit = 1.0 / double(kSubpixel);
-            const double dx1 = double(b.X - a.X) * inv_unit, dy1 = double(b.Y - a.Y) * inv_unit;
-            const double dx2 = double(c.X - a.X) * inv_unit, dy2 = double(c.Y - a.Y) * inv_unit;
-            const double det = dx1 * dy2 - dx2 * dy1;
-            const double dw1 = b.w - a.w, dw2 = c.w - a.w;
-            t.A = det == 0 ? 0 : (dw1 * dy2 - dw2 * dy1) / det;  // det == 0: a clipped sliver
-            t.B = det == 0 ? 0 : (dx1 * dw2 - dx2 * dw1) / det;
-            t.aw = a.w;
-            t.ax = double(a.X) * inv_unit;
-            t.ay = double(a.Y) * inv_unit;
+        if (loop.triangles > 1) {
+            FaceHit& h = t.hit;
+            h.triangles = loop.triangles;
+            h.n = n;
+            h.sigma = t.sigma;
+            for (int k = 0; k < n; ++k) h.v[k] = v[k];
+            for (int i = 0; i < loop.triangles; ++i) {
+                for (int k = 0; k < 3; ++k) h.corner[i][k] = loop.corner[i][k];
+                h.plane[i] = DepthPlane::of(v[loop.corner[i][0]], v[loop.corner[i][1]], v[loop.corner[i][2]]);
+            }
+            t.plane = h.plane[0];
+        } else {
+            t.plane = DepthPlane::of(v[0], v[1], v[2]);  // the first fan triangle of a clipped one
         }
         t.stage = kReady;
         return t;
     }
 
+    // A face's snapped polygon is convex (no turn against its orientation `sigma`) and each of its
+    // triangles has the face's orientation.
+    static bool snapped_face_ok(const FaceLoop& loop, const ScreenVertex* v, int sigma) {
+        auto turn = [](const ScreenVertex& a, const ScreenVertex& b, const ScreenVertex& c) {
+            return (b.X - a.X) * (c.Y - a.Y) - (b.Y - a.Y) * (c.X - a.X);
+        };
+        for (int k = 0; k < loop.n; ++k)
+            if (turn(v[k], v[(k + 1) % loop.n], v[(k + 2) % loop.n]) * sigma < 0) return false;
+        for (int i = 0; i < loop.triangles; ++i) {
+            const uint8_t* c = loop.corner[i];
+            if (turn(v[c[0]], v[c[1]], v[c[2]]) * sigma <= 0) return false;
+        }
+        return true;
+    }
+
+    // A fragment: its face drawn whole, or (kSplitFace, and in z mode, whose samples need their
+    // own triangle's depth) as the face's triangles, each bounded by the same cuts.
     void draw_fragment(const BspFragment& f, Mode mode) {
+        TriangleSetup& t = face_setup(f.prim, false);
+        if (t.stage == kSplitFace || (t.stage == kReady && t.hit.triangles > 1 && mode == Mode::ZCollect)) {
+            const int n = face_triangles(*m_view->proto, f.prim);
+            ++stats.faces_split;
+            for (int i = 0; i < n; ++i) draw_piece(f, face_setup(f.prim + uint32_t(i), true), f.prim + uint32_t(i), mode);
+            return;
+        }
+        draw_piece(f, t, f.prim, mode);
+    }
+
+    void draw_piece(const BspFragment& f, TriangleSetup& t, uint32_t prim, Mode mode) {
         ++stats.prims_considered;
-        TriangleSetup& t = triangle_setup(f.prim);
         if (t.stage == kOutsideFrustum) return;
         ++stats.prims_in_frustum;
         if (t.stage == kBackFacing) return;
@@ -499,7 +612,7 @@ private:
 
         TilePoly tp;
         tp.inst = m_view->instance;
-        tp.prim = f.prim;
+        tp.prim = prim;
         tp.minX = t.minX; tp.maxX = t.maxX;
         tp.minY = t.minY; tp.maxY = t.maxY;
         tp.far_test = t.far_test;
@@ -515,10 +628,11 @@ private:
         // here are hidden, and their edges and cuts would be computed for nothing.
         const Placement at = place(tp, mode, m_visits_poly);
         if (at.verdict == Placement::Hidden) return;
-        tp.aw = t.aw; tp.A = t.A; tp.B = t.B; tp.ax = t.ax; tp.ay = t.ay;
+        tp.plane = t.plane;
+        if (t.hit.triangles > 1) tp.face = &t.hit;
         const Vec3 normal = t.normal;
 
-        // The region: all of the triangle's edges (the clipped polygon's when clipped), oriented
+        // The region: all of the face's edges (the clipped polygon's when clipped), oriented
         // so the inside is E >= 0, with raster.h's fill rule. Every piece keeps them: a piece's
         // snapped cuts alone could reach past a sliver triangle's far edge ...
         auto add_edge = [&tp](const ScreenVertex& a, const ScreenVertex& b) {
@@ -531,7 +645,8 @@ private:
             const ScreenVertex& b = v[(k + 1) % count];
             if (sigma > 0) add_edge(a, b); else add_edge(b, a);
         }
-        // In table mode only real edges are quantized: cuts inside a triangle are settled
+        tp.face_edges = tp.n;
+        // In table mode only real edges are quantized: cuts inside a face are settled
         // exactly, or the two pieces' quantizations could leave a crack between them.
         tp.exact_edges = m_exact ? ~0u : ~((1u << tp.n) - 1);
         // ... and the cuts that bound the fragment: the shared snapped segment, oriented for this
@@ -813,7 +928,12 @@ private:
             int64_t SX, SY;
             sample_position(gx, gy, pattern, k, SX, SY);
             bool in = true;
-            for (uint32_t rest = settle; rest && in; rest &= rest - 1) {
+            uint32_t tests = settle;
+            if (tp.face && m_exact && tp.face->at_vertex(SX, SY)) {  // its triangles decide (FaceHit)
+                in = tp.face->triangle_at(SX, SY) >= 0;
+                tests &= ~((1u << tp.face_edges) - 1);  // the cuts still bound the piece
+            }
+            for (uint32_t rest = tests; rest && in; rest &= rest - 1) {
                 const int i = __builtin_ctz(rest);
                 in = E[i] - tp.e[i].dy * (SX - X0) + tp.e[i].dx * (SY - Y0) >= 0;
             }
@@ -901,8 +1021,7 @@ private:
                 for (int c = 0; c < 3; ++c) m_rgba[4 * o + c] = tp.rgb[c];
                 m_rgba[4 * o + 3] = 1.f;
                 m_inst[o] = tp.inst;
-                m_prim[o] = tp.prim;
-                m_z[o] = float(1.0 / double(depth_at(k)));
+                set_hit(o, tp, gx, gy, 0, k, depth_at);
             }
             return;
         }
@@ -919,10 +1038,25 @@ private:
             if (!(w & (Mask64(1) << k))) continue;
             m_rank[o] = uint8_t(r);
             m_inst[o] = tp.inst;
-            m_prim[o] = tp.prim;
-            m_z[o] = float(1.0 / double(depth_at(k)));
+            set_hit(o, tp, gx, gy, pattern, k, depth_at);
             break;
         }
+    }
+
+    // Pixel o's primitive and depth: sample k's (of cell gx, gy). A whole face says which of its
+    // triangles the sample shows.
+    template <class DepthAt>
+    void set_hit(size_t o, const TilePoly& tp, int gx, int gy, int pattern, int k, DepthAt&& depth_at) {
+        if (!tp.face) {
+            m_prim[o] = tp.prim;
+            m_z[o] = float(1.0 / double(depth_at(k)));
+            return;
+        }
+        int64_t SX, SY;
+        sample_position(gx, gy, pattern, k, SX, SY);
+        float w;
+        m_prim[o] = tp.prim_at(SX, SY, w);
+        m_z[o] = float(1.0 / double(w));
     }
 
     // --- lazy z-buffer of a conflict group (6.1) ------------------------------------------------
