@@ -98,22 +98,25 @@ def test_cosine_filter_is_normalized_and_smooths(crossing_scene, camera):
     assert np.array_equal(cos.prim_id, box.prim_id) and np.array_equal(cos.z, box.z)
 
 
-@pytest.fixture(scope="module")
-def office_block():
-    """office:2, eight instances of a 15K-triangle module: its octree of BSP trees is split
-    into cubes, so fragments are clipped to median planes and BSP subtrees culled by bounds."""
+@pytest.fixture(scope="module", params=["instanced", "flat"])
+def office_block(request):
+    """office:2, eight instances of a 15K-triangle module, each one BSP tree whose subtrees are
+    culled by their bounds; and office-flat:2, the same eight modules as one 120K-triangle mesh,
+    whose octree of BSP trees is split into cubes, so fragments are clipped to median planes."""
     from renderer.camera_path import camera_at, parse_camera_path
-    from renderer.scenes.office import office_scene, walkthrough_path
+    from renderer.scenes.office import office_flat_scene, office_scene, walkthrough_path
 
-    scene = office_scene(2)
+    scene = office_scene(2) if request.param == "instanced" else office_flat_scene(2)
     path = parse_camera_path(walkthrough_path(2, frames=6))
-    return scene.to_core(), [camera_at(path, f, 320, 240) for f in (0, 3)]
+    return request.param, scene.to_core(), [camera_at(path, f, 320, 240) for f in (0, 3)]
 
 
 def test_tiling_matches_zbuffer_through_split_cubes_and_culled_subtrees(office_block):
-    core, cams = office_block
+    kind, core, cams = office_block
     info = core.tiling_info
-    assert info["octree_nodes"] > 8 and info["cuts"] > 1000  # the module's cubes were split
+    assert info["cuts"] > 1000  # BSP splits
+    if kind == "flat":
+        assert info["octree_nodes"] > 8  # the mesh's cubes were split
     for cam in cams:
         ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", samples=64))
         got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=64))

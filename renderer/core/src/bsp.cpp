@@ -164,7 +164,8 @@ private:
         if (m_cuts.size() > m_budget) throw BudgetExceeded{};
         const double size = m_nodes[index].size;
         const double eps = 1e-7 * size;
-        if (polys.size() <= m_params.leaf_size || depth >= m_params.max_depth) {
+        if (polys.size() <= m_params.leaf_size || depth >= m_params.max_depth ||
+            (depth == 0 && polys.size() <= m_params.single_tree)) {
             m_nodes[index].first_child = kNone;
             m_nodes[index].item_count = uint32_t(polys.size());
             m_nodes[index].item_begin = build_bsp(polys, eps * 10);
@@ -214,14 +215,15 @@ private:
     uint32_t build_bsp(std::vector<BuildPoly>& polys, double eps) {
         if (polys.empty()) return kNone;
         if (m_cuts.size() > m_budget) throw BudgetExceeded{};
-        // Splitter: among 32 candidates (every n/32-th polygon of the n here), the one that splits
-        // least, then balances best. Every split adds a fragment and a cut edge to tile; against
-        // 8 candidates and splits weighted 4, tiling 64 on the tower interior went 191 -> 172 ms
-        // (office:33 214 -> 206 ms), for a 5M-triangle mesh's build 45 -> 59 s (measured with
-        // 100-polygon leaves, before BSP subtrees were culled).
+        // Splitter: among 128 candidates (every n/128-th polygon of the n here), the one that
+        // splits least, then balances best. Every split adds a fragment and a cut edge to tile.
+        // Tiling 64 on faces with 1000-polygon leaves, tower interior / exterior / office:33:
+        // 32 candidates, splits weighted 16: 102 / 993 / 118 ms; weighted 64: 91 / 900 / 115;
+        // 128 candidates: 85 / 762 / 114 (the flat 5M-triangle office's build: 51 s). Weighting
+        // the cuts by their length instead of their number made more, shorter cuts, and was slower.
         size_t best = 0;
         long best_score = -1;
-        const size_t step = std::max<size_t>(1, polys.size() / 32);
+        const size_t step = std::max<size_t>(1, polys.size() / 128);
         for (size_t c = 0; c < polys.size(); c += step) {
             const uint32_t t = polys[c].prim;
             long front = 0, back = 0, splits = 0;
@@ -236,7 +238,7 @@ private:
                 front += f && !b;
                 back += b && !f;
             }
-            long score = 16 * splits + std::labs(front - back);
+            long score = 64 * splits + std::labs(front - back);
             if (best_score < 0 || score < best_score) { best_score = score; best = c; }
         }
         const uint32_t plane = polys[best].prim;

@@ -89,18 +89,25 @@ struct InstanceKdNode {
 constexpr uint32_t kKdLeaf = 3;
 
 // The tiling section's format and build recipe: 2, BSP nodes carry their subtree's bounds and
-// leaves hold 1000 polygons; 3, the polygons are faces (faces.h), not triangles. Bumped when
-// either changes, so cached packs are rebuilt.
-constexpr uint32_t kTilingStructuresVersion = 3;
+// leaves hold 1000 polygons; 3, the polygons are faces (faces.h), not triangles; 4, a prototype
+// of up to 32768 faces is one BSP tree, splitters the best of 128. Bumped when either changes,
+// so cached packs are rebuilt.
+constexpr uint32_t kTilingStructuresVersion = 4;
 
 struct BspBuildParams {
     // Seed 5.1: "a specified threshold (e.g. 30)". Every split clips polygons to the median
     // planes, and the pieces' extra edges and set-up cost more than finer cubes save once BSP
-    // subtrees are culled by their own bounds (BspNode). Tiling 64, tower interior / office:33 /
-    // tower exterior / flat 5M-triangle office on two cores, in ms: at 30 (no subtree culling)
-    // 211 / 259 / 3881 / 92.6; at 100, 158 / 185 / - / -; 400: 140 / 166 / 1612 / 63.8;
+    // subtrees are culled by their own bounds (BspNode). Triangles, tiling 64, tower interior /
+    // office:33 / tower exterior / flat 5M-triangle office on two cores, in ms: at 30 (no subtree
+    // culling) 211 / 259 / 3881 / 92.6; at 100, 158 / 185 / - / -; 400: 140 / 166 / 1612 / 63.8;
     // 1000: 139 / 160 / 1591 / 60.1; 3000: 144 / 167; one BSP tree per module: 158 / 165.
     uint32_t leaf_size = 1000;
+    // ... but a prototype of at most this many faces is one BSP tree: its instances are culled
+    // whole by the instance order tree and its subtrees by their bounds, and median planes only
+    // add cuts. Faces, in ms: 1000-polygon leaves 85 / 114 / 762 / 44.7; one tree up to 32768
+    // faces 81 / 109 / 652 / 44.7 (the flat office is an octree either way; as one octree of
+    // 32768-polygon leaves it took 47.7 ms and its build 74 s instead of 51 s).
+    uint32_t single_tree = 32768;
     int max_depth = 10;
 };
 

@@ -336,7 +336,7 @@ private:
     // BSP front to back (5.1): the eye's side of the node's plane first. A subtree of at least
     // kCulledSubtree fragments below the leaf's root is culled by its bounding box like an octree
     // cube (5.2), and a visible one's silhouette bounds its fragments tighter than the leaf's.
-    static constexpr uint32_t kCulledSubtree = 8;
+    static constexpr uint32_t kCulledSubtree = 32;
     void visit_bsp(uint32_t index, Mode mode, bool leaf_root = true) {
         const BspNode& b = m_tree->bsp[index];
         if (leaf_root || b.subtree_fragments < kCulledSubtree) return visit_bsp_node(b, mode);
