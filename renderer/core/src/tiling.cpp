@@ -607,8 +607,6 @@ private:
         if (t.stage == kBackFacing) return;
         ++stats.prims_front_facing;
         if (t.stage != kReady) return;
-        const int count = t.count, sigma = t.sigma;
-        const ScreenVertex* v = t.v;
 
         TilePoly tp;
         tp.inst = m_view->instance;
@@ -626,77 +624,16 @@ private:
         ++stats.prims_tiled;
         // The bounding-box test (4.3) before anything else is set up: most fragments that reach
         // here are hidden, and their edges and cuts would be computed for nothing.
+        // (Bounding a piece by its face clipped to its cuts, and testing that, visited 7 % fewer
+        // cells but took 6 % longer: the cuts were set up for pieces the face's box culls.)
         const Placement at = place(tp, mode, m_visits_poly);
         if (at.verdict == Placement::Hidden) return;
+        add_face_edges(t, tp);
+        if (!whole && !add_cuts(f, t, tp)) return;
         tp.plane = t.plane;
         if (t.hit.triangles > 1) tp.face = &t.hit;
-        const Vec3 normal = t.normal;
-
-        // The region: all of the face's edges (the clipped polygon's when clipped), oriented
-        // so the inside is E >= 0, with raster.h's fill rule. Every piece keeps them: a piece's
-        // snapped cuts alone could reach past a sliver triangle's far edge ...
-        auto add_edge = [&tp](const ScreenVertex& a, const ScreenVertex& b) {
-            if (tp.n < kMaxEdges) tp.e[tp.n++] = fill_rule_edge(a, b);
-        };
-        const uint32_t* facets = whole ? nullptr : m_tree->facets.data + f.facet_begin + 1;
-        const uint32_t n_facets = whole ? 0 : m_tree->facets[f.facet_begin];
-        for (int k = 0; k < count; ++k) {
-            const ScreenVertex& a = v[k];
-            const ScreenVertex& b = v[(k + 1) % count];
-            if (sigma > 0) add_edge(a, b); else add_edge(b, a);
-        }
-        tp.face_edges = tp.n;
-        // In table mode only real edges are quantized: cuts inside a face are settled
-        // exactly, or the two pieces' quantizations could leave a crack between them.
-        tp.exact_edges = m_exact ? ~0u : ~((1u << tp.n) - 1);
-        // ... and the cuts that bound the fragment: the shared snapped segment, oriented for this
-        // side, so the pieces of a triangle partition its samples exactly (bsp.h).
-        if (!whole) {
-            const double* inner = t.inner;  // for cuts that are not seen
-            for (uint32_t q = 0; q < n_facets; ++q) {
-                if (!facet_is_cut(facets[q])) continue;
-                const BspCut& cut = m_tree->cuts[facet_cut(facets[q])];
-                const int side = facet_side(facets[q]);
-                const Vec3 P = m_view->cam_from_local.apply({cut.p[0], cut.p[1], cut.p[2]});
-                const Vec3 Q = m_view->cam_from_local.apply({cut.q[0], cut.q[1], cut.q[2]});
-                ClipVertex seg[16] = {{{P.x, P.y, P.z}}, {{Q.x, Q.y, Q.z}}};
-                const int sn = clip_segment(seg);
-                // The cut's line on screen: through P snapped, along the direction of the projected
-                // segment in double precision, drawn a fixed length so that a short (or end-on)
-                // cut still has a well-defined line. Both pieces compute it from the same record.
-                ScreenVertex sp{}, sq{};
-                bool seen = sn == 2;
-                if (seen) {
-                    double px, py, qx, qy;
-                    m_camera.project(seg[0].p[0], seg[0].p[1], seg[0].p[2], px, py);
-                    m_camera.project(seg[1].p[0], seg[1].p[1], seg[1].p[2], qx, qy);
-                    const double dx = qx - px, dy = qy - py, len = std::sqrt(dx * dx + dy * dy);
-                    seen = len > 0;
-                    if (seen) {
-                        project(seg[0].p, sp);
-                        constexpr double kCutLength = 1 << 16;  // fixed-point units
-                        sq = sp;
-                        sq.X += int64_t(std::nearbyint(dx / len * kCutLength));
-                        sq.Y += int64_t(std::nearbyint(dy / len * kCutLength));
-                    }
-                }
-                if (!seen) {
-                    // The cut is not seen at all (behind the near plane, or projecting to a
-                    // point): the visible part lies on one side; that piece keeps it, the other
-                    // gets nothing.
-                    const double d1[3] = {double(Q.x) - P.x, double(Q.y) - P.y, double(Q.z) - P.z};
-                    const double d2[3] = {inner[0] - P.x, inner[1] - P.y, inner[2] - P.z};
-                    const double cr[3] = {d1[1] * d2[2] - d1[2] * d2[1], d1[2] * d2[0] - d1[0] * d2[2], d1[0] * d2[1] - d1[1] * d2[0]};
-                    const double s = cr[0] * normal.x + cr[1] * normal.y + cr[2] * normal.z;
-                    if ((s > 0) != (side == 1)) return;
-                    continue;
-                }
-                // Left of P -> Q in the triangle's winding is side `sigma` on screen.
-                if ((side == 1) == (sigma > 0)) add_edge(sp, sq); else add_edge(sq, sp);
-            }
-        }
         if (!t.shaded) {
-            const Vec3 rgb = shade(f.prim);
+            const Vec3 rgb = shade(prim);
             t.rgb[0] = rgb.x; t.rgb[1] = rgb.y; t.rgb[2] = rgb.z;
             t.color = quantize_color(rgb.x, rgb.y, rgb.z, 1.f);
             t.shaded = true;
@@ -704,6 +641,76 @@ private:
         for (int k = 0; k < 3; ++k) tp.rgb[k] = t.rgb[k];
         tp.color = t.color;
         tile_placed(tp, at, mode, m_visits_poly);
+    }
+
+    static void add_edge(TilePoly& tp, const ScreenVertex& a, const ScreenVertex& b) {
+        if (tp.n < kMaxEdges) tp.e[tp.n++] = fill_rule_edge(a, b);
+    }
+
+    // The region: all of the face's edges (the clipped polygon's when clipped), oriented so the
+    // inside is E >= 0, with raster.h's fill rule. Every piece keeps them: a piece's snapped
+    // cuts alone could reach past a sliver's far edge.
+    void add_face_edges(const TriangleSetup& t, TilePoly& tp) const {
+        for (int k = 0; k < t.count; ++k) {
+            const ScreenVertex& a = t.v[k];
+            const ScreenVertex& b = t.v[(k + 1) % t.count];
+            if (t.sigma > 0) add_edge(tp, a, b); else add_edge(tp, b, a);
+        }
+        tp.face_edges = tp.n;
+        // In table mode only real edges are quantized: cuts inside a face are settled
+        // exactly, or the two pieces' quantizations could leave a crack between them.
+        tp.exact_edges = m_exact ? ~0u : ~((1u << tp.n) - 1);
+    }
+
+    // The cuts that bound a piece: the shared snapped segment, oriented for this side, so the
+    // pieces of a face partition its samples exactly (bsp.h). False: the piece shows nothing.
+    bool add_cuts(const BspFragment& f, const TriangleSetup& t, TilePoly& tp) const {
+        const uint32_t* facets = m_tree->facets.data + f.facet_begin + 1;
+        const uint32_t n_facets = m_tree->facets[f.facet_begin];
+        const double* inner = t.inner;  // for cuts that are not seen
+        for (uint32_t q = 0; q < n_facets; ++q) {
+            if (!facet_is_cut(facets[q])) continue;
+            const BspCut& cut = m_tree->cuts[facet_cut(facets[q])];
+            const int side = facet_side(facets[q]);
+            const Vec3 P = m_view->cam_from_local.apply({cut.p[0], cut.p[1], cut.p[2]});
+            const Vec3 Q = m_view->cam_from_local.apply({cut.q[0], cut.q[1], cut.q[2]});
+            ClipVertex seg[16] = {{{P.x, P.y, P.z}}, {{Q.x, Q.y, Q.z}}};
+            const int sn = clip_segment(seg);
+            // The cut's line on screen: through P snapped, along the direction of the projected
+            // segment in double precision, drawn a fixed length so that a short (or end-on)
+            // cut still has a well-defined line. Both pieces compute it from the same record.
+            ScreenVertex sp{}, sq{};
+            bool seen = sn == 2;
+            if (seen) {
+                double px, py, qx, qy;
+                m_camera.project(seg[0].p[0], seg[0].p[1], seg[0].p[2], px, py);
+                m_camera.project(seg[1].p[0], seg[1].p[1], seg[1].p[2], qx, qy);
+                const double dx = qx - px, dy = qy - py, len = std::sqrt(dx * dx + dy * dy);
+                seen = len > 0;
+                if (seen) {
+                    project(seg[0].p, sp);
+                    constexpr double kCutLength = 1 << 16;  // fixed-point units
+                    sq = sp;
+                    sq.X += int64_t(std::nearbyint(dx / len * kCutLength));
+                    sq.Y += int64_t(std::nearbyint(dy / len * kCutLength));
+                }
+            }
+            if (!seen) {
+                // The cut is not seen at all (behind the near plane, or projecting to a
+                // point): the visible part lies on one side; that piece keeps it, the other
+                // gets nothing.
+                const Vec3 normal = t.normal;
+                const double d1[3] = {double(Q.x) - P.x, double(Q.y) - P.y, double(Q.z) - P.z};
+                const double d2[3] = {inner[0] - P.x, inner[1] - P.y, inner[2] - P.z};
+                const double cr[3] = {d1[1] * d2[2] - d1[2] * d2[1], d1[2] * d2[0] - d1[0] * d2[2], d1[0] * d2[1] - d1[1] * d2[0]};
+                const double s = cr[0] * normal.x + cr[1] * normal.y + cr[2] * normal.z;
+                if ((s > 0) != (side == 1)) return false;
+                continue;
+            }
+            // Left of P -> Q in the face's winding is side `sigma` on screen.
+            if ((side == 1) == (t.sigma > 0)) add_edge(tp, sp, sq); else add_edge(tp, sq, sp);
+        }
+        return true;
     }
 
     // Clips the segment seg[0] seg[1] to the near plane and guard band; returns 2 if some is left.
