@@ -90,7 +90,7 @@ struct DepthPlane {
 // when a triangle owns it, which the fill rule of a diagonal decides, not the face's own edges.
 struct FaceHit {
     int triangles = 0, n = 0, sigma = 1;
-    ScreenVertex v[kMaxFaceVertices];
+    const ScreenVertex* v = nullptr;  // the face's snapped polygon (its setup's)
     uint8_t corner[kMaxFaceTriangles][3] = {};
     DepthPlane plane[kMaxFaceTriangles];
 
@@ -559,7 +559,7 @@ private:
             h.triangles = loop.triangles;
             h.n = n;
             h.sigma = t.sigma;
-            for (int k = 0; k < n; ++k) h.v[k] = v[k];
+            h.v = t.v;
             for (int i = 0; i < loop.triangles; ++i) {
                 for (int k = 0; k < 3; ++k) h.corner[i][k] = loop.corner[i][k];
                 h.plane[i] = DepthPlane::of(v[loop.corner[i][0]], v[loop.corner[i][1]], v[loop.corner[i][2]]);
