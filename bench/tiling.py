@@ -188,7 +188,7 @@ def cube_part(cfg: Settings, say) -> None:
         f"{pa.stats['samples_traversed'] / (S * S):.1f} sample writes per pixel; image vs zbuffer 64: "
         f"{diff_summary(pa, zb)}")
     say(f"- pyramid cells visited per pixel: {ct:.3f} (cubes {cc:.3f}, polygons {cp:.3f}; seed .123 "
-        f"for quads, here two triangles a square); ancestors read on the way to enclosing cells: "
+        f"for quads; here too each square is one face of two triangles, faces.h); ancestors read on the way to enclosing cells: "
         f"{path:.3f} more")
     say(f"- coverage pyramid: {tile.stats['coverage_pyramid_bytes']} bytes, {pyramid_bits(tile):.3f} "
         "bits per sample")
@@ -211,7 +211,8 @@ def instanced_part(cfg: Settings, say, spec: str, views: list[tuple[str, str]]) 
         say()
         say(f"Scene load {t_load:.1f} s; core build: octrees {t_octrees:.2f} s, then tiling's octrees of "
             f"BSP trees and instance order {t_tiling:.2f} s: {info['fragments']:,} BSP fragments from one "
-            f"{scene.prototypes[0].triangle_count:,}-triangle module, {info['cuts']:,} cuts, "
+            f"{scene.prototypes[0].triangle_count:,}-triangle module ({core.build_info['faces']:,} faces), "
+            f"{info['cuts']:,} cuts, "
             f"{info['conflict_groups']} conflict groups, {info['bytes'] / 1e6:.1f} MB.")
         say()
         view_runs(cfg, say, core, scene_camera(scene, camera_name, cfg.size))
@@ -225,7 +226,7 @@ def view_runs(cfg: Settings, say, core, cam: Camera) -> None:
             ("hzb, 64 samples (8 x 8 supersampled)", RenderOptions(algorithm="hzb", samples=64, temporal=False)),
             ("hzb, 1 sample", RenderOptions(algorithm="hzb", samples=1, temporal=False))]
     results = {}
-    say("| renderer | time (ms) | cells visited / pixel (cube + polygon) | primitives tiled | cubes culled (tiling: and BSP subtrees) |")
+    say("| renderer | time (ms) | cells visited / pixel (cube + polygon) | primitives tiled (tiling: face fragments) | cubes culled (tiling: and BSP subtrees) |")
     say("|---|---|---|---|---|")
     for label, opts in runs:
         # hzb at 64 samples is the slow reference: measured once.
@@ -387,7 +388,9 @@ def main() -> int:
               ("- Peer: Mitsuba renders depth only; tiling resolves color, coverage, Z and ids in the same time "
                "budget. Both use both cores, measured in this one run."),
               ("- Tiling's cube work and cubes culled include the boxes of BSP subtrees, culled like octree cubes "
-               "(ARCHITECTURE.md, departures)."), ""]
+               "(ARCHITECTURE.md, departures)."),
+              ("- Tiling tiles faces (renderer/core/src/faces.h: a quad, not its two triangles), so its primitives "
+               "tiled are face fragments; hzb and zbuffer count triangles."), ""]
     machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {platform.system()}, "
                f"Python {platform.python_version()}")
     sections = {}

@@ -451,12 +451,12 @@ private:
     // What a fragment needs of its whole face (faces.h; a lone triangle is a face of one): where
     // it got to (the culling stage that stopped it, or kReady), its clipped and projected polygon,
     // bounds, depth plane and color. Fragments of one face share it; a window keeps the last
-    // kTriangleSlots of them (about two thirds of the fragments drawn repeat a face drawn shortly
+    // kSetupSlots of them (about two thirds of the fragments drawn repeat a face drawn shortly
     // before). A face of several triangles is drawn whole only where that covers exactly the
     // samples its triangles cover (kSplitFace: else as its triangles, each with its own setup).
-    static constexpr int kTriangleSlots = 1024, kCachedVertices = kMaxFaceVertices + 5;
+    static constexpr int kSetupSlots = 1024, kCachedVertices = kMaxFaceVertices + 5;
     enum Stage : uint8_t { kOutsideFrustum, kBackFacing, kNothingDrawn, kSplitFace, kReady };
-    struct TriangleSetup {
+    struct FaceSetup {
         uint64_t key = 0, window = 0;  // (instance, primitive) + 1, and the window's number
         bool lone = false;             // set up as a lone triangle (a face's fallback)
         Stage stage = kOutsideFrustum;
@@ -475,10 +475,10 @@ private:
     // The face starting at triangle `prim` (or, `lone`, the triangle `prim` alone) in the current
     // instance, set up (or found set up) for this window. The stages match the order of the
     // checks, so the stats count every fragment as before.
-    TriangleSetup& face_setup(uint32_t prim, bool lone) {
+    FaceSetup& face_setup(uint32_t prim, bool lone) {
         const uint64_t key = ((uint64_t(m_view->instance) << 32) | prim) + 1;
-        TriangleSetup& t = m_triangles[((key * 2 + lone) * 0x9E3779B97F4A7C15ull) >> (64 - 10)];
-        static_assert(kTriangleSlots == 1 << 10);
+        FaceSetup& t = m_setups[((key * 2 + lone) * 0x9E3779B97F4A7C15ull) >> (64 - 10)];
+        static_assert(kSetupSlots == 1 << 10);
         if (t.key == key && t.lone == lone && t.window == m_window_number) return t;
         t.key = key;
         t.lone = lone;
@@ -590,7 +590,7 @@ private:
     // A fragment: its face drawn whole, or (kSplitFace, and in z mode, whose samples need their
     // own triangle's depth) as the face's triangles, each bounded by the same cuts.
     void draw_fragment(const BspFragment& f, Mode mode) {
-        TriangleSetup& t = face_setup(f.prim, false);
+        FaceSetup& t = face_setup(f.prim, false);
         if (t.stage == kSplitFace || (t.stage == kReady && t.hit.triangles > 1 && mode == Mode::ZCollect)) {
             const int n = face_triangles(*m_view->proto, f.prim);
             ++stats.faces_split;
@@ -600,7 +600,7 @@ private:
         draw_piece(f, t, f.prim, mode);
     }
 
-    void draw_piece(const BspFragment& f, TriangleSetup& t, uint32_t prim, Mode mode) {
+    void draw_piece(const BspFragment& f, FaceSetup& t, uint32_t prim, Mode mode) {
         ++stats.prims_considered;
         if (t.stage == kOutsideFrustum) return;
         ++stats.prims_in_frustum;
@@ -650,7 +650,7 @@ private:
     // The region: all of the face's edges (the clipped polygon's when clipped), oriented so the
     // inside is E >= 0, with raster.h's fill rule. Every piece keeps them: a piece's snapped
     // cuts alone could reach past a sliver's far edge.
-    void add_face_edges(const TriangleSetup& t, TilePoly& tp) const {
+    void add_face_edges(const FaceSetup& t, TilePoly& tp) const {
         for (int k = 0; k < t.count; ++k) {
             const ScreenVertex& a = t.v[k];
             const ScreenVertex& b = t.v[(k + 1) % t.count];
@@ -664,7 +664,7 @@ private:
 
     // The cuts that bound a piece: the shared snapped segment, oriented for this side, so the
     // pieces of a face partition its samples exactly (bsp.h). False: the piece shows nothing.
-    bool add_cuts(const BspFragment& f, const TriangleSetup& t, TilePoly& tp) const {
+    bool add_cuts(const BspFragment& f, const FaceSetup& t, TilePoly& tp) const {
         const uint32_t* facets = m_tree->facets.data + f.facet_begin + 1;
         const uint32_t n_facets = m_tree->facets[f.facet_begin];
         const double* inner = t.inner;  // for cuts that are not seen
@@ -1181,18 +1181,18 @@ private:
     Mode m_mode = Mode::Tile;
     CellRect m_rx{};
 
-    // The triangle slots, one set per thread (a window's would cost a 400 KB clear), told
+    // The face setup slots, one set per thread (a window's own would cost clearing all of them), told
     // apart by a per-thread window number.
-    struct TriangleSlots {
-        std::unique_ptr<TriangleSetup[]> slots{new TriangleSetup[kTriangleSlots]};
+    struct SetupSlots {
+        std::unique_ptr<FaceSetup[]> slots{new FaceSetup[kSetupSlots]};
         uint64_t windows = 0;
     };
-    static TriangleSlots& thread_triangles() {
-        thread_local TriangleSlots slots;
+    static SetupSlots& thread_setups() {
+        thread_local SetupSlots slots;
         return slots;
     }
-    TriangleSetup* m_triangles = thread_triangles().slots.get();
-    uint64_t m_window_number = ++thread_triangles().windows;
+    FaceSetup* m_setups = thread_setups().slots.get();
+    uint64_t m_window_number = ++thread_setups().windows;
 
     // Lazy z-buffer blocks of the current conflict group.
     std::vector<uint32_t> m_lazy_index, m_lazy_cells;
