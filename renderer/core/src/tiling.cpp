@@ -85,33 +85,33 @@ struct DepthPlane {
     }
 };
 
-// A face of several triangles tiled whole (faces.h): which triangle a sample shows, for its id
-// and depth. A sample on one of the face's vertices is settled here too: it belongs to the face
-// when a triangle owns it, which the fill rule of a diagonal decides, not the face's own edges.
+// A polygon tiled whole that the z-buffer draws as several triangles: a face (faces.h), or a
+// triangle clipped into a fan (v0, vk, vk+1). It says which triangle a sample shows, for its id
+// and depth (each has its own depth plane in the z-buffer). Coverage needs nothing of it: a
+// convex polygon's edges own exactly the samples its triangles own, on diagonals and vertices
+// too. (The fill rule's owning directions form a half-plane, and at a vertex every diagonal
+// points between the two edges, so it is owned when both edges are, and not when neither is.)
 struct FaceHit {
-    int triangles = 0, n = 0, sigma = 1;
-    const ScreenVertex* v = nullptr;  // the face's snapped polygon (its setup's)
-    uint8_t corner[kMaxFaceTriangles][3] = {};
-    DepthPlane plane[kMaxFaceTriangles];
+    int triangles = 0, sigma = 1;
+    bool fan = false;                 // a clipped triangle's fan: one primitive
+    const ScreenVertex* v = nullptr;  // the snapped polygon (its setup's)
+    uint8_t corner[kMaxFaceTriangles][3] = {};  // a face's triangles, as positions in v
 
+    int corner_of(int i, int k) const { return fan ? (k == 0 ? 0 : i + k) : corner[i][k]; }
     // The triangle (0, 1, ...) that owns the sample, by raster.h's predicate; -1 if none does.
     int triangle_at(int64_t SX, int64_t SY) const {
         for (int i = 0; i < triangles; ++i) {
             bool in = true;
             for (int k = 0; k < 3 && in; ++k) {
-                const ScreenVertex& a = v[corner[i][k]];
-                const ScreenVertex& b = v[corner[i][(k + 1) % 3]];
+                const ScreenVertex& a = v[corner_of(i, k)];
+                const ScreenVertex& b = v[corner_of(i, (k + 1) % 3)];
                 in = (sigma > 0 ? fill_rule_edge(a, b) : fill_rule_edge(b, a)).at(SX, SY) >= 0;
             }
             if (in) return i;
         }
         return -1;
     }
-    bool at_vertex(int64_t SX, int64_t SY) const {
-        for (int k = 0; k < n; ++k)
-            if (v[k].X == SX && v[k].Y == SY) return true;
-        return false;
-    }
+    DepthPlane plane(int i) const { return DepthPlane::of(v[corner_of(i, 0)], v[corner_of(i, 1)], v[corner_of(i, 2)]); }
 };
 
 struct TilePoly {
@@ -123,17 +123,22 @@ struct TilePoly {
     uint32_t inst = kNone, prim = kNone;  // kNone: the background; a face: its first triangle
     DepthPlane plane;
     const FaceHit* face = nullptr;  // a face of several triangles
-    int face_edges = 0;             // e[0, face_edges) are the face's edges, the rest cuts
     bool far_test = false;  // some samples may lie beyond the far plane
     uint32_t exact_edges = ~0u;  // edges whose unsure samples are settled exactly (else: table)
 
     float w_at(int64_t SX, int64_t SY) const { return plane.w_at(SX, SY); }
+    // The depth the z-buffer gives the sample (its own triangle's plane).
+    float depth_at(int64_t SX, int64_t SY) const {
+        float w;
+        prim_at(SX, SY, w);
+        return w;
+    }
     // The primitive and depth a sample of the polygon shows.
     uint32_t prim_at(int64_t SX, int64_t SY, float& w) const {
         if (!face) { w = w_at(SX, SY); return prim; }
         const int i = std::max(face->triangle_at(SX, SY), 0);
-        w = face->plane[i].w_at(SX, SY);
-        return prim + uint32_t(i);
+        w = face->plane(i).w_at(SX, SY);
+        return face->fan ? prim : prim + uint32_t(i);
     }
 };
 
@@ -467,7 +472,7 @@ private:
         Vec3 normal{};                // of the first triangle, camera space (float, as culling takes it)
         double inner[3] = {0, 0, 0};  // a point of the face's visible part (camera space)
         DepthPlane plane;             // the first triangle's
-        FaceHit hit;                  // a whole face of several triangles: which one a sample shows
+        FaceHit hit;                  // several triangles (a face, a clipped fan): which one a sample shows
         float rgb[3] = {0, 0, 0};
         QuantColor color{};
     };
@@ -529,8 +534,7 @@ private:
         }
         if (loop.triangles > 1) {
             // Whole only if the snapped polygon is still convex and each triangle keeps the
-            // face's orientation: then the face's samples are exactly its triangles' (but for
-            // samples on a vertex, which FaceHit settles).
+            // face's orientation: then the face's samples are exactly its triangles' (FaceHit).
             if (area == 0 || !snapped_face_ok(loop, v, area > 0 ? 1 : -1)) { t.stage = kSplitFace; return t; }
         } else {
             const int64_t tri_area = (v[1].X - v[0].X) * (v[2].Y - v[0].Y) - (v[1].Y - v[0].Y) * (v[2].X - v[0].X);
@@ -549,25 +553,22 @@ private:
         // Beyond the far plane the z-buffer draws nothing (per sample); tiling does the same.
         if (wmax < double(m_w_far) * (1 - kDepthSlack)) return t;
         t.far_test = wmin < double(m_w_far) * (1 + kDepthSlack);
-        // Samples tested against the far plane need their own triangle's depth.
-        if (t.far_test && loop.triangles > 1) { t.stage = kSplitFace; return t; }
         for (int a = 0; a < 3; ++a) t.inner[a] = 0;
         for (int k = 0; k < count; ++k)
             for (int a = 0; a < 3; ++a) t.inner[a] += poly[k].p[a] / count;
-        if (loop.triangles > 1) {
-            FaceHit& h = t.hit;
+        FaceHit& h = t.hit;
+        h.sigma = t.sigma;
+        h.v = t.v;
+        if (loop.triangles > 1) {  // a face, unclipped: v is its loop
             h.triangles = loop.triangles;
-            h.n = n;
-            h.sigma = t.sigma;
-            h.v = t.v;
-            for (int i = 0; i < loop.triangles; ++i) {
+            h.fan = false;
+            for (int i = 0; i < loop.triangles; ++i)
                 for (int k = 0; k < 3; ++k) h.corner[i][k] = loop.corner[i][k];
-                h.plane[i] = DepthPlane::of(v[loop.corner[i][0]], v[loop.corner[i][1]], v[loop.corner[i][2]]);
-            }
-            t.plane = h.plane[0];
-        } else {
-            t.plane = DepthPlane::of(v[0], v[1], v[2]);  // the first fan triangle of a clipped one
+        } else {  // a triangle; clipped, the z-buffer draws its fan
+            h.triangles = count - 2;
+            h.fan = true;
         }
+        t.plane = h.plane(0);
         t.stage = kReady;
         return t;
     }
@@ -587,11 +588,11 @@ private:
         return true;
     }
 
-    // A fragment: its face drawn whole, or (kSplitFace, and in z mode, whose samples need their
-    // own triangle's depth) as the face's triangles, each bounded by the same cuts.
+    // A fragment: its face drawn whole, or (kSplitFace) as the face's triangles, each bounded by
+    // the same cuts.
     void draw_fragment(const BspFragment& f, Mode mode) {
         FaceSetup& t = face_setup(f.prim, false);
-        if (t.stage == kSplitFace || (t.stage == kReady && t.hit.triangles > 1 && mode == Mode::ZCollect)) {
+        if (t.stage == kSplitFace) {
             const int n = face_triangles(*m_view->proto, f.prim);
             ++stats.faces_split;
             for (int i = 0; i < n; ++i) draw_piece(f, face_setup(f.prim + uint32_t(i), true), f.prim + uint32_t(i), mode);
@@ -656,7 +657,6 @@ private:
             const ScreenVertex& b = t.v[(k + 1) % t.count];
             if (t.sigma > 0) add_edge(tp, a, b); else add_edge(tp, b, a);
         }
-        tp.face_edges = tp.n;
         // In table mode only real edges are quantized: cuts inside a face are settled
         // exactly, or the two pieces' quantizations could leave a crack between them.
         tp.exact_edges = m_exact ? ~0u : ~((1u << tp.n) - 1);
@@ -935,12 +935,7 @@ private:
             int64_t SX, SY;
             sample_position(gx, gy, pattern, k, SX, SY);
             bool in = true;
-            uint32_t tests = settle;
-            if (tp.face && m_exact && tp.face->at_vertex(SX, SY)) {  // its triangles decide (FaceHit)
-                in = tp.face->triangle_at(SX, SY) >= 0;
-                tests &= ~((1u << tp.face_edges) - 1);  // the cuts still bound the piece
-            }
-            for (uint32_t rest = tests; rest && in; rest &= rest - 1) {
+            for (uint32_t rest = settle; rest && in; rest &= rest - 1) {
                 const int i = __builtin_ctz(rest);
                 in = E[i] - tp.e[i].dy * (SX - X0) + tp.e[i].dx * (SY - Y0) >= 0;
             }
@@ -951,7 +946,7 @@ private:
                 const int k = __builtin_ctzll(rest);
                 int64_t SX, SY;
                 sample_position(gx, gy, pattern, k, SX, SY);
-                if (tp.w_at(SX, SY) < m_w_far) w &= ~(Mask64(1) << k);
+                if (tp.depth_at(SX, SY) < m_w_far) w &= ~(Mask64(1) << k);
             }
         }
         if (!w) return false;
@@ -1082,19 +1077,20 @@ private:
             ++stats.lazy_z_cells;
         }
         ZBlock& blk = m_lazy_blocks[m_lazy_index[cell]];
-        const uint64_t key = (uint64_t(tp.inst) << 32) | tp.prim;
         while (w) {
             const int k = __builtin_ctzll(w);
             w &= w - 1;
             int64_t SX, SY;
             sample_position(gx, gy, pattern, k, SX, SY);
-            const float z = tp.w_at(SX, SY);
+            float z;
+            const uint32_t prim = tp.prim_at(SX, SY, z);  // a face's: the triangle the sample shows
+            const uint64_t key = (uint64_t(tp.inst) << 32) | prim;
             ++stats.samples_traversed;
             // Nearest wins; equal depth goes to the smaller (instance, primitive), as in the pipeline.
             if (z > blk.w[k] || (z == blk.w[k] && key < ((uint64_t(blk.inst[k]) << 32) | blk.prim[k]))) {
                 blk.w[k] = z;
                 blk.inst[k] = tp.inst;
-                blk.prim[k] = tp.prim;
+                blk.prim[k] = prim;
             }
         }
     }

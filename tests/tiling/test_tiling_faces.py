@@ -1,0 +1,70 @@
+"""Tiling faces (renderer/core/src/faces.h) covers exactly the samples of their triangles: whole
+where that holds, as their triangles where it does not (clipped, straddling the far plane)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from renderer.camera import Camera
+from renderer.render import RenderOptions, render_frame
+from renderer.scene import single_mesh_scene
+
+
+def quad_grid(n: int, size: float, z: float, materials: int):
+    """n x n unit quads (two triangles each, consecutive ids) in the plane z, centered; quad q
+    has material q % materials."""
+    xs = (np.arange(n + 1) - n / 2) * size
+    gx, gy = np.meshgrid(xs, xs)
+    pos = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)], 1).astype(np.float32)
+    idx, mats = [], []
+    for j in range(n):
+        for i in range(n):
+            a, b = j * (n + 1) + i, j * (n + 1) + i + 1
+            c, d = b + n + 1, a + n + 1
+            idx += [[a, b, c], [a, c, d]]
+            mats += [(j * n + i) % materials] * 2
+    colors = np.random.default_rng(3).uniform(0.2, 1.0, (materials, 3)).astype(np.float32)
+    return pos, np.array(idx, np.uint32), np.array(mats, np.uint32), colors
+
+
+def test_faces_show_their_triangles_ids_and_depths_even_on_their_vertices():
+    # fov 90, depth 1, 128 pixels: a vertex at x = (k + 0.5) / 64 - 1 projects onto the center
+    # of pixel k, the point sample. A face's edges own a sample on its vertex exactly when one of
+    # its triangles does (FaceHit), and each sample shows its own triangle's id and depth.
+    pos, idx, mats, colors = quad_grid(16, 1.0, -1.0, materials=7)
+    # A sheared grid (edges in many directions), every vertex on a pixel center.
+    i, j = pos[:, 0] + 8, pos[:, 1] + 8
+    px, py = 24.5 + 5 * i - 1 * j, 110.5 - 2 * i - 5 * j
+    pos[:, 0], pos[:, 1] = (px - 64) / 64, (64 - py) / 64
+    core = single_mesh_scene(pos, idx, mats, colors).to_core()
+    assert core.build_info["faces"] == 256
+    cam = Camera.look_at((0, 0, 0), (0, 0, -1), fov_y=90, near=0.01, far=10, width=128, height=128)
+    ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", samples=1))
+    got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=1))
+    assert np.array_equal(got.prim_id, ref.prim_id)
+    assert np.array_equal(got.rgba, ref.rgba) and np.array_equal(got.z, ref.z)
+    assert got.stats["prims_tiled"] == 256 and got.stats["faces_split"] == 0
+
+
+@pytest.mark.parametrize("samples", [1, 64])
+def test_faces_clipped_by_the_near_plane_or_beyond_the_far_plane_match_the_zbuffer(samples):
+    # A floor of quads seen from just above it: near quads cross the near plane, far ones the
+    # far plane; they are drawn as their triangles, the rest whole.
+    pos, idx, mats, colors = quad_grid(40, 1.0, 0.0, materials=5)
+    pos = pos[:, [0, 2, 1]].copy()  # the grid as a floor, y = 0, facing +y
+    idx = idx[:, [0, 2, 1]].copy()
+    core = single_mesh_scene(pos, idx, mats, colors).to_core()
+    cam = Camera.look_at((0.3, 0.4, 0.2), (3.0, 0.0, -15.0), fov_y=70, near=0.5, far=14, width=160, height=120)
+    ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", samples=samples))
+    got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=samples))
+    assert got.stats["faces_split"] > 0 and got.stats["prims_tiled"] > got.stats["faces_split"]
+    assert ref.rgba[..., 3].min() == 0 and ref.rgba[..., 3].max() == 1
+    assert np.array_equal(got.rgba[..., 3], ref.rgba[..., 3])  # coverage exact
+    if samples == 1:
+        assert np.array_equal(got.prim_id, ref.prim_id)
+        assert np.array_equal(got.rgba, ref.rgba) and np.array_equal(got.z, ref.z)
+    else:
+        # (Ids are compared point sampled: at 64 samples tiling's are the covered sample's
+        # nearest the pixel center, the z-buffer's its nearest sample's.)
+        assert np.abs(got.rgba - ref.rgba).max() <= 2 / 255
