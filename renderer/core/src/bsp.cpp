@@ -34,7 +34,7 @@ enum class Side { Front, Back, Coplanar, Split };
 // Splits `in` by the plane n.x = d (front: n.x > d). A split records one cut, the segment where
 // the plane meets the polygon, directed as the front piece runs along it; the front piece lies
 // on its left (side 1) in the face's winding, the back piece on its right (side 0).
-Side split(const BuildPoly& in, D3 n, double d, double eps, D3 tri_normal, double tri_size, BuildPoly& front,
+Side split(const BuildPoly& in, D3 n, double d, double eps, D3 face_normal, double face_size, BuildPoly& front,
            BuildPoly& back, std::vector<BspCut>& cuts) {
     const size_t nv = in.v.size();
     std::vector<double> dist(nv);
@@ -82,9 +82,9 @@ Side split(const BuildPoly& in, D3 n, double d, double eps, D3 tri_normal, doubl
     // The stored cut is the line where the two planes meet, not the (possibly tiny) segment:
     // centered on the segment, along cross(n_plane, n_face), which points so that the front
     // piece lies on its left, and as long as the face is wide, so its direction survives rounding.
-    D3 t = cross(n, tri_normal);
+    D3 t = cross(n, face_normal);
     const double tl = std::sqrt(dot(t, t));
-    t = tl > 0 ? t * (tri_size / tl) : t;
+    t = tl > 0 ? t * (face_size / tl) : t;
     const D3 p = mid - t, q = mid + t;
     const BspCut cut{{float(p.x), float(p.y), float(p.z)}, {float(q.x), float(q.y), float(q.z)}};
     const bool degenerate = front.v.size() < 3 || back.v.size() < 3 || !(cut_length > eps) || !(tl > 1e-9);
