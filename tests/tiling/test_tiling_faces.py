@@ -68,3 +68,17 @@ def test_faces_clipped_by_the_near_plane_or_beyond_the_far_plane_match_the_zbuff
         # (Ids are compared point sampled: at 64 samples tiling's are the covered sample's
         # nearest the pixel center, the z-buffer's its nearest sample's.)
         assert np.abs(got.rgba - ref.rgba).max() <= 2 / 255
+
+
+def test_a_face_planar_only_within_tolerance_is_ordered_and_drawn():
+    # One face (its fourth vertex 1.2e-6 off the first triangle's plane, within the faces'
+    # tolerance of 1e-6 of their size) but off it by more than the BSP's plane tolerance: the
+    # splitter's own face must still be placed in its node (the build used to recurse forever).
+    pos = np.array([[0, 0, 0], [1, 0.8, 0], [1, 1, 0], [0, 0.2, 1.2e-6]], np.float32)
+    core = single_mesh_scene(pos - [0.5, 0.5, 3.0], [[0, 1, 2], [0, 2, 3]]).to_core()
+    assert core.build_info["faces"] == 1
+    cam = Camera.look_at((0, 0, 0), (0, 0, -1), fov_y=40, near=0.1, far=10, width=64, height=64)
+    ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", samples=1))
+    got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=1))
+    assert ref.rgba[..., 3].sum() > 100
+    assert np.array_equal(got.prim_id, ref.prim_id) and np.array_equal(got.rgba, ref.rgba)

@@ -244,6 +244,11 @@ private:
         const uint32_t plane = polys[best].prim;
         std::vector<BuildPoly> coplanar, front, back;
         for (BuildPoly& q : polys) {
+            // The splitter's own face lies in its plane, even where a later triangle of the face is
+            // off it by more than eps (faces are planar to 1e-6 of their own size, eps is 1e-6 of
+            // the cube's): classified by its vertices it could land in a child, with nothing
+            // placed here, and the recursion would never end.
+            if (q.prim == plane) { coplanar.push_back(std::move(q)); continue; }
             BuildPoly f, b;
             switch (split(q, m_normal[plane], m_offset[plane], eps, m_normal[q.prim], m_size[q.prim], f, b, m_cuts)) {
                 case Side::Coplanar: coplanar.push_back(std::move(q)); break;

@@ -479,7 +479,8 @@ private:
 
     // The face starting at triangle `prim` (or, `lone`, the triangle `prim` alone) in the current
     // instance, set up (or found set up) for this window. The stages match the order of the
-    // checks, so the stats count every fragment as before.
+    // checks, so the stats count each fragment at the stage that stopped it (a face's as one,
+    // a split face's once per triangle).
     FaceSetup& face_setup(uint32_t prim, bool lone) {
         const uint64_t key = ((uint64_t(m_view->instance) << 32) | prim) + 1;
         FaceSetup& t = m_setups[((key * 2 + lone) * 0x9E3779B97F4A7C15ull) >> (64 - 10)];
@@ -509,11 +510,19 @@ private:
         const float facing = dot(t.normal, cam[c0[0]]);
         const bool front = m_view->mirrored ? facing > 0 : facing < 0;
         const uint32_t material = p.materials[prim];
-        if (!front && m_options.cull_backfaces && !m_scene.material_double_sided[material]) return t;
+        const bool culls = m_options.cull_backfaces && !m_scene.material_double_sided[material];
+        if (!front && culls) return t;
         t.stage = kNothingDrawn;
+        // The z-buffer culls each triangle by its own facing: seen edge on, rounding may turn one
+        // triangle of a face away and not another.
+        for (int i = 1; i < loop.triangles && culls; ++i) {
+            const uint8_t* c = loop.corner[i];
+            const float f = dot(cross(cam[c[1]] - cam[c[0]], cam[c[2]] - cam[c[0]]), cam[c[0]]);
+            if ((m_view->mirrored ? f > 0 : f < 0) != front) { t.stage = kSplitFace; return t; }
+        }
 
         // The face clipped and projected exactly as the pipeline does its triangles.
-        ClipVertex poly[16];
+        ClipVertex poly[32];  // as many as clip_polygon may write
         for (int k = 0; k < n; ++k) poly[k] = {{double(cam[k].x), double(cam[k].y), double(cam[k].z)}};
         const int count = clip(poly, n);
         if (count < 3 || count > kCachedVertices) return t;  // a face clips to at most n + 5 vertices
@@ -579,8 +588,12 @@ private:
         auto turn = [](const ScreenVertex& a, const ScreenVertex& b, const ScreenVertex& c) {
             return (b.X - a.X) * (c.Y - a.Y) - (b.Y - a.Y) * (c.X - a.X);
         };
-        for (int k = 0; k < loop.n; ++k)
-            if (turn(v[k], v[(k + 1) % loop.n], v[(k + 2) % loop.n]) * sigma < 0) return false;
+        for (int k = 0; k < loop.n; ++k) {
+            const ScreenVertex &a = v[k], &b = v[(k + 1) % loop.n], &c = v[(k + 2) % loop.n];
+            const int64_t tn = turn(a, b, c) * sigma;
+            // A straight on (zero turn) is convex; a zero turn that doubles back is not.
+            if (tn < 0 || (tn == 0 && (b.X - a.X) * (c.X - b.X) + (b.Y - a.Y) * (c.Y - b.Y) < 0)) return false;
+        }
         for (int i = 0; i < loop.triangles; ++i) {
             const uint8_t* c = loop.corner[i];
             if (turn(v[c[0]], v[c[1]], v[c[2]]) * sigma <= 0) return false;
