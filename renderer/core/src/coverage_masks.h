@@ -118,12 +118,11 @@ struct FineTable {
         return {~(m.in | m.unsure), m.unsure, 0};
     }
     FineEdgeMask lookup(const EdgeCrossing& x) const {
-        if (x.entry < x.exit) {
-            const int i = table_index(x.entry, x.exit);
-            return {sure[i].in, sure[i].unsure, mid[i]};
-        }
-        const int i = table_index(x.exit, x.entry);
-        return {~(sure[i].in | sure[i].unsure), sure[i].unsure, sure[i].unsure & ~mid[i]};
+        FineEdgeMask m = lookup_exact(x);
+        const bool forward = x.entry < x.exit;
+        const Mask64 stored = mid[forward ? table_index(x.entry, x.exit) : table_index(x.exit, x.entry)];
+        m.mid = forward ? stored : m.unsure & ~stored;  // the reversed edge: the other unsure samples
+        return m;
     }
 };
 

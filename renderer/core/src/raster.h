@@ -14,6 +14,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <utility>
 
 #include "sampling.h"
 
@@ -47,6 +48,34 @@ inline SampleRect intersect(const SampleRect& a, const SampleRect& b) {
 // Calls visit(gx, gy, w) for every sample of `clip` inside triangle (a, b, c), in row order;
 // stops and returns true as soon as visit returns true. `inclusive` counts samples on every
 // edge as inside (for conservative tests of cube faces, not for drawing).
+// Depth w = a.w + A (x - ax) + B (y - ay) over the triangle a, b, c, x and y in pixels, after the
+// swap to positive area that raster_triangle makes: the one definition every algorithm's
+// samples take their depth from (tiling too, so its depths are the z-buffer's very values).
+struct DepthPlane {
+    double aw = 0, A = 0, B = 0, ax = 0, ay = 0;
+
+    static DepthPlane of(ScreenVertex a, ScreenVertex b, ScreenVertex c) {
+        const int64_t ar = (b.X - a.X) * (c.Y - a.Y) - (b.Y - a.Y) * (c.X - a.X);
+        if (ar < 0) std::swap(b, c);
+        const double inv_unit = 1.0 / double(kSubpixel);
+        const double dx1 = double(b.X - a.X) * inv_unit, dy1 = double(b.Y - a.Y) * inv_unit;
+        const double dx2 = double(c.X - a.X) * inv_unit, dy2 = double(c.Y - a.Y) * inv_unit;
+        const double det = dx1 * dy2 - dx2 * dy1;  // the doubled area
+        const double dw1 = b.w - a.w, dw2 = c.w - a.w;
+        DepthPlane d;
+        d.A = det == 0 ? 0 : (dw1 * dy2 - dw2 * dy1) / det;  // det == 0: a clipped sliver
+        d.B = det == 0 ? 0 : (dx1 * dw2 - dx2 * dw1) / det;
+        d.aw = a.w;
+        d.ax = double(a.X) * inv_unit;
+        d.ay = double(a.Y) * inv_unit;
+        return d;
+    }
+    float w_at(int64_t SX, int64_t SY) const {
+        const double inv_unit = 1.0 / double(kSubpixel);
+        return float(aw + A * (double(SX) * inv_unit - ax) + B * (double(SY) * inv_unit - ay));
+    }
+};
+
 template <class Visit>
 bool raster_triangle(ScreenVertex a, ScreenVertex b, ScreenVertex c, const SamplePattern& pattern,
                      const SampleRect& clip, bool inclusive, Visit&& visit) {
@@ -70,15 +99,8 @@ bool raster_triangle(ScreenVertex a, ScreenVertex b, ScreenVertex c, const Sampl
         bool owns = edy[e] < 0 || (edy[e] == 0 && edx[e] > 0);
         bias[e] = (inclusive || owns) ? 0 : -1;
     }
-    // Depth plane w = a.w + A (x - ax) + B (y - ay), x and y in pixels; det is the doubled area.
+    const DepthPlane d = DepthPlane::of(a, b, c);  // area > 0 was checked above
     const double inv_unit = 1.0 / double(kSubpixel);
-    const double dx1 = double(b.X - a.X) * inv_unit, dy1 = double(b.Y - a.Y) * inv_unit;
-    const double dx2 = double(c.X - a.X) * inv_unit, dy2 = double(c.Y - a.Y) * inv_unit;
-    const double det = dx1 * dy2 - dx2 * dy1;  // > 0: area > 0 was checked above
-    const double dw1 = b.w - a.w, dw2 = c.w - a.w;
-    const double A = (dw1 * dy2 - dw2 * dy1) / det;
-    const double B = (dx1 * dw2 - dx2 * dw1) / det;
-    const double ax = double(a.X) * inv_unit, ay = double(a.Y) * inv_unit;
 
     if (s == 1) {
         // Point sampling: pixel centers; edge functions stepped exactly in integers along x.
@@ -87,11 +109,11 @@ bool raster_triangle(ScreenVertex a, ScreenVertex b, ScreenVertex c, const Sampl
             const int64_t SX0 = int64_t(r.x0) * kSubpixel + kSubpixel / 2;
             int64_t E[3];
             for (int e = 0; e < 3; ++e) E[e] = edx[e] * (SY - ey[e]) - edy[e] * (SX0 - ex[e]) + bias[e];
-            const double row_w = B * (double(SY) * inv_unit - ay);
+            const double row_w = d.B * (double(SY) * inv_unit - d.ay);  // d.w_at, the row's term once
             for (int gx = r.x0; gx <= r.x1; ++gx) {
                 if ((E[0] | E[1] | E[2]) >= 0) {
                     const double x = double(int64_t(gx) * kSubpixel + kSubpixel / 2) * inv_unit;
-                    const float w = float(a.w + A * (x - ax) + row_w);
+                    const float w = float(d.aw + d.A * (x - d.ax) + row_w);
                     if (visit(gx, gy, w)) return true;
                 }
                 for (int e = 0; e < 3; ++e) E[e] -= edy[e] * kSubpixel;
@@ -113,8 +135,7 @@ bool raster_triangle(ScreenVertex a, ScreenVertex b, ScreenVertex c, const Sampl
             bool inside = true;
             for (int e = 0; e < 3 && inside; ++e) inside = edx[e] * (SY - ey[e]) - edy[e] * (SX - ex[e]) + bias[e] >= 0;
             if (!inside) continue;
-            const float w = float(a.w + A * (double(SX) * inv_unit - ax) + B * (double(SY) * inv_unit - ay));
-            if (visit(gx, gy, w)) return true;
+            if (visit(gx, gy, d.w_at(SX, SY))) return true;
         }
     }
     return false;

@@ -58,33 +58,6 @@ TileEdge fill_rule_edge(const ScreenVertex& p, const ScreenVertex& q) {
 
 enum class Mode { Tile, Probe, ZCollect };
 
-// Depth w = 1/d over the screen, in raster.h's form, so samples get the z-buffer's very values:
-// the plane of the triangle a, b, c (after raster.h's swap to positive area).
-struct DepthPlane {
-    double aw = 0, A = 0, B = 0, ax = 0, ay = 0;
-
-    static DepthPlane of(ScreenVertex a, ScreenVertex b, ScreenVertex c) {
-        const int64_t ar = (b.X - a.X) * (c.Y - a.Y) - (b.Y - a.Y) * (c.X - a.X);
-        if (ar < 0) std::swap(b, c);
-        const double inv_unit = 1.0 / double(kSubpixel);
-        const double dx1 = double(b.X - a.X) * inv_unit, dy1 = double(b.Y - a.Y) * inv_unit;
-        const double dx2 = double(c.X - a.X) * inv_unit, dy2 = double(c.Y - a.Y) * inv_unit;
-        const double det = dx1 * dy2 - dx2 * dy1;
-        const double dw1 = b.w - a.w, dw2 = c.w - a.w;
-        DepthPlane d;
-        d.A = det == 0 ? 0 : (dw1 * dy2 - dw2 * dy1) / det;  // det == 0: a clipped sliver
-        d.B = det == 0 ? 0 : (dx1 * dw2 - dx2 * dw1) / det;
-        d.aw = a.w;
-        d.ax = double(a.X) * inv_unit;
-        d.ay = double(a.Y) * inv_unit;
-        return d;
-    }
-    float w_at(int64_t SX, int64_t SY) const {
-        const double inv = 1.0 / double(kSubpixel);
-        return float(aw + A * (double(SX) * inv - ax) + B * (double(SY) * inv - ay));
-    }
-};
-
 // A polygon tiled whole that the z-buffer draws as several triangles: a face (faces.h), or a
 // triangle clipped into a fan (v0, vk, vk+1). It says which triangle a sample shows, for its id
 // and depth (each has its own depth plane in the z-buffer). Coverage needs nothing of it: a
