@@ -48,6 +48,10 @@ inline SampleRect intersect(const SampleRect& a, const SampleRect& b) {
 // Calls visit(gx, gy, w) for every sample of `clip` inside triangle (a, b, c), in row order;
 // stops and returns true as soon as visit returns true. `inclusive` counts samples on every
 // edge as inside (for conservative tests of cube faces, not for drawing).
+// The fill rule: an edge p -> q (d = q - p) owns the samples on it when it runs up the screen,
+// or exactly right; a shared edge runs both ways, so exactly one of its triangles owns them.
+inline bool edge_owns(int64_t dx, int64_t dy) { return dy < 0 || (dy == 0 && dx > 0); }
+
 // Depth w = a.w + A (x - ax) + B (y - ay) over the triangle a, b, c, x and y in pixels, after the
 // swap to positive area that raster_triangle makes: the one definition every algorithm's
 // samples take their depth from (tiling too, so its depths are the z-buffer's very values).
@@ -96,7 +100,7 @@ bool raster_triangle(ScreenVertex a, ScreenVertex b, ScreenVertex c, const Sampl
         const ScreenVertex& q = *v[(e + 1) % 3];
         ex[e] = p.X; ey[e] = p.Y;
         edx[e] = q.X - p.X; edy[e] = q.Y - p.Y;
-        bool owns = edy[e] < 0 || (edy[e] == 0 && edx[e] > 0);
+        const bool owns = edge_owns(edx[e], edy[e]);
         bias[e] = (inclusive || owns) ? 0 : -1;
     }
     const DepthPlane d = DepthPlane::of(a, b, c);  // area > 0 was checked above

@@ -48,11 +48,10 @@ struct TileEdge {
     int64_t at(int64_t X, int64_t Y) const { return dx * (Y - py) - dy * (X - px) + off; }
 };
 
-// The edge p -> q with raster.h's fill rule: it owns its points when dy < 0, or dy == 0 and dx > 0.
+// The edge p -> q with raster.h's fill rule (edge_owns).
 TileEdge fill_rule_edge(const ScreenVertex& p, const ScreenVertex& q) {
     TileEdge e{p.X, p.Y, q.X - p.X, q.Y - p.Y, 0};
-    const bool owns = e.dy < 0 || (e.dy == 0 && e.dx > 0);
-    e.off = owns ? 0 : -1;
+    e.off = edge_owns(e.dx, e.dy) ? 0 : -1;
     return e;
 }
 
