@@ -262,3 +262,30 @@ def test_supersampled_windows_stitch_exactly(hiviz, scene_npz, camera_json, tmp_
     assert ((alpha > 0) & (alpha < 1)).any()
     point_alpha = images.read_exr(tmp_path / "point/frames/0001.exr")["A"].astype(np.float32)
     assert set(np.unique(point_alpha)) <= {0.0, 1.0}
+
+
+def test_tiling_and_its_references_from_the_command_line(hiviz, scene_npz, camera_json, tmp_path):
+    """The issue's comparison on one image: tiling at 64 samples (box and cosine hump) and point
+    sampled, zbuffer and hzb supersampled at the same jittered 16 and 64 samples."""
+    common = ["render", scene_npz, "--camera", camera_json, "--frames", "1", "--size", "90x75", "--window", 40]
+    runs = {"tiling64": ["--algorithm", "tiling", "--samples", 64, "--filter", "box"],
+            "cosine": ["--algorithm", "tiling", "--samples", 64, "--filter", "cosine"],
+            "tiling1": ["--algorithm", "tiling", "--samples", 1],
+            "zbuffer64": ["--algorithm", "zbuffer", "--samples", 64],
+            "hzb64": ["--algorithm", "hzb", "--samples", 64],
+            "hzb16": ["--algorithm", "hzb", "--samples", 16],
+            "zbuffer16": ["--algorithm", "zbuffer", "--samples", 16]}
+    frames = {}
+    for name, args in runs.items():
+        hiviz(*common, *args, "-o", tmp_path / name)
+        frames[name] = images.read_exr(tmp_path / name / "frames/0001.exr")
+    alpha = {name: f["A"].astype(np.float32) for name, f in frames.items()}
+    assert ((alpha["tiling64"] > 0) & (alpha["tiling64"] < 1)).any()  # antialiased edges
+    np.testing.assert_array_equal(alpha["tiling64"], alpha["zbuffer64"])  # same samples, same coverage
+    np.testing.assert_array_equal(alpha["hzb64"], alpha["zbuffer64"])
+    np.testing.assert_array_equal(alpha["hzb16"], alpha["zbuffer16"])
+    for c in "RGB":
+        diff = np.abs(frames["tiling64"][c].astype(np.float32) - frames["zbuffer64"][c].astype(np.float32))
+        assert (diff <= 2 / 255).mean() >= 0.999, c
+    assert set(np.unique(alpha["tiling1"])) <= {0.0, 1.0}
+    assert not np.array_equal(frames["cosine"]["R"], frames["tiling64"]["R"])  # the kernel reaches past a pixel
