@@ -6,6 +6,8 @@ Parts (--parts, comma separated, default all):
   algorithm at the same 64 jittered samples; cells of the coverage pyramid visited per pixel.
 - tower: the 408-story shell-less tower (tower:408, ~167M quads instanced), exterior camera:
   tiling at 64 samples (box, cosine hump) and point sampled against hzb at 64 and 1 samples.
+- modeling: the tower's module as built against variants with 12-sided columns and with its
+  parts standing on the floor (not sunk into the slab): tiling 64 and hzb 64, interior and exterior.
 - office: the office block (office:N, one 15K-triangle module instanced N^3 times), corridor view,
   the same runs.
 - peer: office-flat:7 (one 5M-triangle mesh), corridor camera, both cores: tiling 64 (box) and 1
@@ -42,7 +44,7 @@ from renderer.render import RenderOptions, WindowResult, render_frame, stitch, w
 from renderer.scene import single_mesh_scene
 
 ROOT = Path(__file__).resolve().parents[1]
-PARTS = ("cube", "tower", "office", "peer")
+PARTS = ("cube", "tower", "modeling", "office", "peer")
 DOC = ROOT / "docs" / "benchmarks-tiling.md"
 
 
@@ -268,6 +270,40 @@ def office_part(cfg: Settings, say) -> None:
     instanced_part(cfg, say, f"office:{cfg.office}", [("corridor", "Office block")])
 
 
+def modeling_part(cfg: Settings, say) -> None:
+    """The tower's module as built against variants modeled more like the seed's (its quads,
+    nothing interpenetrating): what the scene's modeling costs hierarchical tiling."""
+    from renderer.scenes.tower import tower_scene
+
+    S, n = cfg.size, cfg.tower
+    variants = [("as built (the benchmark above)", 32, False), ("12-sided columns", 12, False),
+                ("parts standing on the floor", 32, True), ("both", 12, True)]
+    box, h64 = RenderOptions(algorithm="tiling", samples=64), RenderOptions(algorithm="hzb", samples=64, temporal=False)
+    say(f"## What the tower's modeling costs: tower:{n} module variants, {S} x {S}, tiling 64 (box) and hzb 64")
+    say()
+    say("The module's columns are 32-sided tubes, and its furniture, partitions and columns sink 1 to 2 cm "
+        "into the slab (renderer/scenes/office.py: no coplanar overlapping faces). Variants: columns of 12 "
+        "sides; every part raised to stand on the floor (`tower_scene(parts_on_floor=True)`); both. The "
+        "benchmark's scene stays as built; these rows say where its cells per pixel go.")
+    say()
+    say("| module | triangles | BSP cuts | interior: tiling ms, cells / pixel (cube + polygon), vs hzb 64 "
+        "| exterior: tiling ms, cells / pixel, vs hzb 64 |")
+    say("|---|---|---|---|---|")
+    for label, segments, on_floor in variants:
+        scene = tower_scene(n, column_segments=segments, parts_on_floor=on_floor)
+        core, _, _ = build_core(scene)
+        cells = []
+        for view in ("interior", "exterior"):
+            cam = scene_camera(scene, view, S)
+            frame(core, cam, box, cfg.threads)  # first touch
+            t_box, _, r = timed(lambda core=core, cam=cam: frame(core, cam, box, cfg.threads), cfg.repeat)
+            t_h64, _, _ = timed(lambda core=core, cam=cam: frame(core, cam, h64, cfg.threads), 1)
+            cc, cp, ct, _ = cells_per_pixel(r, S * S)
+            cells.append(f"{t_box * 1e3:.0f} ms, {ct:.2f} ({cc:.2f} + {cp:.2f}), {speedup(t_h64, t_box)}")
+        say(f"| {label} | {scene.prototypes[0].triangle_count:,} | {core.tiling_info['cuts']:,} | {cells[0]} | {cells[1]} |")
+    say()
+
+
 def mitsuba(spec: str, size: int, spp: int) -> dict | None:
     """bench/mitsuba_peer.py in a child process (Dr.Jit needs DRJIT_LIBLLVM_PATH before import)."""
     llvm = next((p for p in ("/usr/lib/x86_64-linux-gnu/libLLVM-19.so", "/usr/lib/llvm-19/lib/libLLVM.so")
@@ -327,7 +363,8 @@ def peer_part(cfg: Settings, say) -> None:
     say()
 
 
-RUNNERS = {"cube": cube_part, "tower": tower_part, "office": office_part, "peer": peer_part}
+RUNNERS = {"cube": cube_part, "tower": tower_part, "modeling": modeling_part, "office": office_part,
+           "peer": peer_part}
 
 
 # --- the page ------------------------------------------------------------------------------------

@@ -378,10 +378,10 @@ def _add_slab(mb: MeshBuilder) -> None:
                                                  if n not in sides))
 
 
-def _add_columns(mb: MeshBuilder) -> None:
+def _add_columns(mb: MeshBuilder, segments: int = COLUMN_SEGMENTS) -> None:
     for x, z in COLUMN_SITES:
         # Open tubes from slab bottom to ceiling: the module above continues them exactly.
-        mb.cylinder("column", x, z, COLUMN_RADIUS, 0.0, MODULE_HEIGHT, COLUMN_SEGMENTS, "column",
+        mb.cylinder("column", x, z, COLUMN_RADIUS, 0.0, MODULE_HEIGHT, segments, "column",
                     caps=False)
 
 

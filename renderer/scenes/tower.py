@@ -30,6 +30,7 @@ import numpy as np
 from renderer.scene import Prototype, Scene
 from renderer.scenes.office import (
     CEILING_Y,
+    COLUMN_SEGMENTS,
     CUBICLE_DEPTH,
     CUBICLE_WIDTH,
     EYE_HEIGHT,
@@ -134,10 +135,10 @@ def _add_bookcase(mb: MeshBuilder, place: np.ndarray, rng: np.random.Generator) 
             z += thick + 0.02
 
 
-def _build_module():
+def _build_module(column_segments: int = COLUMN_SEGMENTS, parts_on_floor: bool = False):
     mb = MeshBuilder()
     _add_closed_slab(mb)
-    _add_columns(mb)
+    _add_columns(mb, column_segments)
     office_rng = np.random.default_rng(OFFICE_RNG_SEED)
     book_rng = np.random.default_rng(RNG_SEED)
     for name in ("q00", "q10", "q01", "q11"):
@@ -146,20 +147,46 @@ def _build_module():
             _add_bookcase(mb, place, book_rng)
     _add_lights(mb)
     positions, indices, materials = mb.arrays()
+    if parts_on_floor:
+        positions = _stand_on_floor(positions, indices, mb)
     for array in (positions, indices, materials):
         array.setflags(write=False)
     return positions, indices, materials, mb
 
 
-_MODULE_CACHE = None
+def _stand_on_floor(positions: np.ndarray, indices: np.ndarray, mb: MeshBuilder) -> np.ndarray:
+    """The module with its parts standing on the floor instead of sinking into the slab.
+
+    Every vertex of a part other than the slab that lies below the floor's top is raised to it
+    (parts share no vertices, so nothing else moves). A part's bottom then lies in the floor's
+    plane, facing down: back-facing from above and hidden by the slab from below. The columns
+    then run from the floor up. For benchmarks only (bench/tiling.py, part "modeling"): the BSP
+    tree's splits of a module depend on it (ARCHITECTURE.md, departures).
+    """
+    raised = positions.copy()
+    above = np.zeros(len(positions), dtype=bool)
+    for part in mb.parts:
+        if part.kind != "slab":
+            above[indices[part.tri_start:part.tri_end].ravel()] = True
+    below = above & (raised[:, 1] < FLOOR_Y)
+    raised[below, 1] = FLOOR_Y
+    return raised
 
 
-def tower_module() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One story of one bay: (positions (V,3) f32, indices (T,3) u32, material_ids (T,) u32)."""
-    global _MODULE_CACHE
-    if _MODULE_CACHE is None:
-        _MODULE_CACHE = _build_module()
-    positions, indices, materials, _ = _MODULE_CACHE
+_MODULE_CACHE: dict[tuple[int, bool], tuple] = {}
+
+
+def tower_module(column_segments: int = COLUMN_SEGMENTS,
+                 parts_on_floor: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One story of one bay: (positions (V,3) f32, indices (T,3) u32, material_ids (T,) u32).
+
+    The defaults are the benchmark's module; the other arguments give its variants for the
+    modeling benchmark (columns of fewer sides, parts standing on the floor).
+    """
+    key = (column_segments, parts_on_floor)
+    if key not in _MODULE_CACHE:
+        _MODULE_CACHE[key] = _build_module(column_segments, parts_on_floor)
+    positions, indices, materials, _ = _MODULE_CACHE[key]
     return positions, indices, materials
 
 
@@ -167,7 +194,7 @@ def module_part_breakdown() -> dict[str, tuple[int, int]]:
     """kind -> (parts, triangles) of the module."""
     tower_module()
     out: dict[str, tuple[int, int]] = {}
-    for part in _MODULE_CACHE[3].parts:
+    for part in _MODULE_CACHE[(COLUMN_SEGMENTS, False)][3].parts:
         count, tris = out.get(part.kind, (0, 0))
         out[part.kind] = (count + 1, tris + part.tri_end - part.tri_start)
     return out
@@ -208,10 +235,14 @@ def module_offsets(n: int) -> np.ndarray:
     return np.concatenate(out).astype(np.float32)
 
 
-def tower_scene(n: int = STORIES) -> Scene:
-    """The lowest n stories of the tower: one prototype, one translated instance per bay."""
+def tower_scene(n: int = STORIES, column_segments: int = COLUMN_SEGMENTS,
+                parts_on_floor: bool = False) -> Scene:
+    """The lowest n stories of the tower: one prototype, one translated instance per bay.
+
+    `column_segments` and `parts_on_floor` make the modeling benchmark's variants (tower_module).
+    """
     _check_stories(n)
-    positions, indices, materials = tower_module()
+    positions, indices, materials = tower_module(column_segments, parts_on_floor)
     offsets = module_offsets(n)
     transforms = np.zeros((len(offsets), 3, 4), dtype=np.float32)
     transforms[:, :, :3] = np.eye(3, dtype=np.float32)

@@ -8,8 +8,10 @@ import pytest
 from renderer.camera_path import camera_at, parse_camera_path
 from renderer.render import RenderOptions, render_frame
 from renderer.scenes import load_scene_spec
-from renderer.scenes.office import MODULE_HEIGHT, MODULE_SIZE
+from renderer.scenes.office import FLOOR_Y, MATERIALS, MODULE_HEIGHT, MODULE_SIZE
 from renderer.scenes.tower import STORIES, TIERS, bays, tower_module, tower_scene
+
+MATERIAL_INDEX = {name: i for i, (name, _) in enumerate(MATERIALS)}
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +51,28 @@ def test_setbacks_stand_on_the_story_below(full_tower):
         if s > 1:  # every bay has a bay of the story below under it
             below = {(x, z) for x, _, z in offsets[story == s - 1].tolist()}
             assert {(x, z) for x, _, z in here.tolist()} <= below
+
+
+def test_module_variants_for_the_modeling_benchmark():
+    positions, indices, materials = tower_module()
+    # Parts standing on the floor: only vertices below the floor's top move, up to it, and the
+    # slab keeps its own; nothing of any other part stays below the floor.
+    raised, same_indices, same_materials = tower_module(parts_on_floor=True)
+    assert np.array_equal(indices, same_indices) and np.array_equal(materials, same_materials)
+    moved = (raised != positions).any(axis=1)
+    assert moved.sum() > 1000
+    assert (positions[moved, 1] < FLOOR_Y).all() and (raised[moved, 1] == FLOOR_Y).all()
+    assert (raised[moved][:, [0, 2]] == positions[moved][:, [0, 2]]).all()
+    slab = np.isin(materials, [MATERIAL_INDEX[m] for m in ("carpet", "ceiling", "concrete")])
+    others = np.unique(indices[~slab])
+    assert (raised[others, 1] >= FLOOR_Y).all()
+    assert (positions[others, 1] < FLOOR_Y).any()  # the benchmark's module does sink its parts
+    # Fewer column sides: only the columns' triangles go.
+    column = MATERIAL_INDEX["column"]
+    _, fewer, fewer_materials = tower_module(column_segments=12)
+    assert (materials == column).sum() == 16 * 32 * 2 and (fewer_materials == column).sum() == 16 * 12 * 2
+    assert len(indices) - len(fewer) == 16 * 20 * 2
+    assert tower_scene(2, column_segments=12).prototypes[0].triangle_count == len(fewer)
 
 
 def test_lowest_stories_are_the_towers_spec():
