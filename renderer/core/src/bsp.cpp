@@ -160,6 +160,7 @@ public:
 
 private:
     size_t m_budget = 0;
+    size_t m_tree_size = 0;  // polygons at the root of the BSP tree being built
     void build_node(uint32_t index, std::vector<BuildPoly> polys, int depth) {
         if (m_cuts.size() > m_budget) throw BudgetExceeded{};
         const double size = m_nodes[index].size;
@@ -168,6 +169,7 @@ private:
             (depth == 0 && polys.size() <= m_params.single_tree)) {
             m_nodes[index].first_child = kNone;
             m_nodes[index].item_count = uint32_t(polys.size());
+            m_tree_size = polys.size();
             m_nodes[index].item_begin = build_bsp(polys, eps * 10);
             return;
         }
@@ -221,10 +223,19 @@ private:
         // 32 candidates, splits weighted 16: 102 / 993 / 118 ms; weighted 64: 91 / 900 / 115;
         // 128 candidates: 85 / 762 / 114 (the flat 5M-triangle office's build: 51 s). Weighting
         // the cuts by their length instead of their number made more, shorter cuts, and was slower.
-        size_t best = 0;
+        // First, while a node holds at least half of its tree: the plane holding a tenth or
+        // more of the polygons' area, if any (a floor). The score below never picks a floor that
+        // furniture sinks into (it splits every leg), and then every other splitter cuts the
+        // floor instead, across the most visible surface. In both modules it is the floor, at
+        // the root: tiling 64, tower interior 90 -> 76 ms (1.80 -> 1.48 cells per pixel),
+        // exterior 664 -> 603, office:33 117 -> 105 (2.28 -> 1.91), and 13 views of the two
+        // all faster (the largest face first instead helped the tower and not the office,
+        // whose floor is 328 small faces).
+        size_t best = polys.size() * 2 >= m_tree_size ? dominant_plane(polys, eps) : polys.size();
+        const bool dominant = best < polys.size();
         long best_score = -1;
         const size_t step = std::max<size_t>(1, polys.size() / 128);
-        for (size_t c = 0; c < polys.size(); c += step) {
+        for (size_t c = 0; !dominant && c < polys.size(); c += step) {
             const uint32_t t = polys[c].prim;
             long front = 0, back = 0, splits = 0;
             for (const BuildPoly& q : polys) {
@@ -290,6 +301,50 @@ private:
             node.hi[a] = std::nextafter(float(hi[a]), INFINITY);
         }
         return index;
+    }
+
+    // The plane holding the most polygon area (both facings), as the index of its first
+    // polygon here, if that is at least kDominantShare of all; else polys.size(). Planes are
+    // told apart by their normal to 1e-5 and their offset to 100 eps (ties: the first polygon).
+    static constexpr double kDominantShare = 0.1;
+    size_t dominant_plane(const std::vector<BuildPoly>& polys, double eps) const {
+        struct Entry {
+            int64_t key[4];
+            double area;
+            size_t index;
+        };
+        std::vector<Entry> entries;
+        entries.reserve(polys.size());
+        double total = 0;
+        for (size_t c = 0; c < polys.size(); ++c) {
+            const std::vector<D3>& v = polys[c].v;
+            D3 a{0, 0, 0};
+            for (size_t k = 1; k + 1 < v.size(); ++k) a = a + cross(v[k] - v[0], v[k + 1] - v[0]);
+            const double area = 0.5 * std::sqrt(dot(a, a));
+            total += area;
+            D3 n = m_normal[polys[c].prim];
+            double d = m_offset[polys[c].prim];
+            const double big = std::abs(n.x) >= std::max(std::abs(n.y), std::abs(n.z)) ? n.x
+                               : std::abs(n.y) >= std::abs(n.z)                         ? n.y : n.z;
+            if (big < 0) { n = n * -1.0; d = -d; }
+            entries.push_back({{std::llround(n.x * 1e5), std::llround(n.y * 1e5), std::llround(n.z * 1e5),
+                                std::llround(d / (100 * eps))}, area, c});
+        }
+        std::sort(entries.begin(), entries.end(), [](const Entry& a, const Entry& b) {
+            return std::lexicographical_compare(a.key, a.key + 4, b.key, b.key + 4) ||
+                   (std::equal(a.key, a.key + 4, b.key) && a.index < b.index);
+        });
+        double best_area = 0;
+        size_t best = polys.size();
+        for (size_t i = 0; i < entries.size();) {
+            size_t j = i;
+            double area = 0;
+            size_t first = entries[i].index;
+            for (; j < entries.size() && std::equal(entries[i].key, entries[i].key + 4, entries[j].key); ++j) area += entries[j].area;
+            if (area > best_area || (area == best_area && first < best)) { best_area = area; best = first; }
+            i = j;
+        }
+        return best_area >= kDominantShare * total ? best : polys.size();
     }
 
     void emit_fragment(const BuildPoly& q) {
