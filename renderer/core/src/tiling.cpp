@@ -63,6 +63,11 @@ enum class Mode { Tile, Probe, ZCollect };
 // convex polygon's edges own exactly the samples its triangles own, on diagonals and vertices
 // too. (The fill rule's owning directions form a half-plane, and at a vertex every diagonal
 // points between the two edges, so it is owned when both edges are, and not when neither is.)
+// A face clips to at most its vertices + 5 (the near plane and the guard band's four sides), so
+// a clipped triangle's fan has at most this many triangles.
+constexpr int kMaxClippedVertices = kMaxFaceVertices + 5;
+constexpr int kMaxHitTriangles = kMaxClippedVertices - 2;
+
 struct FaceHit {
     int triangles = 0, sigma = 1;
     bool fan = false;                 // a clipped triangle's fan: one primitive
@@ -84,6 +89,16 @@ struct FaceHit {
         return -1;
     }
     DepthPlane plane(int i) const { return DepthPlane::of(v[corner_of(i, 0)], v[corner_of(i, 1)], v[corner_of(i, 2)]); }
+    // plane(i), made on the first sample that needs it and kept with the face's setup.
+    const DepthPlane& plane_of(int i) const {
+        if (!(planes_made >> i & 1)) {
+            planes[i] = plane(i);
+            planes_made |= 1u << i;
+        }
+        return planes[i];
+    }
+    mutable uint32_t planes_made = 0;
+    DepthPlane* planes = nullptr;  // kMaxHitTriangles of them, at the end of the face's setup
 };
 
 struct TilePoly {
@@ -109,7 +124,7 @@ struct TilePoly {
     uint32_t prim_at(int64_t SX, int64_t SY, float& w) const {
         if (!face) { w = w_at(SX, SY); return prim; }
         const int i = std::max(face->triangle_at(SX, SY), 0);
-        w = face->plane(i).w_at(SX, SY);
+        w = i == 0 ? w_at(SX, SY) : face->plane_of(i).w_at(SX, SY);
         return face->fan ? prim : prim + uint32_t(i);
     }
 };
@@ -431,7 +446,7 @@ private:
     // kSetupSlots of them (about two thirds of the fragments drawn repeat a face drawn shortly
     // before). A face of several triangles is drawn whole only where that covers exactly the
     // samples its triangles cover (kSplitFace: else as its triangles, each with its own setup).
-    static constexpr int kSetupSlots = 1024, kCachedVertices = kMaxFaceVertices + 5;
+    static constexpr int kSetupSlots = 1024, kCachedVertices = kMaxClippedVertices;
     enum Stage : uint8_t { kOutsideFrustum, kBackFacing, kNothingDrawn, kSplitFace, kReady };
     struct FaceSetup {
         uint64_t key = 0, window = 0;  // (instance, primitive) + 1, and the window's number
@@ -455,7 +470,8 @@ private:
     // a split face's once per triangle).
     FaceSetup& face_setup(uint32_t prim, bool lone) {
         const uint64_t key = ((uint64_t(m_view->instance) << 32) | prim) + 1;
-        FaceSetup& t = m_setups[((key * 2 + lone) * 0x9E3779B97F4A7C15ull) >> (64 - 10)];
+        const size_t slot = ((key * 2 + lone) * 0x9E3779B97F4A7C15ull) >> (64 - 10);
+        FaceSetup& t = m_setups[slot];
         static_assert(kSetupSlots == 1 << 10);
         if (t.key == key && t.lone == lone && t.window == m_window_number) return t;
         t.key = key;
@@ -538,6 +554,8 @@ private:
         for (int k = 0; k < count; ++k)
             for (int a = 0; a < 3; ++a) t.inner[a] += poly[k].p[a] / count;
         FaceHit& h = t.hit;
+        h.planes_made = 0;
+        h.planes = m_hit_planes[slot];
         h.sigma = t.sigma;
         h.v = t.v;
         if (loop.triangles > 1) {  // a face, unclipped: v is its loop
@@ -1166,6 +1184,9 @@ private:
     // apart by a per-thread window number.
     struct SetupSlots {
         std::unique_ptr<FaceSetup[]> slots{new FaceSetup[kSetupSlots]};
+        // Each slot's hit planes (FaceHit::plane_of), apart: only faces of several triangles
+        // read them, and in the slots they would push the hot fields into more cache lines.
+        std::unique_ptr<DepthPlane[][kMaxHitTriangles]> hit_planes{new DepthPlane[kSetupSlots][kMaxHitTriangles]};
         uint64_t windows = 0;
     };
     static SetupSlots& thread_setups() {
@@ -1173,6 +1194,7 @@ private:
         return slots;
     }
     FaceSetup* m_setups = thread_setups().slots.get();
+    DepthPlane (*m_hit_planes)[kMaxHitTriangles] = thread_setups().hit_planes.get();
     uint64_t m_window_number = ++thread_setups().windows;
 
     // Lazy z-buffer blocks of the current conflict group.
