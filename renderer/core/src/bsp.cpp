@@ -233,23 +233,33 @@ private:
         // whose floor is 328 small faces).
         size_t best = polys.size() * 2 >= m_tree_size ? dominant_plane(polys, eps) : polys.size();
         const bool dominant = best < polys.size();
-        long best_score = -1;
+        // Then the score: each split weighs the split polygon's area in units of the mean here
+        // (at least 1), so a desk top is not cut by every book on it. With the floor taken
+        // first, tiling 64 on tower interior / exterior / office:33: 75 / 623 / 105 ms ->
+        // 69 / 523 / 106 (1.48 -> 1.34 cells per pixel on the interior); six views of the tower
+        // 1511 -> 1273 ms in all, seven of the office 747 -> 746; the flat office (1000-polygon
+        // leaves) 42.8 -> 43.2 on two cores. Weighted by area^1.5: 68 / 491 / 103, the flat
+        // office 45.8. Weighted by area without the floor first: 1056 ms on the exterior.
+        std::vector<double> weight;
+        if (!dominant) weight = split_weights(polys);
+        double best_score = -1;
         const size_t step = std::max<size_t>(1, polys.size() / 128);
         for (size_t c = 0; !dominant && c < polys.size(); c += step) {
             const uint32_t t = polys[c].prim;
-            long front = 0, back = 0, splits = 0;
-            for (const BuildPoly& q : polys) {
+            long front = 0, back = 0;
+            double splits = 0;
+            for (size_t i = 0; i < polys.size(); ++i) {
                 bool f = false, b = false;
-                for (const D3& v : q.v) {
+                for (const D3& v : polys[i].v) {
                     double dd = dot(m_normal[t], v) - m_offset[t];
                     f |= dd > eps;
                     b |= dd < -eps;
                 }
-                splits += f && b;
+                if (f && b) splits += weight[i];
                 front += f && !b;
                 back += b && !f;
             }
-            long score = 64 * splits + std::labs(front - back);
+            const double score = 64 * splits + double(std::labs(front - back));
             if (best_score < 0 || score < best_score) { best_score = score; best = c; }
         }
         const uint32_t plane = polys[best].prim;
@@ -303,6 +313,22 @@ private:
         return index;
     }
 
+    static double area(const BuildPoly& q) {
+        D3 a{0, 0, 0};
+        for (size_t k = 1; k + 1 < q.v.size(); ++k) a = a + cross(q.v[k] - q.v[0], q.v[k + 1] - q.v[0]);
+        return 0.5 * std::sqrt(dot(a, a));
+    }
+
+    // What splitting each polygon costs the score: its area over the mean area, at least 1.
+    static std::vector<double> split_weights(const std::vector<BuildPoly>& polys) {
+        std::vector<double> w(polys.size());
+        double sum = 0;
+        for (size_t i = 0; i < polys.size(); ++i) sum += w[i] = area(polys[i]);
+        const double mean = sum / double(polys.size());
+        for (double& x : w) x = mean > 0 ? std::max(1.0, x / mean) : 1.0;
+        return w;
+    }
+
     // The plane holding the most polygon area (both facings), as the index of its first
     // polygon here, if that is at least kDominantShare of all; else polys.size(). Planes are
     // told apart by their normal to 1e-5 and their offset to 100 eps (ties: the first polygon).
@@ -317,18 +343,15 @@ private:
         entries.reserve(polys.size());
         double total = 0;
         for (size_t c = 0; c < polys.size(); ++c) {
-            const std::vector<D3>& v = polys[c].v;
-            D3 a{0, 0, 0};
-            for (size_t k = 1; k + 1 < v.size(); ++k) a = a + cross(v[k] - v[0], v[k + 1] - v[0]);
-            const double area = 0.5 * std::sqrt(dot(a, a));
-            total += area;
+            const double a = area(polys[c]);
+            total += a;
             D3 n = m_normal[polys[c].prim];
             double d = m_offset[polys[c].prim];
             const double big = std::abs(n.x) >= std::max(std::abs(n.y), std::abs(n.z)) ? n.x
                                : std::abs(n.y) >= std::abs(n.z)                         ? n.y : n.z;
             if (big < 0) { n = n * -1.0; d = -d; }
             entries.push_back({{std::llround(n.x * 1e5), std::llround(n.y * 1e5), std::llround(n.z * 1e5),
-                                std::llround(d / (100 * eps))}, area, c});
+                                std::llround(d / (100 * eps))}, a, c});
         }
         std::sort(entries.begin(), entries.end(), [](const Entry& a, const Entry& b) {
             return std::lexicographical_compare(a.key, a.key + 4, b.key, b.key + 4) ||

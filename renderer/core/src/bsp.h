@@ -91,8 +91,9 @@ constexpr uint32_t kKdLeaf = 3;
 // The tiling section's format and build recipe: 2, BSP nodes carry their subtree's bounds and
 // leaves hold 1000 polygons; 3, the polygons are faces (faces.h), not triangles; 4, a prototype
 // of up to 32768 faces is one BSP tree, splitters the best of 128; 5, a dominant plane (a floor)
-// splits first. Bumped when either changes, so cached packs are rebuilt.
-constexpr uint32_t kTilingStructuresVersion = 5;
+// splits first; 6, splits are weighted by area. Bumped when either changes, so cached packs are
+// rebuilt.
+constexpr uint32_t kTilingStructuresVersion = 6;
 
 struct BspBuildParams {
     // Seed 5.1: "a specified threshold (e.g. 30)". Every split clips polygons to the median
