@@ -271,8 +271,8 @@ def office_part(cfg: Settings, say) -> None:
 
 
 def modeling_part(cfg: Settings, say) -> None:
-    """The tower's module as built against variants modeled more like the seed's (its quads,
-    nothing interpenetrating): what the scene's modeling costs hierarchical tiling."""
+    """The tower's module as built against variants with fewer column sides and with its parts
+    standing on the floor: what the scene's modeling costs hierarchical tiling."""
     from renderer.scenes.tower import tower_scene
 
     S, n = cfg.size, cfg.tower
@@ -281,10 +281,11 @@ def modeling_part(cfg: Settings, say) -> None:
     box, h64 = RenderOptions(algorithm="tiling", samples=64), RenderOptions(algorithm="hzb", samples=64, temporal=False)
     say(f"## What the tower's modeling costs: tower:{n} module variants, {S} x {S}, tiling 64 (box) and hzb 64")
     say()
-    say("The module's columns are 32-sided tubes, and its furniture, partitions and columns sink 1 to 2 cm "
-        "into the slab (renderer/scenes/office.py: no coplanar overlapping faces). Variants: columns of 12 "
-        "sides; every part raised to stand on the floor (`tower_scene(parts_on_floor=True)`); both. The "
-        "benchmark's scene stays as built; these rows say where its cells per pixel go.")
+    say("The module's columns are 32-sided tubes running through the slab, its furniture and partitions "
+        "sink 1 to 2 cm into the slab, and books, monitors and desk items 5 mm into shelves and desk tops "
+        "(renderer/scenes/office.py: no coplanar overlapping faces). Variants: columns of 12 sides; every "
+        "part raised to stand on the floor (`tower_scene(parts_on_floor=True)`; what sinks into shelves and "
+        "desks stays); both. The benchmark's scene stays as built; these rows say where its cells per pixel go.")
     say()
     say("| module | triangles | BSP cuts | interior: tiling ms, cells / pixel (cube + polygon), vs hzb 64 "
         "| exterior: tiling ms, cells / pixel, vs hzb 64 |")

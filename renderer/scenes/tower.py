@@ -183,6 +183,8 @@ def tower_module(column_segments: int = COLUMN_SEGMENTS,
     The defaults are the benchmark's module; the other arguments give its variants for the
     modeling benchmark (columns of fewer sides, parts standing on the floor).
     """
+    if not isinstance(column_segments, (int, np.integer)) or column_segments < 3:
+        raise ValueError(f"columns need at least 3 sides, got {column_segments!r}")
     key = (column_segments, parts_on_floor)
     if key not in _MODULE_CACHE:
         _MODULE_CACHE[key] = _build_module(column_segments, parts_on_floor)
@@ -256,8 +258,15 @@ def tower_scene(n: int = STORIES, column_segments: int = COLUMN_SEGMENTS,
         material_double_sided=np.zeros(len(colors), dtype=bool),
         material_names=[name for name, _ in MATERIALS],
         cameras={"exterior": exterior_camera(n), "interior": interior_camera(n)},
-        name=f"tower:{n}",
+        name=f"tower:{n}" + _variant_suffix(column_segments, parts_on_floor),
     )
+
+
+def _variant_suffix(column_segments: int, parts_on_floor: bool) -> str:
+    """How a variant's name tells it from the benchmark's tower (tower_module)."""
+    parts = ([f"{column_segments}-sided columns"] if column_segments != COLUMN_SEGMENTS else []) + \
+            (["parts on the floor"] if parts_on_floor else [])
+    return f" ({', '.join(parts)})" if parts else ""
 
 
 # --- Cameras ---------------------------------------------------------------------------------

@@ -65,6 +65,7 @@ def test_module_variants_for_the_modeling_benchmark():
     assert (raised[moved][:, [0, 2]] == positions[moved][:, [0, 2]]).all()
     slab = np.isin(materials, [MATERIAL_INDEX[m] for m in ("carpet", "ceiling", "concrete")])
     others = np.unique(indices[~slab])
+    assert not moved[np.unique(indices[slab])].any()
     assert (raised[others, 1] >= FLOOR_Y).all()
     assert (positions[others, 1] < FLOOR_Y).any()  # the benchmark's module does sink its parts
     # Fewer column sides: only the columns' triangles go.
@@ -72,7 +73,11 @@ def test_module_variants_for_the_modeling_benchmark():
     _, fewer, fewer_materials = tower_module(column_segments=12)
     assert (materials == column).sum() == 16 * 32 * 2 and (fewer_materials == column).sum() == 16 * 12 * 2
     assert len(indices) - len(fewer) == 16 * 20 * 2
-    assert tower_scene(2, column_segments=12).prototypes[0].triangle_count == len(fewer)
+    variant = tower_scene(2, column_segments=12, parts_on_floor=True)
+    assert variant.prototypes[0].triangle_count == len(fewer)
+    assert variant.name == "tower:2 (12-sided columns, parts on the floor)" and tower_scene(2).name == "tower:2"
+    with pytest.raises(ValueError, match="at least 3 sides"):
+        tower_module(column_segments=2)
 
 
 def test_lowest_stories_are_the_towers_spec():

@@ -217,8 +217,8 @@ private:
     uint32_t build_bsp(std::vector<BuildPoly>& polys, double eps) {
         if (polys.empty()) return kNone;
         if (m_cuts.size() > m_budget) throw BudgetExceeded{};
-        // Splitter: among 128 candidates (every n/128-th polygon of the n here), the one that
-        // splits least, then balances best. Every split adds a fragment and a cut edge to tile.
+        // Splitter: among 128 candidates (every n/128-th polygon of the n here), the one with the
+        // least 64 x splits + imbalance. Every split adds a fragment and a cut edge to tile.
         // Tiling 64 on faces with 1000-polygon leaves, tower interior / exterior / office:33:
         // 32 candidates, splits weighted 16: 102 / 993 / 118 ms; weighted 64: 91 / 900 / 115;
         // 128 candidates: 85 / 762 / 114 (the flat 5M-triangle office's build: 51 s). Weighting
@@ -331,7 +331,10 @@ private:
 
     // The plane holding the most polygon area (both facings), as the index of its first
     // polygon here, if that is at least kDominantShare of all; else polys.size(). Planes are
-    // told apart by their normal to 1e-5 and their offset to 100 eps (ties: the first polygon).
+    // told apart by their normal rounded to 1e-5 and their offset to 100 eps, a grid, not a
+    // tolerance: nearly equal planes may round apart, which only makes one look smaller. Ties:
+    // the first polygon (in the tower, carpet and ceiling hold 256 m2 each; the carpet comes
+    // first, and the ceiling first would be as good: the floor would be the next node's).
     static constexpr double kDominantShare = 0.1;
     size_t dominant_plane(const std::vector<BuildPoly>& polys, double eps) const {
         struct Entry {
@@ -345,13 +348,15 @@ private:
         for (size_t c = 0; c < polys.size(); ++c) {
             const double a = area(polys[c]);
             total += a;
-            D3 n = m_normal[polys[c].prim];
-            double d = m_offset[polys[c].prim];
-            const double big = std::abs(n.x) >= std::max(std::abs(n.y), std::abs(n.z)) ? n.x
-                               : std::abs(n.y) >= std::abs(n.z)                         ? n.y : n.z;
-            if (big < 0) { n = n * -1.0; d = -d; }
-            entries.push_back({{std::llround(n.x * 1e5), std::llround(n.y * 1e5), std::llround(n.z * 1e5),
-                                std::llround(d / (100 * eps))}, a, c});
+            const D3 n = m_normal[polys[c].prim];
+            Entry e{{std::llround(n.x * 1e5), std::llround(n.y * 1e5), std::llround(n.z * 1e5),
+                     std::llround(m_offset[polys[c].prim] / (100 * eps))}, a, c};
+            // Both facings alike: the rounded key negated (llround is odd) so that its first
+            // non-zero normal component is positive.
+            const int64_t lead = e.key[0] != 0 ? e.key[0] : (e.key[1] != 0 ? e.key[1] : e.key[2]);
+            if (lead < 0)
+                for (int64_t& k : e.key) k = -k;
+            entries.push_back(e);
         }
         std::sort(entries.begin(), entries.end(), [](const Entry& a, const Entry& b) {
             return std::lexicographical_compare(a.key, a.key + 4, b.key, b.key + 4) ||
@@ -367,7 +372,7 @@ private:
             if (area > best_area || (area == best_area && first < best)) { best_area = area; best = first; }
             i = j;
         }
-        return best_area >= kDominantShare * total ? best : polys.size();
+        return best_area > 0 && best_area >= kDominantShare * total ? best : polys.size();
     }
 
     void emit_fragment(const BuildPoly& q) {

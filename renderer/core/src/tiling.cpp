@@ -63,10 +63,11 @@ enum class Mode { Tile, Probe, ZCollect };
 // convex polygon's edges own exactly the samples its triangles own, on diagonals and vertices
 // too. (The fill rule's owning directions form a half-plane, and at a vertex every diagonal
 // points between the two edges, so it is owned when both edges are, and not when neither is.)
-// A face clips to at most its vertices + 5 (the near plane and the guard band's four sides), so
-// a clipped triangle's fan has at most this many triangles.
+// A face clips to at most its vertices + 5 (the near plane and the guard band's four sides). A
+// clipped face is drawn as its triangles, so only a lone triangle is drawn clipped: as a fan of
+// at most 3 + 5 - 2 triangles; an unclipped face has at most kMaxFaceTriangles.
 constexpr int kMaxClippedVertices = kMaxFaceVertices + 5;
-constexpr int kMaxHitTriangles = kMaxClippedVertices - 2;
+constexpr int kMaxHitTriangles = std::max(kMaxFaceTriangles, 3 + 5 - 2);
 
 struct FaceHit {
     int triangles = 0, sigma = 1;
@@ -98,7 +99,7 @@ struct FaceHit {
         return planes[i];
     }
     mutable uint32_t planes_made = 0;
-    DepthPlane* planes = nullptr;  // kMaxHitTriangles of them, at the end of the face's setup
+    DepthPlane* planes = nullptr;  // kMaxHitTriangles of them, the slot's (SetupSlots::hit_planes)
 };
 
 struct TilePoly {
@@ -564,6 +565,7 @@ private:
             for (int i = 0; i < loop.triangles; ++i)
                 for (int k = 0; k < 3; ++k) h.corner[i][k] = loop.corner[i][k];
         } else {  // a triangle; clipped, the z-buffer draws its fan
+            if (count - 2 > kMaxHitTriangles) return t;  // (never: a triangle clips to 8 vertices)
             h.triangles = count - 2;
             h.fan = true;
         }
