@@ -366,10 +366,11 @@ private:
         size_t best = polys.size();
         for (size_t i = 0; i < entries.size();) {
             size_t j = i;
-            double area = 0;
-            size_t first = entries[i].index;
-            for (; j < entries.size() && std::equal(entries[i].key, entries[i].key + 4, entries[j].key); ++j) area += entries[j].area;
-            if (area > best_area || (area == best_area && first < best)) { best_area = area; best = first; }
+            double plane_area = 0;
+            const size_t first = entries[i].index;
+            for (; j < entries.size() && std::equal(entries[i].key, entries[i].key + 4, entries[j].key); ++j)
+                plane_area += entries[j].area;
+            if (plane_area > best_area || (plane_area == best_area && first < best)) { best_area = plane_area; best = first; }
             i = j;
         }
         return best_area > 0 && best_area >= kDominantShare * total ? best : polys.size();
