@@ -94,6 +94,8 @@ def builtin_pack(ref: str, cache_dir: str | os.PathLike) -> Path | None:
     if not _PROCEDURAL_SPEC(ref):
         return None
     sources = sorted(Path(renderer.scenes.__file__).parent.glob("*.py"))
+    # The core's tiling-structure recipe too: a pack from an older recipe is rebuilt here, once,
+    # instead of its tiling section being dropped and rebuilt in every worker process.
     digest = hashlib.sha256(f"{ref}|{PACK_FORMAT_VERSION}|{_core.TILING_STRUCTURES_VERSION}".encode())
     for path in sources:
         digest.update(path.read_bytes())

@@ -13,15 +13,6 @@ namespace hiviz {
 
 namespace {
 
-struct D3 {
-    double x, y, z;
-};
-D3 operator+(D3 a, D3 b) { return {a.x + b.x, a.y + b.y, a.z + b.z}; }
-D3 operator-(D3 a, D3 b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
-D3 operator*(D3 a, double s) { return {a.x * s, a.y * s, a.z * s}; }
-double dot(D3 a, D3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
-D3 cross(D3 a, D3 b) { return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x}; }
-
 // A convex polygon being clipped, with the source (facet) of the edge leaving each vertex.
 struct BuildPoly {
     uint32_t prim;
@@ -231,7 +222,9 @@ private:
         // exterior 664 -> 603, office:33 117 -> 105 (2.28 -> 1.91), and 13 views of the two
         // all faster (the largest face first instead helped the tower and not the office,
         // whose floor is 328 small faces).
-        size_t best = polys.size() * 2 >= m_tree_size ? dominant_plane(polys, eps) : polys.size();
+        std::vector<double> areas(polys.size());
+        for (size_t i = 0; i < polys.size(); ++i) areas[i] = area(polys[i]);
+        size_t best = polys.size() * 2 >= m_tree_size ? dominant_plane(polys, areas, eps) : polys.size();
         const bool dominant = best < polys.size();
         // Then the score: each split weighs the split polygon's area in units of the mean here
         // (at least 1), so a desk top is not cut by every book on it. With the floor taken
@@ -241,7 +234,7 @@ private:
         // leaves) 42.8 -> 43.2 on two cores. Weighted by area^1.5: 68 / 491 / 103, the flat
         // office 45.8. Weighted by area without the floor first: 1056 ms on the exterior.
         std::vector<double> weight;
-        if (!dominant) weight = split_weights(polys);
+        if (!dominant) weight = split_weights(areas);
         double best_score = -1;
         const size_t step = std::max<size_t>(1, polys.size() / 128);
         for (size_t c = 0; !dominant && c < polys.size(); c += step) {
@@ -320,12 +313,10 @@ private:
     }
 
     // What splitting each polygon costs the score: its area over the mean area, at least 1.
-    static std::vector<double> split_weights(const std::vector<BuildPoly>& polys) {
-        std::vector<double> w(polys.size());
-        double sum = 0;
-        for (size_t i = 0; i < polys.size(); ++i) sum += w[i] = area(polys[i]);
-        const double mean = sum / double(polys.size());
-        for (double& x : w) x = mean > 0 ? std::max(1.0, x / mean) : 1.0;
+    static std::vector<double> split_weights(const std::vector<double>& areas) {
+        const double mean = std::accumulate(areas.begin(), areas.end(), 0.0) / double(areas.size());
+        std::vector<double> w(areas.size());
+        for (size_t i = 0; i < areas.size(); ++i) w[i] = mean > 0 ? std::max(1.0, areas[i] / mean) : 1.0;
         return w;
     }
 
@@ -336,7 +327,7 @@ private:
     // the first polygon (in the tower, carpet and ceiling hold 256 m2 each; the carpet comes
     // first, and the ceiling first would be as good: the floor would be the next node's).
     static constexpr double kDominantShare = 0.1;
-    size_t dominant_plane(const std::vector<BuildPoly>& polys, double eps) const {
+    size_t dominant_plane(const std::vector<BuildPoly>& polys, const std::vector<double>& areas, double eps) const {
         struct Entry {
             int64_t key[4];
             double area;
@@ -346,7 +337,7 @@ private:
         entries.reserve(polys.size());
         double total = 0;
         for (size_t c = 0; c < polys.size(); ++c) {
-            const double a = area(polys[c]);
+            const double a = areas[c];
             total += a;
             const D3 n = m_normal[polys[c].prim];
             Entry e{{std::llround(n.x * 1e5), std::llround(n.y * 1e5), std::llround(n.z * 1e5),

@@ -9,13 +9,6 @@ namespace hiviz {
 
 namespace {
 
-struct D3 {
-    double x, y, z;
-};
-D3 operator-(D3 a, D3 b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
-double dot(D3 a, D3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
-D3 cross(D3 a, D3 b) { return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x}; }
-
 D3 position(const Prototype& p, uint32_t v) {
     const Vec3 f = p.vertex(v);
     return {f.x, f.y, f.z};

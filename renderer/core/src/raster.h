@@ -45,9 +45,6 @@ inline SampleRect intersect(const SampleRect& a, const SampleRect& b) {
     return {a.x0 > b.x0 ? a.x0 : b.x0, a.y0 > b.y0 ? a.y0 : b.y0, a.x1 < b.x1 ? a.x1 : b.x1, a.y1 < b.y1 ? a.y1 : b.y1};
 }
 
-// Calls visit(gx, gy, w) for every sample of `clip` inside triangle (a, b, c), in row order;
-// stops and returns true as soon as visit returns true. `inclusive` counts samples on every
-// edge as inside (for conservative tests of cube faces, not for drawing).
 // The fill rule: an edge p -> q (d = q - p) owns the samples on it when it runs up the screen,
 // or exactly right; a shared edge runs both ways, so exactly one of its triangles owns them.
 inline bool edge_owns(int64_t dx, int64_t dy) { return dy < 0 || (dy == 0 && dx > 0); }
@@ -80,6 +77,9 @@ struct DepthPlane {
     }
 };
 
+// Calls visit(gx, gy, w) for every sample of `clip` inside triangle (a, b, c), in row order;
+// stops and returns true as soon as visit returns true. `inclusive` counts samples on every
+// edge as inside (for conservative tests of cube faces, not for drawing).
 template <class Visit>
 bool raster_triangle(ScreenVertex a, ScreenVertex b, ScreenVertex c, const SamplePattern& pattern,
                      const SampleRect& clip, bool inclusive, Visit&& visit) {

@@ -57,18 +57,18 @@ TileEdge fill_rule_edge(const ScreenVertex& p, const ScreenVertex& q) {
 
 enum class Mode { Tile, Probe, ZCollect };
 
-// A polygon tiled whole that the z-buffer draws as several triangles: a face (faces.h), or a
-// triangle clipped into a fan (v0, vk, vk+1). It says which triangle a sample shows, for its id
-// and depth (each has its own depth plane in the z-buffer). Coverage needs nothing of it: a
-// convex polygon's edges own exactly the samples its triangles own, on diagonals and vertices
-// too. (The fill rule's owning directions form a half-plane, and at a vertex every diagonal
-// points between the two edges, so it is owned when both edges are, and not when neither is.)
 // A face clips to at most its vertices + 5 (the near plane and the guard band's four sides). A
 // clipped face is drawn as its triangles, so only a lone triangle is drawn clipped: as a fan of
 // at most 3 + 5 - 2 triangles; an unclipped face has at most kMaxFaceTriangles.
 constexpr int kMaxClippedVertices = kMaxFaceVertices + 5;
 constexpr int kMaxHitTriangles = std::max(kMaxFaceTriangles, 3 + 5 - 2);
 
+// A polygon tiled whole that the z-buffer draws as several triangles: a face (faces.h), or a
+// triangle clipped into a fan (v0, vk, vk+1). It says which triangle a sample shows, for its id
+// and depth (each has its own depth plane in the z-buffer). Coverage needs nothing of it: a
+// convex polygon's edges own exactly the samples its triangles own, on diagonals and vertices
+// too. (The fill rule's owning directions form a half-plane, and at a vertex every diagonal
+// points between the two edges, so it is owned when both edges are, and not when neither is.)
 struct FaceHit {
     int triangles = 0, sigma = 1;
     bool fan = false;                 // a clipped triangle's fan: one primitive
@@ -704,11 +704,8 @@ private:
                 // The cut is not seen at all (behind the near plane, or projecting to a
                 // point): the visible part lies on one side; that piece keeps it, the other
                 // gets nothing.
-                const Vec3 normal = t.normal;
-                const double d1[3] = {double(Q.x) - P.x, double(Q.y) - P.y, double(Q.z) - P.z};
-                const double d2[3] = {inner[0] - P.x, inner[1] - P.y, inner[2] - P.z};
-                const double cr[3] = {d1[1] * d2[2] - d1[2] * d2[1], d1[2] * d2[0] - d1[0] * d2[2], d1[0] * d2[1] - d1[1] * d2[0]};
-                const double s = cr[0] * normal.x + cr[1] * normal.y + cr[2] * normal.z;
+                const D3 p{P.x, P.y, P.z}, q{Q.x, Q.y, Q.z}, in{inner[0], inner[1], inner[2]};
+                const double s = dot(cross(q - p, in - p), D3{t.normal.x, t.normal.y, t.normal.z});
                 if ((s > 0) != (side == 1)) return false;
                 continue;
             }
