@@ -66,7 +66,7 @@ def main() -> int:
 
     preload()
     import worker.windows  # noqa: F401
-    from renderer.pack import write_pack
+    from renderer.pack import core_structures, write_pack
     from renderer.scenes import load_scene_spec
     from worker.scenes import load_scene
 
@@ -75,7 +75,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for ref in args.scenes:
             scene = load_scene_spec(ref)
-            blob = scene.to_core().octree_blob()
+            blob = core_structures(scene.to_core())  # as worker/scenes.py packs it: tiling's too
             pack = Path(tmp) / f"{ref.replace(':', '-')}.hvpack"
             write_pack(scene, pack, blob)
             del scene, blob
