@@ -738,9 +738,14 @@ private:
 
     // Where `tp` goes in the pyramid: its smallest enclosing cell, and what the bounding-box test
     // (4.3) said on the way there.
+    struct CellRect {
+        int x0, y0, x1, y1;
+    };
+
     struct Placement {
         int l = 0, cx = 0, cy = 0;
         enum Verdict { Hidden, ShowsVacant, Tile } verdict = Tile;
+        CellRect bounds{};  // the level-0 cells under the polygon's bounds
     };
 
     // The path from the root to the smallest cell enclosing `tp`'s bounds, then the bounding-box
@@ -764,6 +769,7 @@ private:
         at.l = l;
         at.cx = fxa >> (3 * l);
         at.cy = fya >> (3 * l);
+        at.bounds = {fxa, fya, fxb, fyb};
         bool vacant_path = false;
         for (int a = m_pyr.root(); a > l; --a) {
             const int ax = fxa >> (3 * a), ay = fya >> (3 * a);
@@ -791,6 +797,7 @@ private:
         m_visits = &visits;
         m_poly = &tp;
         m_mode = mode;
+        m_bounds = at.bounds;
         // Edge values at the enclosing cell's top-left corner.
         const int64_t S = m_S0 << (3 * at.l);
         const int64_t X0 = m_OX + at.cx * S, Y0 = m_OY + at.cy * S;
@@ -870,6 +877,7 @@ private:
             if (mode_is(Mode::Probe) && (cell.v & pc)) return true;
             active = ~(cell.c | pv);  // z mode also descends into vacant cells: it needs depths
         }
+        active &= bounds_mask(l, cx, cy);
         int64_t child[kMaxEdges];
         while (active) {
             const int b = __builtin_ctzll(active);
@@ -895,6 +903,20 @@ private:
     }
 
     bool mode_is(Mode m) const { return m_mode == m; }
+
+    // The subcells of cell (l, cx, cy) that the polygon's bounding box reaches. An addition to
+    // LISTING 1: near a vertex the edges' conservative masks leave subcells active that lie
+    // inside every edge's band but outside the polygon; the box marks them vacant, so they are
+    // never visited (ARCHITECTURE.md, "Tiling").
+    Mask64 bounds_mask(int l, int cx, int cy) const {
+        const int sh = 3 * (l - 1);
+        const int xa = std::max(0, (m_bounds.x0 >> sh) - cx * 8), xb = std::min(7, (m_bounds.x1 >> sh) - cx * 8);
+        const int ya = std::max(0, (m_bounds.y0 >> sh) - cy * 8), yb = std::min(7, (m_bounds.y1 >> sh) - cy * 8);
+        if (xa > xb || ya > yb) return 0;
+        const Mask64 cols = (0xFFu >> (7 - xb)) & (0xFFu << xa);
+        const Mask64 rows = (kAllOnes >> (8 * (7 - yb))) & (kAllOnes << (8 * ya));
+        return (cols * 0x0101010101010101ull) & rows;
+    }
 
     // tile_poly at level 0: a one-bit mask of the cell's samples.
     bool tile_fine(int cx, int cy, uint32_t edges, const int64_t* E) {
@@ -1140,10 +1162,6 @@ private:
         tp.color = quantize_color(rgb.x, rgb.y, rgb.z, 1.f);
     }
 
-    struct CellRect {
-        int x0, y0, x1, y1;
-    };
-
     const Scene& m_scene;
     const TilingStructures& m_tiling;
     const Camera& m_camera;
@@ -1178,6 +1196,7 @@ private:
     TilePoly* m_poly = nullptr;
     Mode m_mode = Mode::Tile;
     CellRect m_rx{};
+    CellRect m_bounds{};  // the tiled polygon's (Placement::bounds)
 
     // The face setup slots, one set per thread (a window's own would cost clearing all of them), told
     // apart by a per-thread window number.
