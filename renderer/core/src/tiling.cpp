@@ -736,22 +736,27 @@ private:
 
     // --- into the pyramid (4.3, 9) --------------------------------------------------------------
 
-    // Where `tp` goes in the pyramid: its smallest enclosing cell, and what the bounding-box test
-    // (4.3) said on the way there.
     struct CellRect {
         int x0, y0, x1, y1;
     };
 
+    // Where `tp` goes in the pyramid: the (at most 2 x 2) cells of the finest level whose cells
+    // are as large as its bounds, and what the bounding-box test (4.3) said on the way there.
     struct Placement {
-        int l = 0, cx = 0, cy = 0;
+        int l = 0, n = 0;     // the level and number of the cells to tile
+        int cx[4], cy[4];     // the cells, of which `tile` (bit k) are tiled
+        unsigned tile = 0;
         enum Verdict { Hidden, ShowsVacant, Tile } verdict = Tile;
         CellRect bounds{};  // the level-0 cells under the polygon's bounds
     };
 
-    // The path from the root to the smallest cell enclosing `tp`'s bounds, then the bounding-box
-    // test: a covered ancestor or a rectangle with no vacant sample hides the polygon; a vacant
-    // ancestor means the whole enclosing cell is vacant (its masks pristine). Needs only the
-    // bounds, so a fragment is placed before its edges are set up, and a hidden one never is.
+    // The cells to tile `tp` into, and the bounding-box test: a covered ancestor or a rectangle
+    // with no vacant sample hides a cell; a vacant ancestor means the cell is vacant (its masks
+    // pristine). Needs only the bounds, so a fragment is placed before its edges are set up, and
+    // a hidden one never is. The seed tiles into the smallest enclosing cell (4.3); a small
+    // polygon that straddles a coarse cell's border would then start at that coarse cell (the
+    // root for one on the window's middle line) and visit every level down to its size, twice,
+    // with the box test (ARCHITECTURE.md, "Tiling").
     Placement place(TilePoly& tp, Mode mode, std::vector<std::vector<uint32_t>>& visits) {
         m_visits = &visits;
         m_poly = &tp;
@@ -764,49 +769,68 @@ private:
             fxb = int(std::clamp<int64_t>(floor_div(tp.maxX - m_OX, m_S0), 0, fxb));
             fyb = int(std::clamp<int64_t>(floor_div(tp.maxY - m_OY, m_S0), 0, fyb));
         }
-        int l = 0;
-        while (l < m_pyr.root() && ((fxa >> (3 * l)) != (fxb >> (3 * l)) || (fya >> (3 * l)) != (fyb >> (3 * l)))) ++l;
-        at.l = l;
-        at.cx = fxa >> (3 * l);
-        at.cy = fya >> (3 * l);
         at.bounds = {fxa, fya, fxb, fyb};
-        bool vacant_path = false;
-        for (int a = m_pyr.root(); a > l; --a) {
-            const int ax = fxa >> (3 * a), ay = fya >> (3 * a);
-            // Reading the ancestors' masks on the way down is counted apart from the cells the
-            // seed counts (tiling starts at the smallest enclosing cell, 4.3).
-            if (m_count_visits) ++stats.cells_visited_path;
-            const int bx = (fxa >> (3 * (a - 1))) & 7, by = (fya >> (3 * (a - 1))) & 7;
-            const Mask64 bit = Mask64(1) << (by * 8 + bx);
-            const TriageMask& m = m_pyr.triage(a, ax, ay);
-            if (m.c & bit) { at.verdict = Placement::Hidden; return at; }
-            if (m.v & bit) { vacant_path = true; break; }
+        int l = 0;
+        while (l < m_pyr.root() && ((fxb >> (3 * l)) - (fxa >> (3 * l)) > 1 || (fyb >> (3 * l)) - (fya >> (3 * l)) > 1)) ++l;
+        at.l = l;
+        const int xa = fxa >> (3 * l), xb = fxb >> (3 * l), ya = fya >> (3 * l), yb = fyb >> (3 * l);
+        bool box_tested = tp.inst == kNone;  // the bounding-box test is for the model's polygons
+        bool counted = false;
+        for (int y = ya; y <= yb; ++y) {
+            for (int x = xa; x <= xb; ++x) {
+                const int k = at.n++;
+                at.cx[k] = x;
+                at.cy[k] = y;
+                bool vacant_path = false, covered = false;
+                for (int a = m_pyr.root(); a > l && !covered && !vacant_path; --a) {
+                    // Reading the ancestors' masks on the way down is counted apart from the
+                    // cells the seed counts (tiling starts at the enclosing cells, 4.3).
+                    if (m_count_visits) ++stats.cells_visited_path;
+                    const int bx = (x >> (3 * (a - 1 - l))) & 7, by = (y >> (3 * (a - 1 - l))) & 7;
+                    const Mask64 bit = Mask64(1) << (by * 8 + bx);
+                    const TriageMask& m = m_pyr.triage(a, x >> (3 * (a - l)), y >> (3 * (a - l)));
+                    covered = m.c & bit;
+                    vacant_path = m.v & bit;
+                }
+                if (covered) continue;
+                if (vacant_path) {
+                    if (mode == Mode::Probe) { at.verdict = Placement::ShowsVacant; return at; }
+                } else if (!box_tested) {
+                    // Once one cell shows the box visible, the others are tiled untested: tile_poly
+                    // skips their covered subcells as the test would.
+                    if (!counted) ++stats.prims_tested;
+                    counted = true;
+                    m_rx = at.bounds;
+                    if (!rect_visible(l, x, y)) continue;
+                    box_tested = true;
+                }
+                at.tile |= 1u << k;
+            }
         }
-        if (mode == Mode::Probe && vacant_path) { at.verdict = Placement::ShowsVacant; return at; }
-        if (tp.inst != kNone && !vacant_path) {
-            ++stats.prims_tested;
-            m_rx = {fxa, fya, fxb, fyb};
-            if (!rect_visible(l, at.cx, at.cy)) at.verdict = Placement::Hidden;
-        }
+        if (!at.tile) at.verdict = Placement::Hidden;
         return at;
     }
 
-    // tile_poly from the placed cell (LISTING 1); in probe mode, whether it covers a vacant sample.
+    // tile_poly from the placed cells (LISTING 1); in probe mode, whether it covers a vacant sample.
     bool tile_placed(TilePoly& tp, const Placement& at, Mode mode, std::vector<std::vector<uint32_t>>& visits) {
         if (at.verdict != Placement::Tile) return at.verdict == Placement::ShowsVacant;
         m_visits = &visits;
         m_poly = &tp;
         m_mode = mode;
         m_bounds = at.bounds;
-        // Edge values at the enclosing cell's top-left corner.
         const int64_t S = m_S0 << (3 * at.l);
-        const int64_t X0 = m_OX + at.cx * S, Y0 = m_OY + at.cy * S;
-        int64_t E[kMaxEdges];
-        for (int i = 0; i < tp.n; ++i) E[i] = tp.e[i].at(X0, Y0);
         const uint32_t all = tp.n == 32 ? 0xFFFFFFFFu : ((1u << tp.n) - 1);
-        const bool r = at.l == 0 ? tile_fine(at.cx, at.cy, all, E) : tile(at.l, at.cx, at.cy, all, E);
-        if (mode == Mode::Tile) m_pyr.propagate_up(at.l, at.cx, at.cy);
-        return r;
+        for (int k = 0; k < at.n; ++k) {
+            if (!(at.tile >> k & 1)) continue;
+            // Edge values at the cell's top-left corner.
+            const int64_t X0 = m_OX + at.cx[k] * S, Y0 = m_OY + at.cy[k] * S;
+            int64_t E[kMaxEdges];
+            for (int i = 0; i < tp.n; ++i) E[i] = tp.e[i].at(X0, Y0);
+            const bool r = at.l == 0 ? tile_fine(at.cx[k], at.cy[k], all, E) : tile(at.l, at.cx[k], at.cy[k], all, E);
+            if (mode == Mode::Tile) m_pyr.propagate_up(at.l, at.cx[k], at.cy[k]);
+            if (r && mode == Mode::Probe) return true;
+        }
+        return false;
     }
 
     // Tiles `tp` into the smallest pyramid cell enclosing its bounds, after the bounding-box
