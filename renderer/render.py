@@ -70,25 +70,48 @@ def window_grid(width: int, height: int, size: int) -> list[tuple[int, int, int,
             for y in range(0, height, size) for x in range(0, width, size)]
 
 
+class FrameCanvas:
+    """A frame-sized result that window results are pasted into, from any thread: windows do not
+    overlap, and numpy copies without the GIL, so pasting runs beside the other windows' rendering
+    instead of after the last of them (a 512 x 512 frame of 16 windows: 6 ms)."""
+
+    def __init__(self, width: int, height: int, covered: bool = False):
+        # `covered`: the windows pasted will cover the frame, so nothing needs clearing first.
+        def full(shape, value, dtype):
+            return np.empty(shape, dtype) if covered else np.full(shape, value, dtype)
+
+        self.width, self.height = width, height
+        self.rgba = full((height, width, 4), 0, np.float32)
+        self.z = full((height, width), np.inf, np.float32)
+        self.prim = full((height, width), NO_HIT, np.uint32)
+        self.inst = full((height, width), NO_HIT, np.uint32)
+        self.work = {k: full((height, width), 0, np.float32) for k in WORK_IMAGES}
+
+    def paste(self, p: WindowResult) -> None:
+        x, y, w, h = p.window
+        self.rgba[y:y + h, x:x + w] = p.rgba
+        self.z[y:y + h, x:x + w] = p.z
+        self.prim[y:y + h, x:x + w] = p.prim_id
+        self.inst[y:y + h, x:x + w] = p.instance_id
+        for k in WORK_IMAGES:
+            self.work[k][y:y + h, x:x + w] = p.work[k]
+
+    def result(self, stats_of: list[dict[str, float]]) -> WindowResult:
+        """The frame, its stats the sums of the windows'."""
+        stats: dict[str, float] = {}
+        for part in stats_of:
+            for k, v in part.items():
+                stats[k] = stats.get(k, 0) + v
+        return WindowResult((0, 0, self.width, self.height), self.rgba, self.z, self.prim, self.inst,
+                            self.work, stats, None)
+
+
 def stitch(width: int, height: int, parts: list[WindowResult]) -> WindowResult:
     """Copy window results into one frame-sized result; stats are summed."""
-    rgba = np.zeros((height, width, 4), np.float32)
-    z = np.full((height, width), np.inf, np.float32)
-    prim = np.full((height, width), NO_HIT, np.uint32)
-    inst = np.full((height, width), NO_HIT, np.uint32)
-    work = {k: np.zeros((height, width), np.float32) for k in WORK_IMAGES}
-    stats: dict[str, float] = {}
+    canvas = FrameCanvas(width, height)
     for p in parts:
-        x, y, w, h = p.window
-        rgba[y:y + h, x:x + w] = p.rgba
-        z[y:y + h, x:x + w] = p.z
-        prim[y:y + h, x:x + w] = p.prim_id
-        inst[y:y + h, x:x + w] = p.instance_id
-        for k in WORK_IMAGES:
-            work[k][y:y + h, x:x + w] = p.work[k]
-        for k, v in p.stats.items():
-            stats[k] = stats.get(k, 0) + v
-    return WindowResult((0, 0, width, height), rgba, z, prim, inst, work, stats, None)
+        canvas.paste(p)
+    return canvas.result([p.stats for p in parts])
 
 
 _POOLS: dict[tuple[int, int], ThreadPoolExecutor] = {}
@@ -118,16 +141,21 @@ def render_frame(core_scene, camera: Camera, options: RenderOptions, window: int
         windows = window_grid(camera.width, camera.height, window)
     previous = previous or {}
 
-    def one(rect):
-        return render_window(core_scene, camera, rect, options, previous.get(rect))
+    if len(windows) == 1:
+        result = render_window(core_scene, camera, windows[0], options, previous.get(windows[0]))
+        result.visible = {windows[0]: result.visible}
+        return result
+    canvas = FrameCanvas(camera.width, camera.height, covered=True)  # the grid covers the frame
 
-    if threads > 1 and len(windows) > 1:
-        parts = list(_thread_pool(threads).map(one, windows))
+    def one(rect):
+        part = render_window(core_scene, camera, rect, options, previous.get(rect))
+        canvas.paste(part)
+        return part.stats, part.visible
+
+    if threads > 1:
+        done = list(_thread_pool(threads).map(one, windows))
     else:
-        parts = [one(r) for r in windows]
-    if len(parts) == 1:
-        result = parts[0]
-    else:
-        result = stitch(camera.width, camera.height, parts)
-    result.visible = {p.window: p.visible for p in parts}
+        done = [one(r) for r in windows]
+    result = canvas.result([stats for stats, _ in done])
+    result.visible = {rect: visible for rect, (_, visible) in zip(windows, done)}
     return result
