@@ -774,6 +774,23 @@ private:
         while (l < m_pyr.root() && ((fxb >> (3 * l)) - (fxa >> (3 * l)) > 1 || (fyb >> (3 * l)) - (fya >> (3 * l)) > 1)) ++l;
         at.l = l;
         const int xa = fxa >> (3 * l), xb = fxb >> (3 * l), ya = fya >> (3 * l), yb = fyb >> (3 * l);
+        // Reading the ancestors' masks on the way down is counted apart from the cells the seed
+        // counts (tiling starts at the enclosing cells, 4.3). The cells share their path down to
+        // the smallest cell enclosing them all, read once.
+        auto step = [&](int a, int x, int y, bool& covered, bool& vacant) {
+            if (m_count_visits) ++stats.cells_visited_path;
+            const int bx = (x >> (3 * (a - 1 - l))) & 7, by = (y >> (3 * (a - 1 - l))) & 7;
+            const TriageMask& m = m_pyr.triage(a, x >> (3 * (a - l)), y >> (3 * (a - l)));
+            covered = m.c >> (by * 8 + bx) & 1;
+            vacant = m.v >> (by * 8 + bx) & 1;
+        };
+        int shared = l;  // the level of the smallest cell enclosing them all
+        while (shared < m_pyr.root() && ((xa >> (3 * (shared - l))) != (xb >> (3 * (shared - l))) ||
+                                         (ya >> (3 * (shared - l))) != (yb >> (3 * (shared - l))))) ++shared;
+        bool shared_vacant = false, shared_covered = false;
+        for (int a = m_pyr.root(); a > shared && !shared_covered && !shared_vacant; --a) step(a, xa, ya, shared_covered, shared_vacant);
+        if (shared_covered) { at.verdict = Placement::Hidden; return at; }
+        if (shared_vacant && mode == Mode::Probe) { at.verdict = Placement::ShowsVacant; return at; }
         bool box_tested = tp.inst == kNone;  // the bounding-box test is for the model's polygons
         bool counted = false;
         for (int y = ya; y <= yb; ++y) {
@@ -781,17 +798,8 @@ private:
                 const int k = at.n++;
                 at.cx[k] = x;
                 at.cy[k] = y;
-                bool vacant_path = false, covered = false;
-                for (int a = m_pyr.root(); a > l && !covered && !vacant_path; --a) {
-                    // Reading the ancestors' masks on the way down is counted apart from the
-                    // cells the seed counts (tiling starts at the enclosing cells, 4.3).
-                    if (m_count_visits) ++stats.cells_visited_path;
-                    const int bx = (x >> (3 * (a - 1 - l))) & 7, by = (y >> (3 * (a - 1 - l))) & 7;
-                    const Mask64 bit = Mask64(1) << (by * 8 + bx);
-                    const TriageMask& m = m_pyr.triage(a, x >> (3 * (a - l)), y >> (3 * (a - l)));
-                    covered = m.c & bit;
-                    vacant_path = m.v & bit;
-                }
+                bool vacant_path = shared_vacant, covered = false;
+                for (int a = shared; a > l && !covered && !vacant_path; --a) step(a, x, y, covered, vacant_path);
                 if (covered) continue;
                 if (vacant_path) {
                     if (mode == Mode::Probe) { at.verdict = Placement::ShowsVacant; return at; }
