@@ -133,3 +133,43 @@ def test_work_images_and_stats(crossing_scene, camera):
     bits = 8 * s["coverage_pyramid_bytes"] / s["samples"]
     assert 1.0 <= bits < 1.1
     assert 0 < s["cells_visited_polygon"] / pixels < 5
+
+
+def _pixel_point(x: float, y: float, size: int) -> list[float]:
+    """The point at depth 1 that square_camera(size) shows at pixel position (x, y)."""
+    return [2 * x / size - 1, 1 - 2 * y / size, -1.0]
+
+
+def test_a_small_polygon_costs_the_same_on_a_coarse_border():
+    # A 3-pixel triangle on the window's middle lines (the borders of the root's cells) is
+    # tiled from cells of its own size, as it is 8, 32 or 104 pixels away (same offsets in its
+    # 8-pixel cells); tiled into the smallest enclosing cell it started at the root.
+    size = 512
+    visits = set()
+    for d in (0, 8, 32, -104):
+        corners = [(254.6 + d, 254.3 + d), (257.4 + d, 255.1 + d), (255.7 + d, 257.6 + d)]
+        pos = np.array([_pixel_point(x, y, size) for x, y in corners], np.float32)
+        core = single_mesh_scene(pos, np.array([[0, 2, 1]], np.uint32)).to_core()
+        got = render_frame(core, square_camera(size), RenderOptions(algorithm="tiling", samples=64))
+        assert got.stats["pixels_written"] > 200
+        visits.add(got.stats["cells_visited_polygon"])
+    assert len(visits) == 1
+
+
+def test_no_pixel_outside_a_polygons_bounding_box_is_visited():
+    # Next to a vertex, the edges' conservative table masks leave pixels active that lie on both
+    # edges' lines but outside the polygon; its bounding box keeps tiling out of them. A pixel
+    # visited gets 1 in the work image; coarser visits spread less than 1 over their pixels.
+    size = 512
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        corners = rng.uniform(40, 470, 2) + rng.normal(0, 25, (3, 2))
+        pos = np.array([_pixel_point(x, y, size) for x, y in corners], np.float32)
+        core = single_mesh_scene(pos, np.array([[0, 1, 2]], np.uint32)).to_core()
+        got = render_frame(core, square_camera(size),
+                           RenderOptions(algorithm="tiling", samples=64, cull_backfaces=False))
+        assert got.stats["pixels_written"] > 0
+        (x0, y0), (x1, y1) = np.floor(corners.min(0)).astype(int), np.floor(corners.max(0)).astype(int)
+        outside = got.work["polygon"].copy()
+        outside[y0:y1 + 1, x0:x1 + 1] = 0
+        assert (outside < 1).all()
