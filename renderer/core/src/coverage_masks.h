@@ -77,6 +77,30 @@ inline EdgeCrossing classify_edge(int64_t e0, int64_t e1, int64_t e2, int64_t e3
     return r;
 }
 
+// The same for an axis-aligned cell whose corners are e0, e0 + right, e0 + right + down and
+// e0 + down, with 1 / right and 1 / down given (an edge's, scaled per level): along each side E
+// changes by right or down, so the crossings take a multiplication instead of a division.
+inline EdgeCrossing classify_edge(int64_t e0, int64_t right, int64_t down, double inv_right, double inv_down) {
+    const int64_t e1 = e0 + right, e2 = e1 + down, e3 = e0 + down;
+    const bool p0 = e0 >= 0, p1 = e1 >= 0, p2 = e2 >= 0, p3 = e3 >= 0;
+    if (p0 && p1 && p2 && p3) return {EdgeClass::Inside};
+    if (!(p0 | p1 | p2 | p3)) return {EdgeClass::Outside};
+    const int64_t e[4] = {e0, e1, e2, e3};
+    const bool p[4] = {p0, p1, p2, p3};
+    // t = e[side] / (e[side] - e[side + 1]): -e0 / right, -e1 / down, e2 / right, e3 / down.
+    const double inv[4] = {-inv_right, -inv_down, inv_right, inv_down};
+    EdgeCrossing r{EdgeClass::Crossing};
+    for (int side = 0; side < 4; ++side) {
+        if (p[side] == p[(side + 1) & 3]) continue;
+        const double t = double(e[side]) * inv[side];
+        int k = int(t * kIntervalsPerSide);
+        k = k < 0 ? 0 : (k >= kIntervalsPerSide ? kIntervalsPerSide - 1 : k);
+        const uint16_t interval = uint16_t(side * kIntervalsPerSide + k);
+        if (p[side]) r.entry = interval; else r.exit = interval;
+    }
+    return r;
+}
+
 inline int table_index(int a, int b) { return b * (b - 1) / 2 + a; }  // a < b
 
 // Triage masks of an edge crossing a cell whose 8 x 8 subcells are squares (section 4.2).

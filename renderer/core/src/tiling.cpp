@@ -34,6 +34,8 @@ namespace hiviz {
 namespace {
 
 constexpr int kMaxEdges = 32;
+// 8^-l, the side of a level-l cell in level-0 cells, inverted (exact powers of two).
+constexpr double kLevelScale[] = {1.0, 1.0 / 8, 1.0 / 64, 1.0 / 512, 1.0 / 4096, 1.0 / 32768, 1.0 / 262144, 1.0 / 2097152};
 // Relative widening of a cube before its silhouette is tiled: fragments clipped to the cube sit
 // on its faces up to float rounding.
 constexpr float kCubeSlack = 1e-4f;
@@ -105,6 +107,7 @@ struct FaceHit {
 struct TilePoly {
     int n = 0;
     TileEdge e[kMaxEdges];
+    double inv_right[kMaxEdges], inv_down[kMaxEdges];  // 1 / (-dy S0), 1 / (dx S0): a fine cell's side steps
     int64_t minX = 0, minY = 0, maxX = 0, maxY = 0;  // fixed-point bounds of the region
     QuantColor color{};
     float rgb[3] = {0, 0, 0};
@@ -172,6 +175,7 @@ public:
             return m;
         };
         m_pyr.reset(fx1 - m_fx0 + 1, fy1 - m_fy0 + 1, initial);
+        HIVIZ_CHECK_LE(m_pyr.levels(), int(std::size(kLevelScale)), "coverage pyramid levels (a window of at most 2M pixels a side)");
         m_visits_cube.resize(m_pyr.levels());
         m_visits_poly.resize(m_pyr.levels());
         for (int l = 0; l < m_pyr.levels(); ++l) {
@@ -828,6 +832,10 @@ private:
         m_bounds = at.bounds;
         const int64_t S = m_S0 << (3 * at.l);
         const uint32_t all = tp.n == 32 ? 0xFFFFFFFFu : ((1u << tp.n) - 1);
+        for (int i = 0; i < tp.n; ++i) {  // (an infinity where a side runs along the edge: never read)
+            tp.inv_right[i] = 1.0 / double(-tp.e[i].dy * m_S0);
+            tp.inv_down[i] = 1.0 / double(tp.e[i].dx * m_S0);
+        }
         for (int k = 0; k < at.n; ++k) {
             if (!(at.tile >> k & 1)) continue;
             // Edge values at the cell's top-left corner.
@@ -888,8 +896,8 @@ private:
         for (uint32_t rest = edges; rest; rest &= rest - 1) {
             const int i = __builtin_ctz(rest);
             const TileEdge& e = tp.e[i];
-            const int64_t right = -e.dy * S, down = e.dx * S;
-            const EdgeCrossing x = classify_edge(E[i], E[i] + right, E[i] + right + down, E[i] + down);
+            const double scale = kLevelScale[l];  // 1 / 8^l, exact
+            const EdgeCrossing x = classify_edge(E[i], -e.dy * S, e.dx * S, tp.inv_right[i] * scale, tp.inv_down[i] * scale);
             if (x.cls == EdgeClass::Outside) return false;  // the polygon misses this cell
             if (x.cls == EdgeClass::Inside) continue;       // the edge is dropped below here
             const TriageMask m = table.lookup(x);
@@ -965,8 +973,7 @@ private:
         for (uint32_t rest = edges; rest; rest &= rest - 1) {
             const int i = __builtin_ctz(rest);
             const TileEdge& e = tp.e[i];
-            const int64_t right = -e.dy * m_S0, down = e.dx * m_S0;
-            const EdgeCrossing x = classify_edge(E[i], E[i] + right, E[i] + right + down, E[i] + down);
+            const EdgeCrossing x = classify_edge(E[i], -e.dy * m_S0, e.dx * m_S0, tp.inv_right[i], tp.inv_down[i]);
             if (x.cls == EdgeClass::Outside) return false;
             if (x.cls == EdgeClass::Inside) continue;
             const bool exact = m_exact || (tp.exact_edges >> i & 1);
