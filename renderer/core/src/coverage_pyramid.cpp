@@ -1,6 +1,8 @@
 // Coverage pyramid set-up and upward propagation (4.1, LISTING 1).
 #include "coverage_pyramid.h"
 
+#include <algorithm>
+
 namespace hiviz {
 
 void CoveragePyramid::reset(int nx, int ny, const std::function<Mask64(int, int)>& initial) {
@@ -12,10 +14,44 @@ void CoveragePyramid::reset(int nx, int ny, const std::function<Mask64(int, int)
         m_ny.push_back((m_ny.back() + kCellSide - 1) / kCellSide);
     } while (m_nx.back() > 1 || m_ny.back() > 1);
 
+    m_triage.resize(m_nx.size());
+    if (!initial) {
+        // Every sample vacant: a subcell is vacant when it lies wholly inside the window's cells,
+        // covered when it lies wholly beyond them (no sample is sought there), neither between.
+        m_fine.assign(size_t(nx) * ny, 0);
+        int64_t span = 1;  // level-0 cells per side of a level l - 1 cell
+        for (int l = 1; l < levels(); ++l, span *= kCellSide) {
+            m_triage[l].resize(size_t(m_nx[l]) * m_ny[l]);
+            // Per axis: the subcells wholly inside (bits of `in`) and wholly beyond (`out`).
+            auto axis = [&](int first, int cells, int below, Mask64& in, Mask64& out) {
+                in = out = 0;
+                for (int i = 0; i < kCellSide; ++i) {
+                    if ((first + i + 1) * span <= cells) in |= Mask64(1) << i;
+                    if (first + i >= below) out |= Mask64(1) << i;
+                }
+            };
+            auto rows = [](Mask64 bits) {  // the rows named by `bits`, as a mask of subcells
+                Mask64 m = 0;
+                for (int j = 0; j < kCellSide; ++j) if (bits >> j & 1) m |= Mask64(0xFF) << (8 * j);
+                return m;
+            };
+            for (int y = 0; y < m_ny[l]; ++y) {
+                Mask64 in_y, out_y;
+                axis(y * kCellSide, ny, m_ny[l - 1], in_y, out_y);
+                for (int x = 0; x < m_nx[l]; ++x) {
+                    Mask64 in_x, out_x;
+                    axis(x * kCellSide, nx, m_nx[l - 1], in_x, out_x);
+                    const Mask64 v = (in_x * 0x0101010101010101ull) & rows(in_y);
+                    const Mask64 c = (out_x * 0x0101010101010101ull) | rows(out_y);
+                    m_triage[l][size_t(y) * m_nx[l] + x] = TriageMask{c, v};
+                }
+            }
+        }
+        return;
+    }
     m_fine.resize(size_t(nx) * ny);
     for (int y = 0; y < ny; ++y)
         for (int x = 0; x < nx; ++x) m_fine[size_t(y) * nx + x] = initial(x, y);
-    m_triage.resize(m_nx.size());
     for (int l = 1; l < levels(); ++l) {
         m_triage[l].assign(size_t(m_nx[l]) * m_ny[l], TriageMask{});
         for (int y = 0; y < m_ny[l]; ++y)

@@ -141,7 +141,9 @@ struct ZBlock {
 
 class Tiler {
 public:
-    Tiler(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options)
+    // Z and ids are written straight into `out`'s buffers (allocated here); resolve() adds color
+    // and the work images.
+    Tiler(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options, RenderResult& out)
         : m_scene(scene), m_tiling(scene.tiling()), m_camera(camera), m_options(options), m_window(window), m_order(center_order()) {
         m_point = options.samples_per_side == 1;
         m_exact = options.exact_masks;
@@ -174,7 +176,8 @@ public:
                 }
             return m;
         };
-        m_pyr.reset(fx1 - m_fx0 + 1, fy1 - m_fy0 + 1, initial);
+        // Cells start vacant but where point sampling's blocks reach past the window.
+        m_pyr.reset(fx1 - m_fx0 + 1, fy1 - m_fy0 + 1, m_point ? std::function<Mask64(int, int)>(initial) : nullptr);
         HIVIZ_CHECK_LE(m_pyr.levels(), int(std::size(kLevelScale)), "coverage pyramid levels (a window of at most 2M pixels a side)");
         m_visits_cube.resize(m_pyr.levels());
         m_visits_poly.resize(m_pyr.levels());
@@ -184,12 +187,15 @@ public:
         }
         if (!m_point) m_filter.reset(cosine ? FilterKind::Cosine : FilterKind::Box, m_rx0, m_ry0, m_rw, m_rh);
         const size_t pixels = size_t(window.w) * window.h;
-        m_inst.assign(pixels, kNone);
-        m_prim.assign(pixels, kNone);
-        m_z.assign(pixels, INFINITY);
+        out.allocate(window.w, window.h);
+        m_inst = out.instance_id.get();
+        m_prim = out.prim_id.get();
+        m_z = out.z.get();
+        std::fill(m_inst, m_inst + pixels, kNone);
+        std::fill(m_prim, m_prim + pixels, kNone);
+        std::fill(m_z, m_z + pixels, INFINITY);
         m_rank.assign(pixels, 64);
         if (m_point) m_rgba.assign(pixels * 4, 0.f);
-        m_lazy_index.assign(size_t(m_pyr.nx(0)) * m_pyr.ny(0), kNone);
 
         // Culling planes: the region widened by two pixels; clipping planes as the pipeline's.
         camera.frustum(m_rx0 - 2.0, m_ry0 - 2.0, m_rx0 + m_rw + 2.0, m_ry0 + m_rh + 2.0, m_cull_planes);
@@ -214,12 +220,8 @@ public:
     void resolve(RenderResult& out) {
         const int W = m_window.w, H = m_window.h;
         const size_t pixels = size_t(W) * H;
-        out.allocate(W, H);
         if (m_point) std::copy(m_rgba.begin(), m_rgba.end(), out.rgba.get());
         else m_filter.resolve(m_window.x0, m_window.y0, W, H, out.rgba.get());
-        std::copy(m_z.begin(), m_z.end(), out.z.get());
-        std::copy(m_inst.begin(), m_inst.end(), out.instance_id.get());
-        std::copy(m_prim.begin(), m_prim.end(), out.prim_id.get());
         amortize(m_visits_cube, out.work_cube.get());
         amortize(m_visits_poly, out.work_polygon.get());
         for (size_t i = 0; i < pixels; ++i) out.work_pyramid[i] = out.work_cube[i] + out.work_polygon[i];
@@ -1129,6 +1131,8 @@ private:
     void collect(int cx, int cy, int gx, int gy, int pattern, Mask64 w) {
         const TilePoly& tp = *m_poly;
         const size_t cell = size_t(cy) * m_pyr.nx(0) + cx;
+        // Made on the first conflict group: most frames have none.
+        if (m_lazy_index.empty()) m_lazy_index.assign(size_t(m_pyr.nx(0)) * m_pyr.ny(0), kNone);
         if (m_lazy_index[cell] == kNone) {
             m_lazy_index[cell] = uint32_t(m_lazy_blocks.size());
             m_lazy_cells.push_back(uint32_t(cell));
@@ -1220,8 +1224,9 @@ private:
     std::vector<std::vector<uint32_t>>* m_visits = nullptr;
     bool m_count_visits = true;
     FilterBuffer m_filter;
-    std::vector<uint32_t> m_inst, m_prim;
-    std::vector<float> m_z, m_rgba;
+    uint32_t *m_inst = nullptr, *m_prim = nullptr;  // out's buffers
+    float* m_z = nullptr;  // out's
+    std::vector<float> m_rgba;
     std::vector<uint8_t> m_rank;
     Plane m_cull_planes[6];
     Plane m_clip_planes[5];
@@ -1271,7 +1276,7 @@ void render_tiling(const Scene& scene, const Camera& camera, const Window& windo
                         ": its triangles cut each other into too many pieces for an octree of BSP trees "
                         "(seed 5.1); render this scene with hzb or zbuffer");
     auto t0 = std::chrono::steady_clock::now();
-    Tiler tiler(scene, camera, window, options);
+    Tiler tiler(scene, camera, window, options, out);
     tiler.stats.time_clear_ms = ms_since(t0);
     auto t1 = std::chrono::steady_clock::now();
     if (scene.n_instances > 0) tiler.render();
