@@ -173,3 +173,16 @@ def test_no_pixel_outside_a_polygons_bounding_box_is_visited():
         outside = got.work["polygon"].copy()
         outside[y0:y1 + 1, x0:x1 + 1] = 0
         assert (outside < 1).all()
+
+
+def test_a_color_too_bright_to_filter_is_refused_with_the_reason():
+    # The box filter sums a pixel's 64 samples in 32 bits (filter.h); a color past 256 is refused
+    # rather than wrapped around, and a bright one within the bound is filtered exactly.
+    pos, idx = quad(-0.5, -0.5, 0.5, 0.5, -1.0)
+    cam = square_camera(64)
+    with pytest.raises(ValueError, match="at most 256"):
+        render_frame(single_mesh_scene(pos, idx, colors=[[300.0, 0, 0]]).to_core(), cam,
+                     RenderOptions(algorithm="tiling", samples=64))
+    got = render_frame(single_mesh_scene(pos, idx, colors=[[200.0, 0, 0]]).to_core(), cam,
+                       RenderOptions(algorithm="tiling", samples=64, ambient=1.0))
+    assert got.rgba[32, 32, 0] == pytest.approx(200.0)

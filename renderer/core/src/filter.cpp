@@ -5,6 +5,8 @@
 #include <cmath>
 #include <memory>
 
+#include "util/check.h"
+
 namespace hiviz {
 
 namespace {
@@ -57,7 +59,11 @@ const CosineTables& cosine_tables() {
 }  // namespace
 
 QuantColor quantize_color(float r, float g, float b, float a) {
-    auto q = [](float v) { return int64_t(std::llround(double(v) * double(kColorOne))); };
+    auto q = [](float v) {
+        // The box filter sums 64 samples in 32 bits (filter.h).
+        HIVIZ_CHECK(std::fabs(v) <= kMaxFilteredColor, "tiling filters colors (a material color times its lighting) of at most 256");
+        return int64_t(std::llround(double(v) * double(kColorOne)));
+    };
     return {{q(r), q(g), q(b), q(a)}};
 }
 
@@ -90,7 +96,14 @@ const CenterOrder& center_order() {
 void FilterBuffer::reset(FilterKind kind, int x0, int y0, int w, int h) {
     m_kind = kind;
     m_x0 = x0; m_y0 = y0; m_w = w; m_h = h;
-    m_acc.assign(size_t(w) * h * 4, 0);
+    const size_t n = size_t(w) * h * 4;
+    if (kind == FilterKind::Box) {
+        m_box.assign(n, 0);
+        m_acc.clear();
+    } else {
+        m_acc.assign(n, 0);
+        m_box.clear();
+    }
     if (kind == FilterKind::Cosine) cosine_tables();  // built before the clock of a render starts mattering
 }
 
@@ -116,26 +129,34 @@ void FilterBuffer::add_cosine(int px, int py, Mask64 mask, const QuantColor& col
             if (x < m_x0 || x >= m_x0 + m_w) continue;
             const int64_t wn = w[(dy + 1) * 3 + dx + 1];
             if (!wn) continue;
-            int64_t* a = at(x, y);
+            int64_t* a = &m_acc[4 * index(x, y)];
             for (int k = 0; k < 4; ++k) a[k] += wn * color.c[k];
         }
     }
 }
 
 void FilterBuffer::resolve(int wx0, int wy0, int ww, int wh, float* rgba) const {
-    const CosineTables* t = m_kind == FilterKind::Cosine ? &cosine_tables() : nullptr;
+    if (m_kind == FilterKind::Box) {
+        // 64 samples of weight kColorOne: a power of two, so the reciprocal is exact.
+        constexpr double inv = 1.0 / (64.0 * double(kColorOne));
+        for (int y = wy0; y < wy0 + wh; ++y)
+            for (int x = wx0; x < wx0 + ww; ++x) {
+                const int32_t* a = &m_box[4 * index(x, y)];
+                float* o = rgba + 4 * (size_t(y - wy0) * ww + size_t(x - wx0));
+                for (int k = 0; k < 4; ++k) o[k] = float(double(a[k]) * inv);
+            }
+        return;
+    }
+    const CosineTables& t = cosine_tables();
     for (int y = wy0; y < wy0 + wh; ++y)
         for (int x = wx0; x < wx0 + ww; ++x) {
-            const int64_t* a = &m_acc[4 * (size_t(y - m_y0) * m_w + size_t(x - m_x0))];
-            double norm = 64.0 * double(kColorOne);
-            if (t) {
-                // The kernel's total weight at this pixel: every sample of the 3 x 3 neighbourhood.
-                int64_t total = 0;
-                for (int dy = -1; dy <= 1; ++dy)
-                    for (int dx = -1; dx <= 1; ++dx)
-                        total += t->full[jitter_pattern(x - dx, y - dy)][(dy + 1) * 3 + dx + 1];
-                norm = double(total) * double(kColorOne);
-            }
+            const int64_t* a = &m_acc[4 * index(x, y)];
+            // The kernel's total weight at this pixel: every sample of the 3 x 3 neighbourhood.
+            int64_t total = 0;
+            for (int dy = -1; dy <= 1; ++dy)
+                for (int dx = -1; dx <= 1; ++dx)
+                    total += t.full[jitter_pattern(x - dx, y - dy)][(dy + 1) * 3 + dx + 1];
+            const double norm = double(total) * double(kColorOne);
             float* o = rgba + 4 * (size_t(y - wy0) * ww + size_t(x - wx0));
             for (int k = 0; k < 4; ++k) o[k] = float(double(a[k]) / norm);
         }

@@ -23,6 +23,7 @@ enum class FilterKind { Box, Cosine };
 
 constexpr int kColorBits = 16;
 constexpr int64_t kColorOne = int64_t(1) << kColorBits;
+constexpr float kMaxFilteredColor = 256.f;  // 64 x 256 x kColorOne = 2^30: a box sum fits 32 bits
 
 struct QuantColor {
     int64_t c[4];  // premultiplied r, g, b, a in units of 2^-16
@@ -49,9 +50,9 @@ public:
     void add(int px, int py, Mask64 mask, const QuantColor& color) {
         if (!mask) return;
         if (m_kind == FilterKind::Box) {
-            int64_t* a = at(px, py);
-            const int64_t n = __builtin_popcountll(mask);
-            for (int k = 0; k < 4; ++k) a[k] += n * color.c[k];
+            int32_t* a = &m_box[4 * index(px, py)];
+            const int32_t n = __builtin_popcountll(mask);
+            for (int k = 0; k < 4; ++k) a[k] += n * int32_t(color.c[k]);
             return;
         }
         add_cosine(px, py, mask, color);
@@ -62,11 +63,14 @@ public:
     void resolve(int wx0, int wy0, int ww, int wh, float* rgba) const;
 
 private:
-    int64_t* at(int px, int py) { return &m_acc[4 * (size_t(py - m_y0) * m_w + size_t(px - m_x0))]; }
+    size_t index(int px, int py) const { return size_t(py - m_y0) * m_w + size_t(px - m_x0); }
     void add_cosine(int px, int py, Mask64 mask, const QuantColor& color);
 
     FilterKind m_kind = FilterKind::Box;
     int m_x0 = 0, m_y0 = 0, m_w = 0, m_h = 0;
+    // 4 sums a pixel. A box sum is at most 64 samples x kColorOne (2^22): 32 bits, half the
+    // memory to clear and read; the cosine kernel's weighted sums need 64.
+    std::vector<int32_t> m_box;
     std::vector<int64_t> m_acc;
 };
 
