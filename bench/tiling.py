@@ -330,10 +330,12 @@ def peer_part(cfg: Settings, say) -> None:
     core, t_octrees, t_tiling = build_core(flat)
     cam = camera_at(parse_camera_path(corridor_camera(n)), 0, S, S)
     box, one = RenderOptions(algorithm="tiling", samples=64), RenderOptions(algorithm="tiling", samples=1)
-    # 128-pixel windows: the fastest on this frame of 32, 64, 128 and 256 (131, 108, 102 and
-    # 102 ms before the x86-64-v2 build): fewer windows re-walk the octree's top and re-tile its
-    # cubes, and 16 windows still keep both threads busy.
-    win = 128
+    # 256-pixel windows: the fastest on this frame of 64, 128, 160, 192 and 256 (43.8, 36.7, 37.3,
+    # 37.0 and 35.4 ms on 2 threads, 2026-12-15; 128 and 256 tied at 102 ms before the x86-64-v2
+    # build): fewer windows re-walk the octree's top and re-tile its cubes, and here the four
+    # split evenly, the two upper ones (the corridor's far end) taking 25 ms each, the two lower
+    # ones 9 ms.
+    win = 256
     frame(core, cam, box, 2, win)  # first touch
     reps = max(cfg.repeat, 5)
     b64, med64, _ = timed(lambda: frame(core, cam, box, 2, win), reps)
