@@ -236,8 +236,17 @@ private:
     // A visit to a cell adds 1 / (its pixels in the window) to each of them.
     void amortize(const std::vector<std::vector<uint32_t>>& visits, float* img) const {
         const int W = m_window.w, H = m_window.h;
-        std::fill(img, img + size_t(W) * H, 0.f);
+        if (m_cell_px != 1) std::fill(img, img + size_t(W) * H, 0.f);  // else level 0 sets every pixel
         for (int l = 0; l < m_pyr.levels(); ++l) {
+            if (l == 0 && m_cell_px == 1) {  // a level-0 cell is a pixel: its visits are its own
+                const int dx = m_window.x0 - m_fx0, dy = m_window.y0 - m_fy0;  // the apron
+                for (int y = 0; y < H; ++y) {
+                    const uint32_t* v = &visits[0][size_t(y + dy) * m_pyr.nx(0) + dx];
+                    float* row = img + size_t(y) * W;
+                    for (int x = 0; x < W; ++x) row[x] = float(v[x]);
+                }
+                continue;
+            }
             const int64_t side = int64_t(m_cell_px) << (3 * l);  // pixels per cell side
             for (int cy = 0; cy < m_pyr.ny(l); ++cy)
                 for (int cx = 0; cx < m_pyr.nx(l); ++cx) {
