@@ -59,6 +59,12 @@ TileEdge fill_rule_edge(const ScreenVertex& p, const ScreenVertex& q) {
 
 enum class Mode { Tile, Probe, ZCollect };
 
+// The 8 x 8 jittered sample offsets of every pattern (sampling.h), made once.
+const SamplePattern& jittered_samples() {
+    static const SamplePattern sp(kCellSide);
+    return sp;
+}
+
 // A face clips to at most its vertices + 5 (the near plane and the guard band's four sides). A
 // clipped face is drawn as its triangles, so only a lone triangle is drawn clipped: as a fan of
 // at most 3 + 5 - 2 triangles; an unclipped face has at most kMaxFaceTriangles.
@@ -144,7 +150,8 @@ public:
     // Z and ids are written straight into `out`'s buffers (allocated here); resolve() adds color
     // and the work images.
     Tiler(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options, RenderResult& out)
-        : m_scene(scene), m_tiling(scene.tiling()), m_camera(camera), m_options(options), m_window(window), m_order(center_order()) {
+        : m_scene(scene), m_tiling(scene.tiling()), m_camera(camera), m_options(options), m_window(window), m_order(center_order()),
+          m_samples(jittered_samples()) {
         m_point = options.samples_per_side == 1;
         m_exact = options.exact_masks;
         // The mask tables, looked up once here: each lookup goes through a call_once (a lock
@@ -1030,7 +1037,7 @@ private:
             return false;
         }
         cell |= w;
-        write_samples(cx, cy, w, tp, [&](int k) {
+        write_samples(cx, cy, w, tp, pattern, [&](int k) {
             int64_t SX, SY;
             sample_position(gx, gy, pattern, k, SX, SY);
             return tp.w_at(SX, SY);
@@ -1041,7 +1048,7 @@ private:
     // Sample k of level-0 cell (gx, gy) (global): a jittered sample of pixel (gx, gy), or the
     // center of pixel (8 gx + i, 8 gy + j) when point sampling.
     void sample_position(int gx, int gy, int pattern, int k, int64_t& SX, int64_t& SY) const {
-        static const SamplePattern sp(kCellSide);
+        const SamplePattern& sp = m_samples;
         if (m_point) {
             SX = (int64_t(gx) * 8 + (k & 7)) * kSubpixel + kSubpixel / 2;
             SY = (int64_t(gy) * 8 + (k >> 3)) * kSubpixel + kSubpixel / 2;
@@ -1065,7 +1072,7 @@ private:
                     m_pyr.fine(x, y) = kAllOnes;
                     const int gx = m_fx0 + x, gy = m_fy0 + y;
                     const int pattern = m_point ? 0 : jitter_pattern(gx, gy);
-                    write_samples(x, y, kAllOnes, tp, [&](int k) {
+                    write_samples(x, y, kAllOnes, tp, pattern, [&](int k) {
                         int64_t SX, SY;
                         sample_position(gx, gy, pattern, k, SX, SY);
                         return tp.w_at(SX, SY);
@@ -1074,11 +1081,11 @@ private:
         }
     }
 
-    // Samples `w` of level-0 cell (cx, cy) show `tp`: filter them (A-buffer: bit count x color)
-    // or write the pixels (point sampling); the pixel's ids and depth come from its covered
-    // sample nearest the center.
+    // Samples `w` of level-0 cell (cx, cy) (jitter pattern `pattern`) show `tp`: filter them
+    // (A-buffer: bit count x color) or write the pixels (point sampling); the pixel's ids and
+    // depth come from its covered sample nearest the center.
     template <class DepthAt>
-    void write_samples(int cx, int cy, Mask64 w, const TilePoly& tp, DepthAt&& depth_at) {
+    void write_samples(int cx, int cy, Mask64 w, const TilePoly& tp, int pattern, DepthAt&& depth_at) {
         if (tp.inst != kNone) stats.pixels_written += uint64_t(__builtin_popcountll(w));
         const int gx = m_fx0 + cx, gy = m_fy0 + cy;
         if (m_point) {
@@ -1106,7 +1113,6 @@ private:
         const int px = gx - m_window.x0, py = gy - m_window.y0;
         if (px < 0 || py < 0 || px >= m_window.w || py >= m_window.h) return;  // the apron
         const size_t o = size_t(py) * m_window.w + px;
-        const int pattern = jitter_pattern(gx, gy);
         const int best = m_rank[o];
         if (!(w & m_order.closer[pattern][best])) return;
         for (int r = 0; r < best; ++r) {
@@ -1195,7 +1201,8 @@ private:
                 tp.inst = blk.inst[k0];
                 tp.prim = blk.prim[k0];
                 set_color(tp);
-                write_samples(cx, cy, same, tp, [&](int k) { return blk.w[k]; });
+                write_samples(cx, cy, same, tp, m_point ? 0 : jitter_pattern(m_fx0 + cx, m_fy0 + cy),
+                              [&](int k) { return blk.w[k]; });
             }
             m_pyr.propagate_up(0, cx, cy);
             m_lazy_index[cell] = kNone;
@@ -1220,6 +1227,7 @@ private:
     const RenderOptions& m_options;
     Window m_window;
     const CenterOrder& m_order;
+    const SamplePattern& m_samples;
     const TriageTable& m_triage_table = triage_table();
     const FineTable* m_fine_tables[kJitterPatterns] = {};
     bool m_point = false, m_exact = true;
