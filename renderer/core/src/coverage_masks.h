@@ -44,7 +44,9 @@ struct TriageMask {
 
 constexpr int kIntervalsPerSide = 64;
 constexpr int kPerimeterIntervals = 4 * kIntervalsPerSide;
-constexpr int kTableEntries = kPerimeterIntervals * (kPerimeterIntervals - 1) / 2;
+// One entry per pair of intervals on different sides (a line never enters and leaves through one
+// side): 6 pairs of sides x 64 x 64, a quarter fewer than all pairs, so the tables take less cache.
+constexpr int kTableEntries = 6 * kIntervalsPerSide * kIntervalsPerSide;
 
 enum class EdgeClass : uint8_t { Inside, Outside, Crossing };
 
@@ -101,7 +103,13 @@ inline EdgeCrossing classify_edge(int64_t e0, int64_t right, int64_t down, doubl
     return r;
 }
 
-inline int table_index(int a, int b) { return b * (b - 1) / 2 + a; }  // a < b
+// Intervals a < b on sides sa < sb: the side pair (0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)
+// numbered 0 to 5, then the intervals within their sides.
+inline int table_index(int a, int b) {
+    const int sa = a / kIntervalsPerSide, sb = b / kIntervalsPerSide;
+    const int pair = sa * 3 - sa * (sa - 1) / 2 + (sb - sa - 1);
+    return (pair * kIntervalsPerSide + a % kIntervalsPerSide) * kIntervalsPerSide + b % kIntervalsPerSide;
+}
 
 // Triage masks of an edge crossing a cell whose 8 x 8 subcells are squares (section 4.2).
 struct TriageTable {
