@@ -169,7 +169,10 @@ def test_no_pixel_outside_a_polygons_bounding_box_is_visited():
         got = render_frame(core, square_camera(size),
                            RenderOptions(algorithm="tiling", samples=64, cull_backfaces=False))
         assert got.stats["pixels_written"] > 0
-        (x0, y0), (x1, y1) = np.floor(corners.min(0)).astype(int), np.floor(corners.max(0)).astype(int)
+        # The renderer's box is of its snapped vertices (1/256 pixel): a margin keeps this one wider.
+        margin = 1 / 64
+        (x0, y0) = np.floor(corners.min(0) - margin).astype(int)
+        (x1, y1) = np.floor(corners.max(0) + margin).astype(int)
         outside = got.work["polygon"].copy()
         outside[y0:y1 + 1, x0:x1 + 1] = 0
         assert (outside < 1).all()
@@ -177,12 +180,17 @@ def test_no_pixel_outside_a_polygons_bounding_box_is_visited():
 
 def test_a_color_too_bright_to_filter_is_refused_with_the_reason():
     # The box filter sums a pixel's 64 samples in 32 bits (filter.h); a color past 256 is refused
-    # rather than wrapped around, and a bright one within the bound is filtered exactly.
+    # rather than wrapped around, one at the bound is filtered exactly, and the other filters
+    # (64-bit sums) and point sampling take it.
     pos, idx = quad(-0.5, -0.5, 0.5, 0.5, -1.0)
     cam = square_camera(64)
+    lit = {"algorithm": "tiling", "ambient": 1.0}
     with pytest.raises(ValueError, match="at most 256"):
-        render_frame(single_mesh_scene(pos, idx, colors=[[300.0, 0, 0]]).to_core(), cam,
-                     RenderOptions(algorithm="tiling", samples=64))
-    got = render_frame(single_mesh_scene(pos, idx, colors=[[200.0, 0, 0]]).to_core(), cam,
-                       RenderOptions(algorithm="tiling", samples=64, ambient=1.0))
-    assert got.rgba[32, 32, 0] == pytest.approx(200.0)
+        render_frame(single_mesh_scene(pos, idx, colors=[[256.5, 0, 0]]).to_core(), cam,
+                     RenderOptions(samples=64, **lit))
+    got = render_frame(single_mesh_scene(pos, idx, colors=[[256.0, 0, 0]]).to_core(), cam,
+                       RenderOptions(samples=64, **lit))
+    assert got.rgba[32, 32, 0] == 256.0
+    bright = single_mesh_scene(pos, idx, colors=[[1000.0, 0, 0]]).to_core()
+    for options in (RenderOptions(samples=64, filter="cosine", **lit), RenderOptions(samples=1, **lit)):
+        assert render_frame(bright, cam, options).rgba[32, 32, 0] == pytest.approx(1000.0)

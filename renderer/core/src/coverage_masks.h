@@ -55,33 +55,10 @@ struct EdgeCrossing {
     uint16_t entry = 0, exit = 0;  // perimeter intervals where the line enters and leaves
 };
 
-// Corner values of E at top-left, top-right, bottom-right, bottom-left.
-inline EdgeCrossing classify_edge(int64_t e0, int64_t e1, int64_t e2, int64_t e3) {
-    const bool p0 = e0 >= 0, p1 = e1 >= 0, p2 = e2 >= 0, p3 = e3 >= 0;
-    if (p0 && p1 && p2 && p3) return {EdgeClass::Inside};
-    if (!(p0 | p1 | p2 | p3)) return {EdgeClass::Outside};
-    // Walking the perimeter clockwise on screen, inside -> outside is where the directed line
-    // enters the square, outside -> inside where it leaves (inside is E >= 0, on the line's left
-    // in the edge-function orientation). Each side has at most one transition, and there are two.
-    const int64_t e[4] = {e0, e1, e2, e3};
-    const bool p[4] = {p0, p1, p2, p3};
-    EdgeCrossing r{EdgeClass::Crossing};
-    for (int side = 0; side < 4; ++side) {
-        const int b = (side + 1) & 3;
-        if (p[side] == p[b]) continue;
-        // The zero of E between the corners: t = ea / (ea - eb), in [0, 1) since the signs differ.
-        const double t = double(e[side]) / (double(e[side]) - double(e[b]));
-        int k = int(t * kIntervalsPerSide);
-        k = k < 0 ? 0 : (k >= kIntervalsPerSide ? kIntervalsPerSide - 1 : k);
-        const uint16_t interval = uint16_t(side * kIntervalsPerSide + k);
-        if (p[side]) r.entry = interval; else r.exit = interval;
-    }
-    return r;
-}
-
-// The same for an axis-aligned cell whose corners are e0, e0 + right, e0 + right + down and
-// e0 + down, with 1 / right and 1 / down given (an edge's, scaled per level): along each side E
-// changes by right or down, so the crossings take a multiplication instead of a division.
+// How an edge meets an axis-aligned cell whose corner values of E are e0 (top-left), e0 + right,
+// e0 + right + down and e0 + down (clockwise on screen), given 1 / right and 1 / down (the
+// edge's, scaled per level): along a side E changes by right or down, so a crossing takes a
+// multiplication, not a division.
 inline EdgeCrossing classify_edge(int64_t e0, int64_t right, int64_t down, double inv_right, double inv_down) {
     const int64_t e1 = e0 + right, e2 = e1 + down, e3 = e0 + down;
     const bool p0 = e0 >= 0, p1 = e1 >= 0, p2 = e2 >= 0, p3 = e3 >= 0;

@@ -24,7 +24,7 @@ namespace hiviz {
 class CoveragePyramid {
 public:
     // `nx` x `ny` level-0 cells; `initial(x, y)` gives a cell's pre-covered samples (outside the
-    // window), 0 for a cell wholly inside.
+    // window), 0 for a cell wholly inside; an empty `initial` starts every sample vacant.
     void reset(int nx, int ny, const std::function<Mask64(int, int)>& initial);
 
     int levels() const { return int(m_nx.size()); }  // level 0 .. levels() - 1 (the root)

@@ -5,8 +5,6 @@
 #include <cmath>
 #include <memory>
 
-#include "util/check.h"
-
 namespace hiviz {
 
 namespace {
@@ -59,11 +57,7 @@ const CosineTables& cosine_tables() {
 }  // namespace
 
 QuantColor quantize_color(float r, float g, float b, float a) {
-    auto q = [](float v) {
-        // The box filter sums 64 samples in 32 bits (filter.h).
-        HIVIZ_CHECK(std::fabs(v) <= kMaxFilteredColor, "tiling filters colors (a material color times its lighting) of at most 256");
-        return int64_t(std::llround(double(v) * double(kColorOne)));
-    };
+    auto q = [](float v) { return int64_t(std::llround(double(v) * double(kColorOne))); };
     return {{q(r), q(g), q(b), q(a)}};
 }
 

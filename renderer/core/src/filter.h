@@ -68,8 +68,9 @@ private:
 
     FilterKind m_kind = FilterKind::Box;
     int m_x0 = 0, m_y0 = 0, m_w = 0, m_h = 0;
-    // 4 sums a pixel. A box sum is at most 64 samples x kColorOne (2^22): 32 bits, half the
-    // memory to clear and read; the cosine kernel's weighted sums need 64.
+    // 4 sums a pixel. A box sum is at most 64 samples x kMaxFilteredColor x kColorOne (2^30,
+    // the caller keeps colors within it): 32 bits, half the memory to clear and read; the cosine
+    // kernel's weighted sums need 64.
     std::vector<int32_t> m_box;
     std::vector<int64_t> m_acc;
 };

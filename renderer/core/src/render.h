@@ -59,7 +59,7 @@ struct Stats {
     // tiling (seed, second paper, 9): coverage-pyramid cells visited tiling cube silhouettes and
     // polygons, conflict groups of instances resolved by lazy z-buffering and their level-0 cells.
     uint64_t cells_visited_cube = 0, cells_visited_polygon = 0;
-    uint64_t cells_visited_path = 0;  // ancestors read on the way to a polygon's enclosing cell
+    uint64_t cells_visited_path = 0;  // ancestors read on the way to the cells a polygon starts at
     uint64_t lazy_z_groups = 0, lazy_z_cells = 0;
     uint64_t faces_split = 0;  // fragments of faces drawn as their triangles (faces.h, tiling.cpp)
     uint64_t coverage_pyramid_bytes = 0, samples = 0;

@@ -4,8 +4,8 @@
 // the cosine kernel); traverse the instance order tree front to back, culling nodes whose box
 // silhouette covers no vacant sample (5.2); inside each instance, its octree of BSP trees front
 // to back, cubes culled the same way, each leaf's BSP tree front to back; tile every front-facing
-// fragment into the smallest enclosing pyramid cell after its bounding box passed the visibility
-// test (4.3, 9) with tile_poly (LISTING 1); instances whose bounds overlap (a conflict group)
+// fragment from the (at most 2 x 2) pyramid cells as large as its bounds after its bounding box
+// passed the visibility test (4.3, 9) with tile_poly (LISTING 1); instances whose bounds overlap (a conflict group)
 // are tiled in z mode into a lazy z-buffer of the vacant samples they reach (6.1) and committed
 // as a whole; finally the background is tiled through the root mask (4.5) and pixels resolved.
 #include "tiling.h"
@@ -16,6 +16,7 @@
 #include <chrono>
 #include <cmath>
 #include <memory>
+#include <string>
 #include <unordered_map>
 #include <vector>
 
@@ -115,6 +116,11 @@ struct TilePoly {
     TileEdge e[kMaxEdges];
     double inv_right[kMaxEdges], inv_down[kMaxEdges];  // 1 / (-dy S0), 1 / (dx S0): a fine cell's side steps
     int64_t minX = 0, minY = 0, maxX = 0, maxY = 0;  // fixed-point bounds of the region
+    // The rectangle the bounding-box test (4.3) looks at: the bounds, or for a BSP piece the part
+    // of its face's bounds inside its leaf's silhouette. Tiling keeps to the face's bounds: a
+    // piece is its face cut by snapped lines, which can meet a little outside the leaf.
+    int64_t testX0 = 0, testY0 = 0, testX1 = 0, testY1 = 0;
+    bool tight_test = false;  // the test rectangle is set and smaller than the bounds
     QuantColor color{};
     float rgb[3] = {0, 0, 0};
     uint32_t inst = kNone, prim = kNone;  // kNone: the background; a face: its first triangle
@@ -185,7 +191,7 @@ public:
         };
         // Cells start vacant but where point sampling's blocks reach past the window.
         m_pyr.reset(fx1 - m_fx0 + 1, fy1 - m_fy0 + 1, m_point ? std::function<Mask64(int, int)>(initial) : nullptr);
-        HIVIZ_CHECK_LE(m_pyr.levels(), int(std::size(kLevelScale)), "coverage pyramid levels (a window of at most 2M pixels a side)");
+        HIVIZ_CHECK_LE(m_pyr.levels(), int(std::size(kLevelScale)), "coverage pyramid levels (a window of at most 8^7 level-0 cells a side)");
         m_visits_cube.resize(m_pyr.levels());
         m_visits_poly.resize(m_pyr.levels());
         for (int l = 0; l < m_pyr.levels(); ++l) {
@@ -218,7 +224,7 @@ public:
         // The background through the root mask (4.5): an edgeless polygon tiles every vacant sample.
         TilePoly bg;
         const float* b = m_options.background;
-        bg.color = quantize_color(b[0] * b[3], b[1] * b[3], b[2] * b[3], b[3]);
+        bg.color = filter_color(b[0] * b[3], b[1] * b[3], b[2] * b[3], b[3], "the background");
         for (int k = 0; k < 3; ++k) bg.rgb[k] = b[k];
         m_count_visits = false;
         tile_into_pyramid(bg, Mode::Tile, m_visits_poly);
@@ -459,6 +465,18 @@ private:
 
     void project(const double p[3], ScreenVertex& v) const { v = snap_vertex(m_camera, p); }
 
+    // A color quantized for the filter. The box filter sums a pixel's 64 samples in 32 bits
+    // (filter.h), so there a color's channels must lie within +-kMaxFilteredColor.
+    QuantColor filter_color(float r, float g, float b, float a, const char* what) const {
+        for (const float v : {r, g, b, a}) {
+            HIVIZ_CHECK(std::isfinite(v), std::string("tiling: ") + what + " is not finite");
+            if (!m_point && m_filter.kind() == FilterKind::Box)
+                HIVIZ_CHECK(std::fabs(v) <= kMaxFilteredColor,
+                            std::string("tiling's box filter takes colors of at most 256; ") + what + " is " + std::to_string(v));
+        }
+        return quantize_color(r, g, b, a);
+    }
+
     Vec3 shade(uint32_t prim) const {
         return shade_face(m_scene, m_options, *m_view->proto, m_view->cam_from_local, m_view->mirrored, prim);
     }
@@ -639,14 +657,15 @@ private:
         TilePoly tp;
         tp.inst = m_view->instance;
         tp.prim = prim;
-        tp.minX = t.minX; tp.maxX = t.maxX;
-        tp.minY = t.minY; tp.maxY = t.maxY;
+        tp.minX = tp.testX0 = t.minX; tp.maxX = tp.testX1 = t.maxX;
+        tp.minY = tp.testY0 = t.minY; tp.maxY = tp.testY1 = t.maxY;
         tp.far_test = t.far_test;
         const bool whole = f.facet_begin == kNone;
         if (!whole && m_leaf_bounds_valid) {  // a piece lies in its leaf cube
-            tp.minX = std::max(tp.minX, m_leaf_bounds.minX); tp.maxX = std::min(tp.maxX, m_leaf_bounds.maxX);
-            tp.minY = std::max(tp.minY, m_leaf_bounds.minY); tp.maxY = std::min(tp.maxY, m_leaf_bounds.maxY);
-            if (tp.minX > tp.maxX || tp.minY > tp.maxY) return;
+            tp.testX0 = std::max(tp.testX0, m_leaf_bounds.minX); tp.testX1 = std::min(tp.testX1, m_leaf_bounds.maxX);
+            tp.testY0 = std::max(tp.testY0, m_leaf_bounds.minY); tp.testY1 = std::min(tp.testY1, m_leaf_bounds.maxY);
+            if (tp.testX0 > tp.testX1 || tp.testY0 > tp.testY1) return;
+            tp.tight_test = true;
         }
         if (!overlaps_region(tp)) return;
         ++stats.prims_tiled;
@@ -663,7 +682,7 @@ private:
         if (!t.shaded) {
             const Vec3 rgb = shade(prim);
             t.rgb[0] = rgb.x; t.rgb[1] = rgb.y; t.rgb[2] = rgb.z;
-            t.color = quantize_color(rgb.x, rgb.y, rgb.z, 1.f);
+            t.color = filter_color(rgb.x, rgb.y, rgb.z, 1.f, "a material color times its lighting");
             t.shaded = true;
         }
         for (int k = 0; k < 3; ++k) tp.rgb[k] = t.rgb[k];
@@ -753,6 +772,7 @@ private:
     bool overlaps_region(const TilePoly& tp) const {
         const int64_t rx0 = int64_t(m_rx0) * kSubpixel, ry0 = int64_t(m_ry0) * kSubpixel;
         const int64_t rx1 = int64_t(m_rx0 + m_rw) * kSubpixel, ry1 = int64_t(m_ry0 + m_rh) * kSubpixel;
+        if (tp.tight_test) return tp.testX1 >= rx0 && tp.testX0 < rx1 && tp.testY1 >= ry0 && tp.testY0 < ry1;
         return tp.maxX >= rx0 && tp.minX < rx1 && tp.maxY >= ry0 && tp.minY < ry1;
     }
 
@@ -791,7 +811,21 @@ private:
             fxb = int(std::clamp<int64_t>(floor_div(tp.maxX - m_OX, m_S0), 0, fxb));
             fyb = int(std::clamp<int64_t>(floor_div(tp.maxY - m_OY, m_S0), 0, fyb));
         }
+        if (!m_exact && tp.inst != kNone) {
+            // The paper's table masks may give a polygon a sample just past a vertex, in the next
+            // cell; no neighbour takes it (their masks are the complement), so the box keeps it.
+            fxa = std::max(fxa - 1, 0); fya = std::max(fya - 1, 0);
+            fxb = std::min(fxb + 1, m_pyr.nx(0) - 1); fyb = std::min(fyb + 1, m_pyr.ny(0) - 1);
+        }
         at.bounds = {fxa, fya, fxb, fyb};
+        CellRect test = at.bounds;  // the bounding-box test's rectangle, in level-0 cells
+        if (tp.tight_test) {
+            const int nx = m_pyr.nx(0) - 1, ny = m_pyr.ny(0) - 1;
+            test = {int(std::clamp<int64_t>(floor_div(tp.testX0 - m_OX, m_S0), 0, nx)),
+                    int(std::clamp<int64_t>(floor_div(tp.testY0 - m_OY, m_S0), 0, ny)),
+                    int(std::clamp<int64_t>(floor_div(tp.testX1 - m_OX, m_S0), 0, nx)),
+                    int(std::clamp<int64_t>(floor_div(tp.testY1 - m_OY, m_S0), 0, ny))};
+        }
         int l = 0;
         while (l < m_pyr.root() && ((fxb >> (3 * l)) - (fxa >> (3 * l)) > 1 || (fyb >> (3 * l)) - (fya >> (3 * l)) > 1)) ++l;
         at.l = l;
@@ -813,8 +847,16 @@ private:
         for (int a = m_pyr.root(); a > shared && !shared_covered && !shared_vacant; --a) step(a, xa, ya, shared_covered, shared_vacant);
         if (shared_covered) { at.verdict = Placement::Hidden; return at; }
         if (shared_vacant && mode == Mode::Probe) { at.verdict = Placement::ShowsVacant; return at; }
-        bool box_tested = tp.inst == kNone;  // the bounding-box test is for the model's polygons
+        // The rectangle's part in cell (x, y) of level l, in level-0 cells (empty if x0 > x1).
+        auto part = [&](const CellRect& r, int x, int y) {
+            const int sh = 3 * l;
+            return CellRect{std::max(r.x0, x << sh), std::max(r.y0, y << sh), std::min(r.x1, ((x + 1) << sh) - 1),
+                            std::min(r.y1, ((y + 1) << sh) - 1)};
+        };
+        bool shown = tp.inst == kNone;  // visible by the box test (which is for the model's polygons)
         bool counted = false;
+        unsigned deferred = 0;  // cells tiled only if the polygon shows elsewhere
+        m_rx = test;
         for (int y = ya; y <= yb; ++y) {
             for (int x = xa; x <= xb; ++x) {
                 const int k = at.n++;
@@ -825,19 +867,32 @@ private:
                 if (covered) continue;
                 if (vacant_path) {
                     if (mode == Mode::Probe) { at.verdict = Placement::ShowsVacant; return at; }
-                } else if (!box_tested) {
+                    // Vacant: the polygon shows here, if its test rectangle reaches the cell.
+                    const CellRect t = part(test, x, y);
+                    if (t.x0 > t.x1 || t.y0 > t.y1) { deferred |= 1u << k; continue; }
+                    shown = true;
+                } else if (!shown) {
                     // Once one cell shows the box visible, the others are tiled untested: tile_poly
                     // skips their covered subcells as the test would.
+                    const CellRect t = part(test, x, y);
+                    if (t.x0 > t.x1 || t.y0 > t.y1) { deferred |= 1u << k; continue; }  // beyond the test
                     if (!counted) ++stats.prims_tested;
                     counted = true;
-                    m_rx = at.bounds;
-                    if (!rect_visible(l, x, y)) continue;
-                    box_tested = true;
+                    if (!rect_visible(l, x, y)) {
+                        // Hidden where the test looked; a piece may reach past that (its cuts).
+                        const CellRect b = part(at.bounds, x, y);
+                        if (b.x0 != t.x0 || b.y0 != t.y0 || b.x1 != t.x1 || b.y1 != t.y1) deferred |= 1u << k;
+                        continue;
+                    }
+                    shown = true;
                 }
                 at.tile |= 1u << k;
             }
         }
-        if (!at.tile) at.verdict = Placement::Hidden;
+        // The polygon is hidden when its test rectangle shows no vacant sample (4.3); else the
+        // cells past the rectangle are tiled too.
+        if (shown) at.tile |= deferred;
+        if (!at.tile || !shown) at.verdict = Placement::Hidden;
         return at;
     }
 
@@ -867,8 +922,8 @@ private:
         return false;
     }
 
-    // Tiles `tp` into the smallest pyramid cell enclosing its bounds, after the bounding-box
-    // test; in probe mode, returns whether it covers a vacant sample.
+    // Tiles `tp` into the pyramid cells place() picks, after the bounding-box test; in probe
+    // mode, returns whether it covers a vacant sample.
     bool tile_into_pyramid(TilePoly& tp, Mode mode, std::vector<std::vector<uint32_t>>& visits) {
         const Placement at = place(tp, mode, visits);
         return tile_placed(tp, at, mode, visits);
@@ -1218,7 +1273,7 @@ private:
         const Vec3 rgb = shade(tp.prim);
         m_view = saved;
         tp.rgb[0] = rgb.x; tp.rgb[1] = rgb.y; tp.rgb[2] = rgb.z;
-        tp.color = quantize_color(rgb.x, rgb.y, rgb.z, 1.f);
+        tp.color = filter_color(rgb.x, rgb.y, rgb.z, 1.f, "a material color times its lighting");
     }
 
     const Scene& m_scene;

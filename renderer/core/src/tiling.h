@@ -1,8 +1,8 @@
 // Hierarchical polygon tiling with coverage masks: the `tiling` algorithm.
 //
 // This work is based on: N. Greene, "Hierarchical Polygon Tiling with Coverage Masks" (the
-// seed's second paper): LISTING 1 (tile_poly), 4.3 (bounding-box test, smallest enclosing
-// cell), 4.4 / 9 (filtering), 4.5 (point sampling), 5.2 (octree cubes culled by tiling their
+// seed's second paper): LISTING 1 (tile_poly), 4.3 (bounding-box test; placement at the
+// polygon's own size instead of the smallest enclosing cell, ARCHITECTURE.md), 4.4 / 9 (filtering), 4.5 (point sampling), 5.2 (octree cubes culled by tiling their
 // silhouettes), 6.1 (lazy z-buffering where strict order is impossible).
 //
 // Same conventions as camera.h and raster.h: global fixed-point raster space, edge functions
