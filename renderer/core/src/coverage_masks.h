@@ -29,6 +29,7 @@
 // samples; the paper's pure table lookup is kept as the "table" mode (midpoint line).
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 
 namespace hiviz {
@@ -36,6 +37,17 @@ namespace hiviz {
 using Mask64 = uint64_t;
 constexpr Mask64 kAllOnes = ~Mask64(0);
 constexpr int kCellSide = 8;  // subcells per side of a mask
+
+// The subcells (i, j) of a mask with i0 <= i <= i1 and j0 <= j <= j1, clipped to the mask
+// (0 where nothing is left).
+inline Mask64 subcell_block(int i0, int j0, int i1, int j1) {
+    i0 = std::max(i0, 0); j0 = std::max(j0, 0);
+    i1 = std::min(i1, kCellSide - 1); j1 = std::min(j1, kCellSide - 1);
+    if (i0 > i1 || j0 > j1) return 0;
+    const Mask64 row = (0xFFu >> (7 - i1)) & (0xFFu << i0);
+    const Mask64 rows = (kAllOnes >> (8 * (7 - j1))) & (kAllOnes << (8 * j0));
+    return (row * 0x0101010101010101ull) & rows;
+}
 
 struct TriageMask {
     Mask64 c = 0;         // covered subcells

@@ -1,8 +1,6 @@
 // Coverage pyramid set-up and upward propagation (4.1, LISTING 1).
 #include "coverage_pyramid.h"
 
-#include <algorithm>
-
 namespace hiviz {
 
 void CoveragePyramid::reset(int nx, int ny, const std::function<Mask64(int, int)>& initial) {
@@ -22,30 +20,15 @@ void CoveragePyramid::reset(int nx, int ny, const std::function<Mask64(int, int)
         int64_t span = 1;  // level-0 cells per side of a level l - 1 cell
         for (int l = 1; l < levels(); ++l, span *= kCellSide) {
             m_triage[l].resize(size_t(m_nx[l]) * m_ny[l]);
-            // Per axis: the subcells wholly inside (bits of `in`) and wholly beyond (`out`).
-            auto axis = [&](int first, int cells, int below, Mask64& in, Mask64& out) {
-                in = out = 0;
-                for (int i = 0; i < kCellSide; ++i) {
-                    if ((first + i + 1) * span <= cells) in |= Mask64(1) << i;
-                    if (first + i >= below) out |= Mask64(1) << i;
-                }
-            };
-            auto rows = [](Mask64 bits) {  // the rows named by `bits`, as a mask of subcells
-                Mask64 m = 0;
-                for (int j = 0; j < kCellSide; ++j) if (bits >> j & 1) m |= Mask64(0xFF) << (8 * j);
-                return m;
-            };
-            for (int y = 0; y < m_ny[l]; ++y) {
-                Mask64 in_y, out_y;
-                axis(y * kCellSide, ny, m_ny[l - 1], in_y, out_y);
+            for (int y = 0; y < m_ny[l]; ++y)
                 for (int x = 0; x < m_nx[l]; ++x) {
-                    Mask64 in_x, out_x;
-                    axis(x * kCellSide, nx, m_nx[l - 1], in_x, out_x);
-                    const Mask64 v = (in_x * 0x0101010101010101ull) & rows(in_y);
-                    const Mask64 c = (out_x * 0x0101010101010101ull) | rows(out_y);
-                    m_triage[l][size_t(y) * m_nx[l] + x] = TriageMask{c, v};
+                    // Per axis, the first ix (iy) subcells lie wholly inside the window's cells
+                    // and the first bx (by) inside the level below.
+                    const int ix = int(nx / span) - x * kCellSide, iy = int(ny / span) - y * kCellSide;
+                    const int bx = m_nx[l - 1] - x * kCellSide, by = m_ny[l - 1] - y * kCellSide;
+                    m_triage[l][size_t(y) * m_nx[l] + x] = TriageMask{~subcell_block(0, 0, bx - 1, by - 1),
+                                                                      subcell_block(0, 0, ix - 1, iy - 1)};
                 }
-            }
         }
         return;
     }

@@ -939,12 +939,7 @@ private:
     bool rect_visible(int l, int cx, int cy) {
         count_visit(l, cx, cy);
         if (l == 0) return m_pyr.fine(cx, cy) != kAllOnes;
-        const int sh = 3 * (l - 1);
-        const int xa = std::max(cx * 8, m_rx.x0 >> sh), xb = std::min(cx * 8 + 7, m_rx.x1 >> sh);
-        const int ya = std::max(cy * 8, m_rx.y0 >> sh), yb = std::min(cy * 8 + 7, m_rx.y1 >> sh);
-        Mask64 rows = 0;
-        const Mask64 cols = ((Mask64(1) << (xb - xa + 1)) - 1) << (xa - cx * 8);
-        for (int y = ya; y <= yb; ++y) rows |= cols << ((y - cy * 8) * 8);
+        const Mask64 rows = subcells_of(m_rx, l, cx, cy);
         const TriageMask& m = m_pyr.triage(l, cx, cy);
         if (rows & m.v) return true;
         Mask64 active = rows & ~m.c & ~m.v;
@@ -964,12 +959,12 @@ private:
         const TilePoly& tp = *m_poly;
         const int64_t S = m_S0 << (3 * l), sub = S >> 3;
         const TriageTable& table = m_triage_table;
+        const double scale = kLevelScale[l];  // 1 / 8^l, exact: the edges' steps at this level
         Mask64 pc = kAllOnes, pv = 0;
         uint32_t crossing = 0;
         for (uint32_t rest = edges; rest; rest &= rest - 1) {
             const int i = __builtin_ctz(rest);
             const TileEdge& e = tp.e[i];
-            const double scale = kLevelScale[l];  // 1 / 8^l, exact
             const EdgeCrossing x = classify_edge(E[i], -e.dy * S, e.dx * S, tp.inv_right[i] * scale, tp.inv_down[i] * scale);
             if (x.cls == EdgeClass::Outside) return false;  // the polygon misses this cell
             if (x.cls == EdgeClass::Inside) continue;       // the edge is dropped below here
@@ -1021,14 +1016,12 @@ private:
     // LISTING 1: near a vertex the edges' conservative masks leave subcells active that lie
     // inside every edge's band but outside the polygon; the box marks them vacant, so they are
     // never visited (ARCHITECTURE.md, "Tiling").
-    Mask64 bounds_mask(int l, int cx, int cy) const {
+    Mask64 bounds_mask(int l, int cx, int cy) const { return subcells_of(m_bounds, l, cx, cy); }
+
+    // The subcells of cell (l, cx, cy), l >= 1, under rectangle `r` of level-0 cells.
+    static Mask64 subcells_of(const CellRect& r, int l, int cx, int cy) {
         const int sh = 3 * (l - 1);
-        const int xa = std::max(0, (m_bounds.x0 >> sh) - cx * 8), xb = std::min(7, (m_bounds.x1 >> sh) - cx * 8);
-        const int ya = std::max(0, (m_bounds.y0 >> sh) - cy * 8), yb = std::min(7, (m_bounds.y1 >> sh) - cy * 8);
-        if (xa > xb || ya > yb) return 0;
-        const Mask64 cols = (0xFFu >> (7 - xb)) & (0xFFu << xa);
-        const Mask64 rows = (kAllOnes >> (8 * (7 - yb))) & (kAllOnes << (8 * ya));
-        return (cols * 0x0101010101010101ull) & rows;
+        return subcell_block((r.x0 >> sh) - cx * 8, (r.y0 >> sh) - cy * 8, (r.x1 >> sh) - cx * 8, (r.y1 >> sh) - cy * 8);
     }
 
     // tile_poly at level 0: a one-bit mask of the cell's samples.
