@@ -83,13 +83,27 @@ struct FaceHit {
     bool fan = false;                 // a clipped triangle's fan: one primitive
     const ScreenVertex* v = nullptr;  // the snapped polygon (its setup's)
     uint8_t corner[kMaxFaceTriangles][3] = {};  // a face's triangles, as positions in v
+    // Per triangle, its edges (bit k: corner k -> k + 1) that are not the polygon's own edges
+    // a -> a + 1: its diagonals. The polygon's edges, in the same direction, are the tiled ones.
+    uint8_t inner_edges[kMaxHitTriangles] = {};
 
     int corner_of(int i, int k) const { return fan ? (k == 0 ? 0 : i + k) : corner[i][k]; }
+    void find_inner_edges(int n) {
+        for (int i = 0; i < triangles; ++i) {
+            inner_edges[i] = 0;
+            for (int k = 0; k < 3; ++k)
+                if (corner_of(i, (k + 1) % 3) != (corner_of(i, k) + 1) % n) inner_edges[i] |= uint8_t(1u << k);
+        }
+    }
     // The triangle (0, 1, ...) that owns the sample, by raster.h's predicate; -1 if none does.
-    int triangle_at(int64_t SX, int64_t SY) const {
+    // `in_polygon`: the sample is known to be the polygon's (its exact edges own it), and so
+    // owned by each triangle's outer edges; only the diagonals are tested.
+    int triangle_at(int64_t SX, int64_t SY, bool in_polygon) const {
         for (int i = 0; i < triangles; ++i) {
             bool in = true;
+            const unsigned tested = in_polygon ? inner_edges[i] : 7u;
             for (int k = 0; k < 3 && in; ++k) {
+                if (!(tested >> k & 1)) continue;
                 const ScreenVertex& a = v[corner_of(i, k)];
                 const ScreenVertex& b = v[corner_of(i, (k + 1) % 3)];
                 in = (sigma > 0 ? fill_rule_edge(a, b) : fill_rule_edge(b, a)).at(SX, SY) >= 0;
@@ -137,9 +151,10 @@ struct TilePoly {
         return w;
     }
     // The primitive and depth a sample of the polygon shows.
+    // Only for samples the polygon covers: with exact edges, they are inside it.
     uint32_t prim_at(int64_t SX, int64_t SY, float& w) const {
         if (!face) { w = w_at(SX, SY); return prim; }
-        const int i = std::max(face->triangle_at(SX, SY), 0);
+        const int i = std::max(face->triangle_at(SX, SY, exact_edges == ~0u), 0);
         w = i == 0 ? w_at(SX, SY) : face->plane_of(i).w_at(SX, SY);
         return face->fan ? prim : prim + uint32_t(i);
     }
@@ -609,6 +624,7 @@ private:
             h.triangles = count - 2;
             h.fan = true;
         }
+        h.find_inner_edges(count);
         t.plane = h.plane(0);
         t.stage = kReady;
         return t;
