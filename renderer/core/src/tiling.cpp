@@ -91,8 +91,10 @@ struct FaceHit {
     void find_inner_edges(int n) {
         for (int i = 0; i < triangles; ++i) {
             inner_edges[i] = 0;
-            for (int k = 0; k < 3; ++k)
-                if (corner_of(i, (k + 1) % 3) != (corner_of(i, k) + 1) % n) inner_edges[i] |= uint8_t(1u << k);
+            for (int k = 0; k < 3; ++k) {
+                const int a = corner_of(i, k), b = corner_of(i, k == 2 ? 0 : k + 1);
+                if (b != (a + 1 == n ? 0 : a + 1)) inner_edges[i] |= uint8_t(1u << k);
+            }
         }
     }
     // The triangle (0, 1, ...) that owns the sample, by raster.h's predicate; -1 if none does.
@@ -505,8 +507,6 @@ private:
     static constexpr int kSetupSlots = 1024, kCachedVertices = kMaxClippedVertices;
     enum Stage : uint8_t { kOutsideFrustum, kBackFacing, kNothingDrawn, kSplitFace, kReady };
     struct FaceSetup {
-        uint64_t key = 0, window = 0;  // (instance, primitive) + 1, and the window's number
-        bool lone = false;             // set up as a lone triangle (a face's fallback)
         Stage stage = kOutsideFrustum;
         bool far_test = false, shaded = false;
         int count = 0, sigma = 1;
@@ -529,10 +529,9 @@ private:
         const size_t slot = ((key * 2 + lone) * 0x9E3779B97F4A7C15ull) >> (64 - 10);
         FaceSetup& t = m_setups[slot];
         static_assert(kSetupSlots == 1 << 10);
-        if (t.key == key && t.lone == lone && t.window == m_window_number) return t;
-        t.key = key;
-        t.lone = lone;
-        t.window = m_window_number;
+        SetupTag& tag = m_setup_tags[slot];
+        if (tag.key == key * 2 + lone && tag.window == m_window_number) return t;
+        tag = {key * 2 + lone, m_window_number};
         t.shaded = false;
         t.hit.triangles = 0;
         const Prototype& p = *m_view->proto;
@@ -1325,7 +1324,14 @@ private:
 
     // The face setup slots, one set per thread (a window's own would cost clearing all of them), told
     // apart by a per-thread window number.
+    // Which face a slot holds: (instance, primitive) + 1, times 2, plus 1 if set up as a lone
+    // triangle (a face's fallback); and the window's number. Kept apart from the slots so that
+    // the look-up reads a small array, not a line of a half-megabyte one.
+    struct SetupTag {
+        uint64_t key = 0, window = 0;
+    };
     struct SetupSlots {
+        std::unique_ptr<SetupTag[]> tags{new SetupTag[kSetupSlots]};
         std::unique_ptr<FaceSetup[]> slots{new FaceSetup[kSetupSlots]};
         // Each slot's hit planes (FaceHit::plane_of), apart: only faces of several triangles
         // read them, and in the slots they would push the hot fields into more cache lines.
@@ -1336,6 +1342,7 @@ private:
         thread_local SetupSlots slots;
         return slots;
     }
+    SetupTag* m_setup_tags = thread_setups().tags.get();
     FaceSetup* m_setups = thread_setups().slots.get();
     DepthPlane (*m_hit_planes)[kMaxHitTriangles] = thread_setups().hit_planes.get();
     uint64_t m_window_number = ++thread_setups().windows;
