@@ -3,8 +3,13 @@
 
 #include <algorithm>
 #include <cmath>
-#include <memory>
+#include <cstdlib>
 #include <mutex>
+#include <new>
+
+#if defined(__linux__)
+#include <sys/mman.h>
+#endif
 
 #include "sampling.h"
 
@@ -101,8 +106,7 @@ void for_each_pair(Visit&& visit) {
         }
 }
 
-std::unique_ptr<TriageTable> build_triage() {
-    auto t = std::make_unique<TriageTable>();
+void build_triage(TriageTable* t) {
     for (TriageMask& m : t->entries) m = {0, 0};
     for_each_pair([&](int a, int b) {
         const IntervalPair q(a, b);
@@ -117,11 +121,9 @@ std::unique_ptr<TriageTable> build_triage() {
             }
         t->entries[table_index(a, b)] = m;
     });
-    return t;
 }
 
-std::unique_ptr<FineTable> build_fine(const P2 samples[64]) {
-    auto t = std::make_unique<FineTable>();
+void build_fine(FineTable* t, const P2 samples[64]) {
     for (int i = 0; i < kTableEntries; ++i) t->set(i, {0, kAllOnes, 0});
     for_each_pair([&](int a, int b) {
         const IntervalPair q(a, b);
@@ -138,35 +140,60 @@ std::unique_ptr<FineTable> build_fine(const P2 samples[64]) {
         }
         t->set(table_index(a, b), m);
     });
-    return t;
+}
+
+// Every table in one block, on 2 MB pages where the kernel gives them (Linux's transparent huge
+// pages, on request): tiling reads random entries of 5 MB of tables, and with 4 KB pages most
+// lookups also missed the TLB. Built on first use, kept for the process.
+struct TableArena {
+    TriageTable triage;
+    FineTable jittered[kJitterPatterns];
+    FineTable block;
+};
+
+TableArena& arena() {
+    static TableArena* const a = [] {
+        constexpr size_t kPage = size_t(2) << 20;
+        const size_t bytes = (sizeof(TableArena) + kPage - 1) / kPage * kPage;
+        void* p = std::aligned_alloc(kPage, bytes);
+        if (!p) throw std::bad_alloc();
+#if defined(__linux__) && defined(MADV_HUGEPAGE)
+        madvise(p, bytes, MADV_HUGEPAGE);  // advice only: without it, ordinary pages
+#endif
+        return new (p) TableArena;
+    }();
+    return *a;
 }
 
 }  // namespace
 
 const TriageTable& triage_table() {
-    static const std::unique_ptr<TriageTable> table = build_triage();
+    static const TriageTable* const table = [] {
+        build_triage(&arena().triage);
+        return &arena().triage;
+    }();
     return *table;
 }
 
 const FineTable& jittered_pixel_table(int pattern) {
     static std::once_flag once[kJitterPatterns];
-    static std::unique_ptr<FineTable> tables[kJitterPatterns];
     std::call_once(once[pattern], [pattern] {
         const SamplePattern sp(kCellSide);
         P2 s[64];
         for (int k = 0; k < 64; ++k)
             s[k] = {double(sp.ox[pattern][k]) / double(kSubpixel), double(sp.oy[pattern][k]) / double(kSubpixel)};
-        tables[pattern] = build_fine(s);
+        build_fine(&arena().jittered[pattern], s);
     });
-    return *tables[pattern];
+    return arena().jittered[pattern];
 }
 
 const FineTable& pixel_block_table() {
-    static const std::unique_ptr<FineTable> table = [] {
+    static const FineTable* const table = [] {
         P2 s[64];
         for (int j = 0; j < kCellSide; ++j)
             for (int i = 0; i < kCellSide; ++i) s[j * kCellSide + i] = {(i + 0.5) / kCellSide, (j + 0.5) / kCellSide};
-        return build_fine(s);
+        build_fine(&arena().block, s);
+        return &arena().block;
     }();
     return *table;
 }

@@ -27,13 +27,14 @@ bool same_point(const Prototype& p, uint32_t a, uint32_t b) {
 bool attach(const Prototype& p, FaceLoop& loop, uint32_t t) {
     if (loop.n >= kMaxFaceVertices || loop.triangles >= kMaxFaceTriangles) return false;
     const uint32_t* c = p.indices + 3 * size_t(t);
+    static constexpr int kNext[3] = {1, 2, 0}, kThird[3] = {2, 0, 1};  // (k + 1) % 3, (k + 2) % 3
     for (int i = 0; i < loop.n; ++i) {
-        const uint32_t a = loop.vertex[i], b = loop.vertex[(i + 1) % loop.n];
+        const uint32_t a = loop.vertex[i], b = loop.vertex[i + 1 == loop.n ? 0 : i + 1];
         for (int k = 0; k < 3; ++k) {
-            if (!same_point(p, c[k], b) || !same_point(p, c[(k + 1) % 3], a)) continue;
+            if (!same_point(p, c[k], b) || !same_point(p, c[kNext[k]], a)) continue;
             // Insert t's third vertex after position i.
             for (int j = loop.n; j > i + 1; --j) loop.vertex[j] = loop.vertex[j - 1];
-            loop.vertex[i + 1] = c[(k + 2) % 3];
+            loop.vertex[i + 1] = c[kThird[k]];
             ++loop.n;
             for (int s = 0; s < loop.triangles; ++s)
                 for (uint8_t& q : loop.corner[s])
@@ -41,8 +42,8 @@ bool attach(const Prototype& p, FaceLoop& loop, uint32_t t) {
             uint8_t* corner = loop.corner[loop.triangles++];
             const int bpos = (i + 2) % loop.n;  // b moved one on (it may have wrapped to 0)
             corner[k] = uint8_t(bpos);
-            corner[(k + 1) % 3] = uint8_t(i);
-            corner[(k + 2) % 3] = uint8_t(i + 1);
+            corner[kNext[k]] = uint8_t(i);
+            corner[kThird[k]] = uint8_t(i + 1);
             return true;
         }
     }

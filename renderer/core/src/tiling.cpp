@@ -190,7 +190,9 @@ public:
         // Level-0 cells: pixels, or 8 x 8 blocks of pixels aligned on the global grid (4.5), so
         // a block's table quantization does not depend on where a window starts.
         m_cell_px = m_point ? kCellSide : 1;
-        m_S0 = kSubpixel * m_cell_px;
+        m_S0_bits = kSubpixelBits + (m_point ? 3 : 0);
+        m_S0 = int64_t(1) << m_S0_bits;
+        static_assert(kCellSide == 8 && kSubpixel == int64_t(1) << kSubpixelBits);
         m_fx0 = int(floor_div(m_rx0, m_cell_px));
         m_fy0 = int(floor_div(m_ry0, m_cell_px));
         const int fx1 = int(floor_div(m_rx0 + m_rw - 1, m_cell_px)), fy1 = int(floor_div(m_ry0 + m_rh - 1, m_cell_px));
@@ -223,7 +225,7 @@ public:
         m_z = out.z.get();
         std::fill(m_inst, m_inst + pixels, kNone);
         std::fill(m_prim, m_prim + pixels, kNone);
-        std::fill(m_z, m_z + pixels, INFINITY);
+        std::fill(m_z, m_z + pixels, 0.f);  // 1 / depth until resolve(): none, an infinite depth
         m_rank.assign(pixels, 64);
         if (m_point) m_rgba.assign(pixels * 4, 0.f);
 
@@ -252,6 +254,8 @@ public:
         const size_t pixels = size_t(W) * H;
         if (m_point) std::copy(m_rgba.begin(), m_rgba.end(), out.rgba.get());
         else m_filter.resolve(m_window.x0, m_window.y0, W, H, out.rgba.get());
+        // Depth from 1 / depth, once per pixel rather than at every nearer sample (set_hit).
+        for (size_t i = 0; i < pixels; ++i) m_z[i] = float(1.0 / double(m_z[i]));
         amortize(m_visits_cube, out.work_cube.get());
         amortize(m_visits_poly, out.work_polygon.get());
         for (size_t i = 0; i < pixels; ++i) out.work_pyramid[i] = out.work_cube[i] + out.work_polygon[i];
@@ -797,6 +801,10 @@ private:
         int x0, y0, x1, y1;
     };
 
+    // The level-0 cell (clamped to 0..last) holding fixed-point offset d from the region's
+    // corner: floor(d / S0) by a shift, S0 being a power of two.
+    int level0_cell(int64_t d, int last) const { return int(std::clamp<int64_t>(d >> m_S0_bits, 0, last)); }
+
     // Where `tp` goes in the pyramid: the (at most 2 x 2) cells of the finest level whose cells
     // are as large as its bounds, and what the bounding-box test (4.3) said on the way there.
     struct Placement {
@@ -821,10 +829,10 @@ private:
         Placement at;
         int fxa = 0, fya = 0, fxb = m_pyr.nx(0) - 1, fyb = m_pyr.ny(0) - 1;
         if (tp.inst != kNone || mode == Mode::Probe) {
-            fxa = int(std::clamp<int64_t>(floor_div(tp.minX - m_OX, m_S0), 0, fxb));
-            fya = int(std::clamp<int64_t>(floor_div(tp.minY - m_OY, m_S0), 0, fyb));
-            fxb = int(std::clamp<int64_t>(floor_div(tp.maxX - m_OX, m_S0), 0, fxb));
-            fyb = int(std::clamp<int64_t>(floor_div(tp.maxY - m_OY, m_S0), 0, fyb));
+            fxa = level0_cell(tp.minX - m_OX, fxb);
+            fya = level0_cell(tp.minY - m_OY, fyb);
+            fxb = level0_cell(tp.maxX - m_OX, fxb);
+            fyb = level0_cell(tp.maxY - m_OY, fyb);
         }
         if (!m_exact && tp.inst != kNone) {
             // The paper's table masks may give a polygon a sample just past a vertex, in the next
@@ -836,10 +844,8 @@ private:
         CellRect test = at.bounds;  // the bounding-box test's rectangle, in level-0 cells
         if (tp.tight_test) {
             const int nx = m_pyr.nx(0) - 1, ny = m_pyr.ny(0) - 1;
-            test = {int(std::clamp<int64_t>(floor_div(tp.testX0 - m_OX, m_S0), 0, nx)),
-                    int(std::clamp<int64_t>(floor_div(tp.testY0 - m_OY, m_S0), 0, ny)),
-                    int(std::clamp<int64_t>(floor_div(tp.testX1 - m_OX, m_S0), 0, nx)),
-                    int(std::clamp<int64_t>(floor_div(tp.testY1 - m_OY, m_S0), 0, ny))};
+            test = {level0_cell(tp.testX0 - m_OX, nx), level0_cell(tp.testY0 - m_OY, ny),
+                    level0_cell(tp.testX1 - m_OX, nx), level0_cell(tp.testY1 - m_OY, ny)};
         }
         int l = 0;
         while (l < m_pyr.root() && ((fxb >> (3 * l)) - (fxa >> (3 * l)) > 1 || (fyb >> (3 * l)) - (fya >> (3 * l)) > 1)) ++l;
@@ -1188,20 +1194,20 @@ private:
         }
     }
 
-    // Pixel o's primitive and depth: sample k's (of cell gx, gy). A whole face says which of its
+    // Pixel o's primitive and 1 / depth: sample k's (of cell gx, gy). A whole face says which of its
     // triangles the sample shows.
     template <class DepthAt>
     void set_hit(size_t o, const TilePoly& tp, int gx, int gy, int pattern, int k, DepthAt&& depth_at) {
         if (!tp.face) {
             m_prim[o] = tp.prim;
-            m_z[o] = float(1.0 / double(depth_at(k)));
+            m_z[o] = depth_at(k);
             return;
         }
         int64_t SX, SY;
         sample_position(gx, gy, pattern, k, SX, SY);
         float w;
         m_prim[o] = tp.prim_at(SX, SY, w);
-        m_z[o] = float(1.0 / double(w));
+        m_z[o] = w;
     }
 
     // --- lazy z-buffer of a conflict group (6.1) ------------------------------------------------
@@ -1297,6 +1303,7 @@ private:
     int m_rx0 = 0, m_ry0 = 0, m_rw = 0, m_rh = 0;  // the region tiled (pixels, global)
     int m_cell_px = 1;                           // pixels per level-0 cell side
     int64_t m_S0 = kSubpixel;                    // fixed-point units per level-0 cell side
+    int m_S0_bits = kSubpixelBits;               // its log2
     int m_fx0 = 0, m_fy0 = 0;                    // global index of level-0 cell (0, 0)
     int64_t m_OX = 0, m_OY = 0;                  // its top-left corner, fixed point
     CoveragePyramid m_pyr;
@@ -1305,7 +1312,7 @@ private:
     bool m_count_visits = true;
     FilterBuffer m_filter;
     uint32_t *m_inst = nullptr, *m_prim = nullptr;  // out's buffers
-    float* m_z = nullptr;  // out's
+    float* m_z = nullptr;  // out's: 1 / depth (w) until resolve()
     std::vector<float> m_rgba;
     std::vector<uint8_t> m_rank;
     Plane m_cull_planes[6];
