@@ -10,6 +10,8 @@ from renderer.camera import Camera
 from renderer.render import RenderOptions, render_frame
 from renderer.scene import single_mesh_scene
 
+NO_HIT = 0xFFFFFFFF
+
 
 def quad_grid(n: int, size: float, z: float, materials: int):
     """n x n unit quads (two triangles each, consecutive ids) in the plane z, centered; quad q
@@ -82,3 +84,53 @@ def test_a_face_planar_only_within_tolerance_is_ordered_and_drawn():
     got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=1))
     assert ref.rgba[..., 3].sum() > 100
     assert np.array_equal(got.prim_id, ref.prim_id) and np.array_equal(got.rgba, ref.rgba)
+
+
+def edge_on_cards(n: int, offset: float, seed: int):
+    """n x n small quads in front of an eye at (offset, 0, 0) looking down -Z, each turned to
+    within 3 (half of them 0.03) degrees of edge-on to the eye, some seen from the front and some from behind."""
+    rng = np.random.default_rng(seed)
+    eye = np.array([offset, 0.0, 0.0])
+    pos, idx = [], []
+    for j in range(n):
+        for i in range(n):
+            c = eye + np.array([(i - n / 2 + 0.5) * 0.2, (j - n / 2 + 0.5) * 0.2, -3.0])
+            d = (eye - c) / np.linalg.norm(eye - c)
+            side = np.cross(d, [0.0, 1.0, 0.0])
+            side /= np.linalg.norm(side)
+            up = np.cross(side, d)
+            tilt = np.radians(rng.uniform(-3, 3) * rng.choice([1, 0.01]))  # from edge-on: within 3 or 0.03 degrees
+            normal = np.cos(tilt) * side + np.sin(tilt) * d
+            u = np.cross(normal, up)  # in the card's plane, with up
+            s = 0.08
+            k = len(pos)
+            pos += [c - s * u - s * up, c + s * u - s * up, c + s * u + s * up, c - s * u + s * up]
+            # counter-clockwise about `normal`: front faces are those whose normal points to the eye
+            quad = [[k, k + 1, k + 2], [k, k + 2, k + 3]]
+            if np.dot(np.cross(pos[k + 1] - pos[k], pos[k + 2] - pos[k]), normal) < 0:
+                quad = [[a, c_, b] for a, b, c_ in quad]
+            idx += quad
+    return np.array(pos, np.float32), np.array(idx, np.uint32)
+
+
+@pytest.mark.parametrize("offset", [0.0, 5000.0])
+def test_faces_seen_nearly_edge_on_are_culled_as_the_zbuffer_culls_them(offset):
+    # Tiling culls a face seen clearly from behind before setting it up (tiling.cpp
+    # clearly_back_facing); every face nearer to edge-on, or too small for its coordinates'
+    # float steps, goes through the pipeline's own camera-space test. Either way the same faces
+    # are drawn as the z-buffer draws.
+    pos, idx = edge_on_cards(24, offset, seed=5)
+    mats = np.arange(len(idx), dtype=np.uint32) // 2 % 7
+    colors = np.random.default_rng(1).uniform(0.2, 1.0, (7, 3)).astype(np.float32)
+    core = single_mesh_scene(pos, idx, mats, colors).to_core()
+    cam = Camera.look_at((offset, 0, 0), (offset, 0, -1), fov_y=90, near=0.01, far=10, width=256, height=256)
+    ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", samples=1))
+    got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=1))
+    assert (ref.prim_id != NO_HIT).sum() > 200  # the front faces show (as slivers)
+    assert np.array_equal(got.prim_id, ref.prim_id)
+    assert np.array_equal(got.rgba, ref.rgba) and np.array_equal(got.z, ref.z)
+    culled_early = got.stats["prims_considered"] - got.stats["prims_in_frustum"]  # all lie in the frustum
+    if offset == 0:
+        assert culled_early > 100  # of 576 faces, about half seen from behind, all within 3 degrees
+    else:
+        assert culled_early == 0  # 0.16-unit faces at 5000 units: their float steps are too coarse to say

@@ -652,9 +652,38 @@ private:
         return true;
     }
 
+    // Whether the face starting at triangle `prim` is seen from behind by a margin that no
+    // rounding of face_setup's own test can undo: that test (the pipeline's, in float camera
+    // space) culls a face by its first triangle. Those faces, about half of what the
+    // traversal reaches, are then culled before their vertices are transformed and clipped.
+    // Here in double, in the instance's space, from float positions; the margin covers the
+    // camera-space test's rounding: the angle to edge-on (0.01 at least), and float steps
+    // (~1e-7 of the coordinates' size) against the edges' lengths and the eye's distance.
+    bool clearly_back_facing(uint32_t prim) const {
+        if (!m_options.cull_backfaces) return false;
+        const Prototype& p = *m_view->proto;
+        if (m_scene.material_double_sided[p.materials[prim]]) return false;
+        const uint32_t* idx = p.indices + 3 * size_t(prim);
+        auto d3 = [](Vec3 v) { return D3{v.x, v.y, v.z}; };
+        const D3 v0 = d3(p.vertex(idx[0])), e1 = d3(p.vertex(idx[1])) - v0, e2 = d3(p.vertex(idx[2])) - v0;
+        const D3 eye = d3(m_view->eye_local), d = eye - v0;
+        const D3 n = cross(e1, e2);
+        const double s = dot(n, d);  // > 0: seen from the front (counter-clockwise)
+        if (!(s < 0)) return false;
+        auto len = [](D3 v) { return std::sqrt(dot(v, v)); };
+        auto size = [](D3 v) { return std::max({std::fabs(v.x), std::fabs(v.y), std::fabs(v.z)}); };
+        const double cosine = -s / (len(n) * len(d));
+        const double margin = 0.01 + 1e-5 * (size(v0) + size(eye)) * (1 / len(e1) + 1 / len(e2) + 1 / len(d));
+        return cosine > margin;  // false for degenerate triangles: NaN or an infinite margin
+    }
+
     // A fragment: its face drawn whole, or (kSplitFace) as the face's triangles, each bounded by
     // the same cuts.
     void draw_fragment(const BspFragment& f, Mode mode) {
+        if (clearly_back_facing(f.prim)) {
+            ++stats.prims_considered;  // (not counted in the frustum: that test is skipped too)
+            return;
+        }
         FaceSetup& t = face_setup(f.prim, false);
         if (t.stage == kSplitFace) {
             const int n = face_triangles(*m_view->proto, f.prim);
