@@ -337,7 +337,7 @@ def peer_part(cfg: Settings, say) -> None:
     # ones 9 ms.
     win = 256
     frame(core, cam, box, 2, win)  # first touch
-    reps = max(cfg.repeat, 5)
+    reps = max(cfg.repeat, 15)  # a frame is 35 ms: 15 of them give a steadier median on this noisy machine
     b64, med64, _ = timed(lambda: frame(core, cam, box, 2, win), reps)
     _, med1, _ = timed(lambda: frame(core, cam, one, 2, win), reps)
     say(f"## Peer: Mitsuba 3 on {spec} ({flat.triangle_count:,} triangles in one mesh), corridor camera, "
