@@ -8,7 +8,7 @@ import pytest
 
 from renderer.camera import Camera
 from renderer.render import RenderOptions, render_frame
-from renderer.scene import single_mesh_scene
+from renderer.scene import Prototype, Scene, single_mesh_scene
 
 NO_HIT = 0xFFFFFFFF
 
@@ -86,12 +86,15 @@ def test_a_face_planar_only_within_tolerance_is_ordered_and_drawn():
     assert np.array_equal(got.prim_id, ref.prim_id) and np.array_equal(got.rgba, ref.rgba)
 
 
+
 def edge_on_cards(n: int, offset: float, seed: int):
-    """n x n small quads in front of an eye at (offset, 0, 0) looking down -Z, each turned to
-    within 3 (half of them 0.03) degrees of edge-on to the eye, some seen from the front and some from behind."""
+    """n x n small quads (every third a sliver, 40 times narrower) in front of an eye at
+    (offset, 0, 0) looking down -Z, each turned to within 6 degrees (half of them 0.03) of
+    edge-on to the eye, some seen from the front and some from behind. Returns the positions,
+    the triangles and, per quad, the cosine between its normal and the direction to the eye."""
     rng = np.random.default_rng(seed)
     eye = np.array([offset, 0.0, 0.0])
-    pos, idx = [], []
+    pos, idx, cosines = [], [], []
     for j in range(n):
         for i in range(n):
             c = eye + np.array([(i - n / 2 + 0.5) * 0.2, (j - n / 2 + 0.5) * 0.2, -3.0])
@@ -99,38 +102,65 @@ def edge_on_cards(n: int, offset: float, seed: int):
             side = np.cross(d, [0.0, 1.0, 0.0])
             side /= np.linalg.norm(side)
             up = np.cross(side, d)
-            tilt = np.radians(rng.uniform(-3, 3) * rng.choice([1, 0.01]))  # from edge-on: within 3 or 0.03 degrees
+            tilt = np.radians(rng.uniform(-6, 6) * rng.choice([1, 0.005]))  # the normal's angle from edge-on
             normal = np.cos(tilt) * side + np.sin(tilt) * d
             u = np.cross(normal, up)  # in the card's plane, with up
-            s = 0.08
+            w, h = (0.002 if (i + j) % 3 == 0 else 0.08), 0.08
             k = len(pos)
-            pos += [c - s * u - s * up, c + s * u - s * up, c + s * u + s * up, c - s * u + s * up]
-            # counter-clockwise about `normal`: front faces are those whose normal points to the eye
+            pos += [c - w * u - h * up, c + w * u - h * up, c + w * u + h * up, c - w * u + h * up]
             quad = [[k, k + 1, k + 2], [k, k + 2, k + 3]]
             if np.dot(np.cross(pos[k + 1] - pos[k], pos[k + 2] - pos[k]), normal) < 0:
-                quad = [[a, c_, b] for a, b, c_ in quad]
+                quad = [[a, c_, b] for a, b, c_ in quad]  # counter-clockwise about `normal`
             idx += quad
-    return np.array(pos, np.float32), np.array(idx, np.uint32)
+            cosines.append(np.dot(normal, d))
+    return np.array(pos), np.array(idx, np.uint32), np.array(cosines)
 
 
-@pytest.mark.parametrize("offset", [0.0, 5000.0])
-def test_faces_seen_nearly_edge_on_are_culled_as_the_zbuffer_culls_them(offset):
-    # Tiling culls a face seen clearly from behind before setting it up (tiling.cpp
-    # clearly_back_facing); every face nearer to edge-on, or too small for its coordinates'
-    # float steps, goes through the pipeline's own camera-space test. Either way the same faces
-    # are drawn as the z-buffer draws.
-    pos, idx = edge_on_cards(24, offset, seed=5)
+def card_scene(case: str):
+    """The cards as one mesh (at the origin, or 5000 units out), or as an instance of a
+    prototype: mirrored, rotated and scaled 2.5 times (a similarity), or sheared."""
+    offset = 5000.0 if case == "far" else 0.0
+    pos, idx, cosines = edge_on_cards(24, offset, seed=5)
     mats = np.arange(len(idx), dtype=np.uint32) // 2 % 7
     colors = np.random.default_rng(1).uniform(0.2, 1.0, (7, 3)).astype(np.float32)
-    core = single_mesh_scene(pos, idx, mats, colors).to_core()
-    cam = Camera.look_at((offset, 0, 0), (offset, 0, -1), fov_y=90, near=0.01, far=10, width=256, height=256)
-    ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", samples=1))
-    got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=1))
-    assert (ref.prim_id != NO_HIT).sum() > 200  # the front faces show (as slivers)
-    assert np.array_equal(got.prim_id, ref.prim_id)
-    assert np.array_equal(got.rgba, ref.rgba) and np.array_equal(got.z, ref.z)
-    culled_early = got.stats["prims_considered"] - got.stats["prims_in_frustum"]  # all lie in the frustum
-    if offset == 0:
-        assert culled_early > 100  # of 576 faces, about half seen from behind, all within 3 degrees
+    eye = (offset, 0.0, 0.0)
+    if case in ("origin", "far"):
+        return single_mesh_scene(pos.astype(np.float32), idx, mats, colors).to_core(), eye, cosines
+    if case == "similar":
+        a, b = np.radians(30), np.radians(-50)
+        rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+        linear = 2.5 * rz @ rx @ np.diag([1.0, -1.0, 1.0])  # a mirror too
     else:
-        assert culled_early == 0  # 0.16-unit faces at 5000 units: their float steps are too coarse to say
+        linear = np.array([[1.0, 0.4, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 2.0]])
+    xf = np.zeros((1, 3, 4), np.float32)
+    xf[0, :, :3], xf[0, :, 3] = linear, (0.5, -0.25, -1.0)
+    local = (pos - xf[0, :, 3].astype(np.float64)) @ np.linalg.inv(linear).T
+    proto = Prototype(local.astype(np.float32), idx, mats)
+    scene = Scene([proto], np.array([0], np.uint32), xf, colors, np.zeros(7, bool))
+    return scene.to_core(), eye, cosines
+
+
+@pytest.mark.parametrize("case", ["origin", "far", "similar", "sheared"])
+def test_faces_seen_nearly_edge_on_are_culled_as_the_zbuffer_culls_them(case):
+    # Tiling culls a face seen clearly from behind before setting it up (tiling.cpp
+    # clearly_back_facing); every face nearer to edge-on, or too small for its coordinates'
+    # float steps, or in an instance whose transform does not keep angles, goes through the
+    # pipeline's own camera-space test. Either way the same samples are drawn as the z-buffer
+    # draws, point sampled and at 64 samples (where slivers between pixel centers show).
+    core, eye, cosines = card_scene(case)
+    cam = Camera.look_at(eye, (eye[0], 0, -1), fov_y=90, near=0.01, far=10, width=256, height=256)
+    for samples in (1, 64):
+        ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", samples=samples))
+        got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=samples))
+        assert np.array_equal(got.rgba[..., 3], ref.rgba[..., 3])  # the same samples covered
+        if samples == 1:
+            assert (ref.prim_id != NO_HIT).sum() > 100  # the front faces show (as slivers)
+            assert np.array_equal(got.prim_id, ref.prim_id)
+            assert np.array_equal(got.rgba, ref.rgba) and np.array_equal(got.z, ref.z)
+    culled_early = got.stats["prims_considered"] - got.stats["prims_in_frustum"]  # all lie in the frustum
+    if case in ("origin", "similar"):
+        # at least every face seen from behind beyond the margin's widest here (a cosine of 0.05)
+        assert culled_early >= (cosines < -0.05).sum() > 50
+    else:
+        assert culled_early == 0  # far: float steps too coarse for 0.16-unit faces; sheared: angles not kept

@@ -147,8 +147,8 @@ void build_fine(FineTable* t, const P2 samples[64]) {
 // lookups also missed the TLB. Built on first use, kept for the process.
 struct TableArena {
     TriageTable triage;
+    FineTable block;  // next to the triage table: point sampling touches one 2 MB page
     FineTable jittered[kJitterPatterns];
-    FineTable block;
 };
 
 TableArena& arena() {

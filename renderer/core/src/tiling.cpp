@@ -303,6 +303,7 @@ private:
         InstanceView v;
         v.cam_from_local = m_camera.view.to_float();
         v.eye_local = {float(m_camera.position[0]), float(m_camera.position[1]), float(m_camera.position[2])};
+        v.similar = m_camera.view.is_similarity();
         return v;
     }
 
@@ -315,6 +316,7 @@ private:
         const AffineD inv = m.inverse();
         v.eye_local = {float(inv.m[3]), float(inv.m[7]), float(inv.m[11])};
         v.mirrored = m.det() < 0;
+        v.similar = m.is_similarity();
         return v;
     }
 
@@ -534,8 +536,8 @@ private:
         FaceSetup& t = m_setups[slot];
         static_assert(kSetupSlots == 1 << 10);
         SetupTag& tag = m_setup_tags[slot];
-        if (tag.key == key * 2 + lone && tag.window == m_window_number) return t;
-        tag = {key * 2 + lone, m_window_number};
+        if (tag.key == key && tag.window == m_window_number * 2 + lone) return t;
+        tag = {key, m_window_number * 2 + lone};
         t.shaded = false;
         t.hit.triangles = 0;
         const Prototype& p = *m_view->proto;
@@ -558,15 +560,15 @@ private:
         const bool front = m_view->mirrored ? facing > 0 : facing < 0;
         const uint32_t material = p.materials[prim];
         const bool culls = m_options.cull_backfaces && !m_scene.material_double_sided[material];
-        if (!front && culls) return t;
-        t.stage = kNothingDrawn;
         // The z-buffer culls each triangle by its own facing: seen edge on, rounding may turn one
-        // triangle of a face away and not another.
+        // triangle of a face away and not another. Then the face is drawn as its triangles.
         for (int i = 1; i < loop.triangles && culls; ++i) {
             const uint8_t* c = loop.corner[i];
             const float f = dot(cross(cam[c[1]] - cam[c[0]], cam[c[2]] - cam[c[0]]), cam[c[0]]);
             if ((m_view->mirrored ? f > 0 : f < 0) != front) { t.stage = kSplitFace; return t; }
         }
+        if (!front && culls) return t;
+        t.stage = kNothingDrawn;
 
         // The face clipped and projected exactly as the pipeline does its triangles.
         ClipVertex poly[32];  // as many as clip_polygon may write
@@ -656,11 +658,13 @@ private:
     // rounding of face_setup's own test can undo: that test (the pipeline's, in float camera
     // space) culls a face by its first triangle. Those faces, about half of what the
     // traversal reaches, are then culled before their vertices are transformed and clipped.
-    // Here in double, in the instance's space, from float positions; the margin covers the
-    // camera-space test's rounding: the angle to edge-on (0.01 at least), and float steps
-    // (~1e-7 of the coordinates' size) against the edges' lengths and the eye's distance.
+    // Here in double, in the instance's space (only where camera space is a similar copy of
+    // it: angles kept), from float positions. The margin covers the camera-space test's
+    // rounding: the angle to edge-on (a cosine of 0.01 at least), and float steps (~1e-7 of the
+    // coordinates' size) against the triangle's smallest altitude (perimeter / twice the area:
+    // what tilts its float normal) and against the eye's distance.
     bool clearly_back_facing(uint32_t prim) const {
-        if (!m_options.cull_backfaces) return false;
+        if (!m_options.cull_backfaces || !m_view->similar) return false;
         const Prototype& p = *m_view->proto;
         if (m_scene.material_double_sided[p.materials[prim]]) return false;
         const uint32_t* idx = p.indices + 3 * size_t(prim);
@@ -673,7 +677,8 @@ private:
         auto len = [](D3 v) { return std::sqrt(dot(v, v)); };
         auto size = [](D3 v) { return std::max({std::fabs(v.x), std::fabs(v.y), std::fabs(v.z)}); };
         const double cosine = -s / (len(n) * len(d));
-        const double margin = 0.01 + 1e-5 * (size(v0) + size(eye)) * (1 / len(e1) + 1 / len(e2) + 1 / len(d));
+        const double perimeter = len(e1) + len(e2) + len(e2 - e1);
+        const double margin = 0.01 + 1e-5 * (size(v0) + size(eye)) * (perimeter / len(n) + 1 / len(d));
         return cosine > margin;  // false for degenerate triangles: NaN or an infinite margin
     }
 
@@ -1360,9 +1365,9 @@ private:
 
     // The face setup slots, one set per thread (a window's own would cost clearing all of them), told
     // apart by a per-thread window number.
-    // Which face a slot holds: (instance, primitive) + 1, times 2, plus 1 if set up as a lone
-    // triangle (a face's fallback); and the window's number. Kept apart from the slots so that
-    // the look-up reads a small array, not a line of a half-megabyte one.
+    // Which face a slot holds: (instance, primitive) + 1; and the window's number, times 2, plus
+    // 1 if set up as a lone triangle (a face's fallback). Kept apart from the slots so that the
+    // look-up reads a small array, not a line of a half-megabyte one.
     struct SetupTag {
         uint64_t key = 0, window = 0;
     };

@@ -88,6 +88,19 @@ struct AffineD {
         return a[0] * (a[5] * a[10] - a[6] * a[9]) + a[1] * (a[6] * a[8] - a[4] * a[10]) + a[2] * (a[4] * a[9] - a[5] * a[8]);
     }
     Affine to_float() const { Affine f; for (int i = 0; i < 12; ++i) f.m[i] = float(m[i]); return f; }
+    // A rotation (or mirror) times a uniform scale, to `tol` relative: it keeps angles, and
+    // scales every length alike.
+    bool is_similarity(double tol = 1e-6) const {
+        const double* r[3] = {m, m + 4, m + 8};
+        auto dot3 = [](const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; };
+        const double s2 = (dot3(r[0], r[0]) + dot3(r[1], r[1]) + dot3(r[2], r[2])) / 3;
+        if (!(s2 > 0)) return false;
+        for (int i = 0; i < 3; ++i) {
+            if (std::fabs(dot3(r[i], r[i]) - s2) > tol * s2) return false;
+            if (std::fabs(dot3(r[i], r[(i + 1) % 3])) > tol * s2) return false;
+        }
+        return true;
+    }
     void apply(const double p[3], double out[3]) const {
         for (int i = 0; i < 3; ++i) out[i] = m[i * 4] * p[0] + m[i * 4 + 1] * p[1] + m[i * 4 + 2] * p[2] + m[i * 4 + 3];
     }
