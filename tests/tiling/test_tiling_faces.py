@@ -158,7 +158,8 @@ def test_faces_seen_nearly_edge_on_are_culled_as_the_zbuffer_culls_them(case):
             assert (ref.prim_id != NO_HIT).sum() > 100  # the front faces show (as slivers)
             assert np.array_equal(got.prim_id, ref.prim_id)
             assert np.array_equal(got.rgba, ref.rgba) and np.array_equal(got.z, ref.z)
-    culled_early = got.stats["prims_considered"] - got.stats["prims_in_frustum"]  # all lie in the frustum
+    culled_early = got.stats["faces_culled_early"]
+    assert culled_early == got.stats["prims_considered"] - got.stats["prims_in_frustum"]  # all lie in the frustum
     if case in ("origin", "similar"):
         # at least every face seen from behind beyond the margin's widest here (a cosine of 0.05)
         assert culled_early >= (cosines < -0.05).sum() > 50

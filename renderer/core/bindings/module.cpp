@@ -130,7 +130,7 @@ nb::dict stats_dict(const Stats& s) {
     HIVIZ_STAT(pyramid_cells_visited); HIVIZ_STAT(samples_traversed); HIVIZ_STAT(pixels_written);
     HIVIZ_STAT(cube_samples_traversed); HIVIZ_STAT(temporal_nodes_reused);
     HIVIZ_STAT(cells_visited_cube); HIVIZ_STAT(cells_visited_polygon); HIVIZ_STAT(cells_visited_path); HIVIZ_STAT(lazy_z_groups);
-    HIVIZ_STAT(lazy_z_cells); HIVIZ_STAT(faces_split); HIVIZ_STAT(coverage_pyramid_bytes); HIVIZ_STAT(samples);
+    HIVIZ_STAT(lazy_z_cells); HIVIZ_STAT(faces_split); HIVIZ_STAT(faces_culled_early); HIVIZ_STAT(coverage_pyramid_bytes); HIVIZ_STAT(samples);
     HIVIZ_STAT(time_clear_ms); HIVIZ_STAT(time_pass1_ms); HIVIZ_STAT(time_traverse_ms);
     HIVIZ_STAT(time_resolve_ms); HIVIZ_STAT(time_total_ms);
 #undef HIVIZ_STAT

@@ -62,6 +62,9 @@ struct Stats {
     uint64_t cells_visited_path = 0;  // ancestors read on the way to the cells a polygon starts at
     uint64_t lazy_z_groups = 0, lazy_z_cells = 0;
     uint64_t faces_split = 0;  // fragments of faces drawn as their triangles (faces.h, tiling.cpp)
+    // Tiling: fragments of faces seen clearly from behind, culled before the frustum test (so
+    // counted in prims_considered, not in prims_in_frustum; tiling.cpp clearly_back_facing).
+    uint64_t faces_culled_early = 0;
     uint64_t coverage_pyramid_bytes = 0, samples = 0;
     double time_clear_ms = 0, time_pass1_ms = 0, time_traverse_ms = 0, time_resolve_ms = 0, time_total_ms = 0;
 };

@@ -687,6 +687,7 @@ private:
     void draw_fragment(const BspFragment& f, Mode mode) {
         if (clearly_back_facing(f.prim)) {
             ++stats.prims_considered;  // (not counted in the frustum: that test is skipped too)
+            ++stats.faces_culled_early;
             return;
         }
         FaceSetup& t = face_setup(f.prim, false);
