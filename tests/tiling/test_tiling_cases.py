@@ -194,3 +194,21 @@ def test_a_color_too_bright_to_filter_is_refused_with_the_reason():
     bright = single_mesh_scene(pos, idx, colors=[[1000.0, 0, 0]]).to_core()
     for options in (RenderOptions(samples=64, filter="cosine", **lit), RenderOptions(samples=1, **lit)):
         assert render_frame(bright, cam, options).rgba[32, 32, 0] == pytest.approx(1000.0)
+
+
+@pytest.mark.parametrize("samples,filter_", [(1, "box"), (64, "box"), (64, "cosine")])
+def test_a_scene_with_no_instances_renders_the_background(samples, filter_):
+    proto = Prototype(np.array([[0, 0, -1], [1, 0, -1], [0, 1, -1]], np.float32), np.array([[0, 1, 2]], np.uint32),
+                      np.zeros(1, np.uint32))
+    scene = Scene([proto], np.zeros(0, np.uint32), np.zeros((0, 3, 4), np.float32), np.array([[0.5, 0.5, 0.5]], np.float32),
+                  np.zeros(1, bool))
+    core = scene.to_core()
+    background = (0.2, 0.3, 0.4, 1.0)
+    opts = RenderOptions(algorithm="tiling", samples=samples, filter=filter_, background=background)
+    got = render_frame(core, square_camera(64), opts)
+    ref = render_frame(core, square_camera(64), RenderOptions(algorithm="zbuffer", samples=samples, background=background))
+    assert np.abs(got.rgba - np.array(background, np.float32)).max() <= 1 / 255  # 16-bit color when filtered
+    assert np.abs(got.rgba - ref.rgba).max() <= 2 / 255
+    assert (got.prim_id == NO_HIT).all() and (got.instance_id == NO_HIT).all() and np.isinf(got.z).all()
+    windowed = render_frame(core, square_camera(64), opts, window=32, threads=2)
+    assert np.array_equal(windowed.rgba, got.rgba)

@@ -1409,7 +1409,7 @@ void render_tiling(const Scene& scene, const Camera& camera, const Window& windo
     Tiler tiler(scene, camera, window, options, out);
     tiler.stats.time_clear_ms = ms_since(t0);
     auto t1 = std::chrono::steady_clock::now();
-    if (scene.n_instances > 0) tiler.render();
+    tiler.render();  // an empty scene too: its frame is the background
     tiler.stats.time_traverse_ms = ms_since(t1);
     auto t2 = std::chrono::steady_clock::now();
     tiler.resolve(out);
