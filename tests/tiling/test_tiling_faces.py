@@ -7,10 +7,8 @@ import numpy as np
 import pytest
 
 from renderer.camera import Camera
-from renderer.render import RenderOptions, render_frame
+from renderer.render import NO_HIT, RenderOptions, render_frame
 from renderer.scene import Prototype, Scene, single_mesh_scene
-
-NO_HIT = 0xFFFFFFFF
 
 
 def quad_grid(n: int, size: float, z: float, materials: int):
@@ -84,7 +82,6 @@ def test_a_face_planar_only_within_tolerance_is_ordered_and_drawn():
     got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=1))
     assert ref.rgba[..., 3].sum() > 100
     assert np.array_equal(got.prim_id, ref.prim_id) and np.array_equal(got.rgba, ref.rgba)
-
 
 
 def edge_on_cards(n: int, offset: float, seed: int):

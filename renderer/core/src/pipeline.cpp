@@ -50,7 +50,6 @@ InstanceView Pipeline::instance_view(uint32_t instance) {
     AffineD inv = m.inverse();
     v.eye_local = {float(inv.m[3]), float(inv.m[7]), float(inv.m[11])};
     v.mirrored = m.det() < 0;
-    v.similar = m.is_similarity();
     set_local_planes(v, m);
     return v;
 }

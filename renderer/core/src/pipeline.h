@@ -25,7 +25,7 @@ struct InstanceView {
     Affine cam_from_local;
     Vec3 eye_local;
     bool mirrored = false;  // negative determinant: front faces wind clockwise (as glTF says)
-    bool similar = false;   // camera from local keeps angles (AffineD::is_similarity); false: unknown
+    bool similar = false;   // camera from local keeps angles (AffineD::is_similarity); set by tiling only
     // The window's frustum planes in local space (normal, offset): boxes are tested by their
     // center and half extent against these instead of transforming eight corners.
     float plane_n[6][3];

@@ -1088,7 +1088,7 @@ private:
         const Mask64 vacant = ~cell;
         if (!vacant) return false;
         const int gx = m_fx0 + cx, gy = m_fy0 + cy;  // global pixel (or block)
-        const int pattern = m_point ? 0 : jitter_pattern(gx, gy);
+        const int pattern = pattern_of(gx, gy);
         const FineTable& table = *m_fine_tables[pattern];
         Mask64 sure = kAllOnes, possible = kAllOnes;
         uint32_t settle = 0;  // crossing edges settled exactly at their unsure samples
@@ -1149,6 +1149,9 @@ private:
         return false;
     }
 
+    // The jitter pattern of level-0 cell (gx, gy) (global); point sampling has one.
+    int pattern_of(int gx, int gy) const { return m_point ? 0 : jitter_pattern(gx, gy); }
+
     // Sample k of level-0 cell (gx, gy) (global): a jittered sample of pixel (gx, gy), or the
     // center of pixel (8 gx + i, 8 gy + j) when point sampling.
     void sample_position(int gx, int gy, int pattern, int k, int64_t& SX, int64_t& SY) const {
@@ -1175,7 +1178,7 @@ private:
                 for (int x = x0; x < x1; ++x) {
                     m_pyr.fine(x, y) = kAllOnes;
                     const int gx = m_fx0 + x, gy = m_fy0 + y;
-                    const int pattern = m_point ? 0 : jitter_pattern(gx, gy);
+                    const int pattern = pattern_of(gx, gy);
                     write_samples(x, y, kAllOnes, tp, pattern, [&](int k) {
                         int64_t SX, SY;
                         sample_position(gx, gy, pattern, k, SX, SY);
@@ -1305,8 +1308,7 @@ private:
                 tp.inst = blk.inst[k0];
                 tp.prim = blk.prim[k0];
                 set_color(tp);
-                write_samples(cx, cy, same, tp, m_point ? 0 : jitter_pattern(m_fx0 + cx, m_fy0 + cy),
-                              [&](int k) { return blk.w[k]; });
+                write_samples(cx, cy, same, tp, pattern_of(m_fx0 + cx, m_fy0 + cy), [&](int k) { return blk.w[k]; });
             }
             m_pyr.propagate_up(0, cx, cy);
             m_lazy_index[cell] = kNone;
