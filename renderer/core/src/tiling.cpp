@@ -724,23 +724,30 @@ private:
         if (!overlaps_region(tp)) return;
         ++stats.prims_tiled;
         // The bounding-box test (4.3) before anything else is set up: most fragments that reach
-        // here are hidden, and their edges and cuts would be computed for nothing.
+        // here are hidden, and their edges and cuts would be computed for nothing. The setup
+        // runs when the test finds the polygon showing, and tiling goes on from there (reveal).
         // (Bounding a piece by its face clipped to its cuts, and testing that, visited 7 % fewer
         // cells but took 6 % longer: the cuts were set up for pieces the face's box culls.)
-        const Placement at = place(tp, mode, m_visits_poly);
+        Placement at = place(tp, mode, m_visits_poly);
         if (at.verdict == Placement::Hidden) return;
-        add_face_edges(t, tp);
-        if (!whole && !add_cuts(f, t, tp)) return;
-        tp.plane = t.plane;
-        if (t.hit.triangles > 1) tp.face = &t.hit;
-        if (!t.shaded) {
-            const Vec3 rgb = shade(prim);
-            t.rgb[0] = rgb.x; t.rgb[1] = rgb.y; t.rgb[2] = rgb.z;
-            t.color = filter_color(rgb.x, rgb.y, rgb.z, 1.f, "a material color times its lighting");
-            t.shaded = true;
-        }
-        for (int k = 0; k < 3; ++k) tp.rgb[k] = t.rgb[k];
-        tp.color = t.color;
+        // Once the polygon shows: its edges, cuts and color (false: the piece has nothing to draw).
+        auto setup = [&] {
+            add_face_edges(t, tp);
+            if (!whole && !add_cuts(f, t, tp)) return false;
+            tp.plane = t.plane;
+            if (t.hit.triangles > 1) tp.face = &t.hit;
+            if (!t.shaded) {
+                const Vec3 rgb = shade(prim);
+                t.rgb[0] = rgb.x; t.rgb[1] = rgb.y; t.rgb[2] = rgb.z;
+                t.color = filter_color(rgb.x, rgb.y, rgb.z, 1.f, "a material color times its lighting");
+                t.shaded = true;
+            }
+            for (int k = 0; k < 3; ++k) tp.rgb[k] = t.rgb[k];
+            tp.color = t.color;
+            prepare_edges(tp);
+            return true;
+        };
+        if (at.test ? !reveal(at, setup) : !setup()) return;
         tile_placed(tp, at, mode, m_visits_poly);
     }
 
@@ -841,19 +848,23 @@ private:
     int level0_cell(int64_t d, int last) const { return int(std::clamp<int64_t>(d >> m_S0_bits, 0, last)); }
 
     // Where `tp` goes in the pyramid: the (at most 2 x 2) cells of the finest level whose cells
-    // are as large as its bounds, and what the bounding-box test (4.3) said on the way there.
+    // are as large as its bounds, and what their ancestors said of them on the way there.
     struct Placement {
         int l = 0, n = 0;     // the level and number of the cells to tile
         int cx[4], cy[4];     // the cells, of which `tile` (bit k) are tiled
         unsigned tile = 0;
+        // Cells the bounding-box test must look into, in order, before the polygon is set up
+        // (test_and_tile); `deferred` are tiled only if the polygon shows elsewhere. Both are
+        // empty once a cell's vacant ancestor shows the polygon (`tile` then holds them all).
+        unsigned test = 0, deferred = 0;
         enum Verdict { Hidden, ShowsVacant, Tile } verdict = Tile;
         CellRect bounds{};  // the level-0 cells under the polygon's bounds
     };
 
-    // The cells to tile `tp` into, and the bounding-box test: a covered ancestor or a rectangle
-    // with no vacant sample hides a cell; a vacant ancestor means the cell is vacant (its masks
-    // pristine). Needs only the bounds, so a fragment is placed before its edges are set up, and
-    // a hidden one never is. The seed tiles into the smallest enclosing cell (4.3); a small
+    // The cells to tile `tp` into, and the bounding-box test's first step: a covered ancestor
+    // hides a cell; a vacant ancestor means the cell is vacant (its masks pristine) and shows the
+    // polygon; the other cells are left to test_and_tile. Needs only the bounds, so a fragment is
+    // placed before its edges are set up, and a hidden one never is. The seed tiles into the smallest enclosing cell (4.3); a small
     // polygon that straddles a coarse cell's border would then start at that coarse cell (the
     // root for one on the window's middle line) and visit every level down to its size, twice,
     // with the box test (ARCHITECTURE.md, "Tiling").
@@ -910,8 +921,6 @@ private:
                             std::min(r.y1, ((y + 1) << sh) - 1)};
         };
         bool shown = tp.inst == kNone;  // visible by the box test (which is for the model's polygons)
-        bool counted = false;
-        unsigned deferred = 0;  // cells tiled only if the polygon shows elsewhere
         m_rx = test;
         for (int y = ya; y <= yb; ++y) {
             for (int x = xa; x <= xb; ++x) {
@@ -921,34 +930,27 @@ private:
                 bool vacant_path = shared_vacant, covered = false;
                 for (int a = shared; a > l && !covered && !vacant_path; --a) step(a, x, y, covered, vacant_path);
                 if (covered) continue;
+                // A cell the test rectangle does not reach is tiled only if the polygon shows.
+                const CellRect t = part(test, x, y);
+                if (t.x0 > t.x1 || t.y0 > t.y1) { at.deferred |= 1u << k; continue; }
                 if (vacant_path) {
                     if (mode == Mode::Probe) { at.verdict = Placement::ShowsVacant; return at; }
-                    // Vacant: the polygon shows here, if its test rectangle reaches the cell.
-                    const CellRect t = part(test, x, y);
-                    if (t.x0 > t.x1 || t.y0 > t.y1) { deferred |= 1u << k; continue; }
-                    shown = true;
-                } else if (!shown) {
-                    // Once one cell shows the box visible, the others are tiled untested: tile_poly
-                    // skips their covered subcells as the test would.
-                    const CellRect t = part(test, x, y);
-                    if (t.x0 > t.x1 || t.y0 > t.y1) { deferred |= 1u << k; continue; }  // beyond the test
-                    if (!counted) ++stats.prims_tested;
-                    counted = true;
-                    if (!rect_visible(l, x, y)) {
-                        // Hidden where the test looked; a piece may reach past that (its cuts).
-                        const CellRect b = part(at.bounds, x, y);
-                        if (b.x0 != t.x0 || b.y0 != t.y0 || b.x1 != t.x1 || b.y1 != t.y1) deferred |= 1u << k;
-                        continue;
-                    }
-                    shown = true;
+                    shown = true;  // vacant: the polygon shows here
+                    at.tile |= 1u << k;
+                } else {
+                    at.test |= 1u << k;  // the box test looks here, unless the polygon shows elsewhere
                 }
-                at.tile |= 1u << k;
             }
         }
-        // The polygon is hidden when its test rectangle shows no vacant sample (4.3); else the
-        // cells past the rectangle are tiled too.
-        if (shown) at.tile |= deferred;
-        if (!at.tile || !shown) at.verdict = Placement::Hidden;
+        if (shown) {
+            // Once one cell shows the polygon, the others are tiled untested: tile_poly skips
+            // their covered subcells as the test would.
+            at.tile |= at.test | at.deferred;
+            at.test = at.deferred = 0;
+        } else if (at.test) {
+            ++stats.prims_tested;
+        }
+        if (!at.tile && !at.test) at.verdict = Placement::Hidden;
         return at;
     }
 
@@ -959,18 +961,11 @@ private:
         m_poly = &tp;
         m_mode = mode;
         m_bounds = at.bounds;
-        const int64_t S = m_S0 << (3 * at.l);
-        const uint32_t all = tp.n == 32 ? 0xFFFFFFFFu : ((1u << tp.n) - 1);
-        for (int i = 0; i < tp.n; ++i) {  // (an infinity where a side runs along the edge: never read)
-            tp.inv_right[i] = 1.0 / double(-tp.e[i].dy * m_S0);
-            tp.inv_down[i] = 1.0 / double(tp.e[i].dx * m_S0);
-        }
+        const uint32_t all = all_edges(tp);
         for (int k = 0; k < at.n; ++k) {
             if (!(at.tile >> k & 1)) continue;
-            // Edge values at the cell's top-left corner.
-            const int64_t X0 = m_OX + at.cx[k] * S, Y0 = m_OY + at.cy[k] * S;
             int64_t E[kMaxEdges];
-            for (int i = 0; i < tp.n; ++i) E[i] = tp.e[i].at(X0, Y0);
+            corner_values(tp, at.l, at.cx[k], at.cy[k], E);
             const bool r = at.l == 0 ? tile_fine(at.cx[k], at.cy[k], all, E) : tile(at.l, at.cx[k], at.cy[k], all, E);
             if (mode == Mode::Tile) m_pyr.propagate_up(at.l, at.cx[k], at.cy[k]);
             if (r && mode == Mode::Probe) return true;
@@ -978,11 +973,52 @@ private:
         return false;
     }
 
-    // Tiles `tp` into the pyramid cells place() picks, after the bounding-box test; in probe
-    // mode, returns whether it covers a vacant sample.
+    // Tiles `tp` (a cube's silhouette or the background: no bounding-box test) into the pyramid
+    // cells place() picks; in probe mode, returns whether it covers a vacant sample.
     bool tile_into_pyramid(TilePoly& tp, Mode mode, std::vector<std::vector<uint32_t>>& visits) {
         const Placement at = place(tp, mode, visits);
+        prepare_edges(tp);
         return tile_placed(tp, at, mode, visits);
+    }
+
+    static uint32_t all_edges(const TilePoly& tp) { return tp.n == 32 ? 0xFFFFFFFFu : ((1u << tp.n) - 1); }
+
+    // The edges' steps across a level-0 cell (an infinity where a side runs along the edge: never read).
+    void prepare_edges(TilePoly& tp) const {
+        for (int i = 0; i < tp.n; ++i) {
+            tp.inv_right[i] = 1.0 / double(-tp.e[i].dy * m_S0);
+            tp.inv_down[i] = 1.0 / double(tp.e[i].dx * m_S0);
+        }
+    }
+
+    // Edge values at the top-left corner of cell (l, cx, cy).
+    void corner_values(const TilePoly& tp, int l, int cx, int cy, int64_t* E) const {
+        const int64_t S = m_S0 << (3 * l);
+        const int64_t X0 = m_OX + cx * S, Y0 = m_OY + cy * S;
+        for (int i = 0; i < tp.n; ++i) E[i] = tp.e[i].at(X0, Y0);
+    }
+
+    // The bounding-box test (4.3) of the cells place() left to test, fused with tiling them:
+    // false if the polygon is hidden there (or has nothing to draw); else it is set up, tiled
+    // into the first cell that shows it, and `at.tile` holds the cells still to tile.
+    template <class Setup>
+    bool reveal(Placement& at, Setup& setup) {
+        m_bounds = at.bounds;
+        unsigned past_test = 0;  // hidden where the test looked, but the polygon reaches further
+        for (int k = 0; k < at.n; ++k) {
+            if (!(at.test >> k & 1)) continue;
+            const Reveal r = test_and_tile(at.l, at.cx[k], at.cy[k], setup);
+            if (r == Reveal::Nothing) return false;
+            if (r == Reveal::Hidden) {
+                if (!test_covers_bounds(at.l, at.cx[k], at.cy[k])) past_test |= 1u << k;
+                continue;
+            }
+            if (m_mode == Mode::Tile) m_pyr.propagate_up(at.l, at.cx[k], at.cy[k]);
+            // The later cells are tiled untested, as are those past the test rectangle.
+            at.tile = (at.test & ~((2u << k) - 1)) | at.deferred | past_test;
+            return true;
+        }
+        return false;
     }
 
     void count_visit(int l, int x, int y) {
@@ -991,20 +1027,64 @@ private:
         if (m_visits == &m_visits_cube) ++stats.cells_visited_cube; else ++stats.cells_visited_polygon;
     }
 
-    // The bounding-box test (4.3): is any level-0 cell under the rectangle not covered?
-    bool rect_visible(int l, int cx, int cy) {
+    enum class Reveal { Hidden, Tiled, Nothing };  // Nothing: the polygon has nothing to draw
+
+    // The bounding-box test (4.3) fused with tile_poly (LISTING 1). The test asks whether any
+    // level-0 cell under the test rectangle m_rx is not covered: it descends the subcells under
+    // the rectangle that are neither covered nor vacant until one shows a vacant sample. Only
+    // then is the polygon set up (`setup`); the cell found is tiled, and each cell on the way
+    // down is tiled as the recursion returns, skipping the subcells already looked into. Every
+    // cell is visited once, not once by the test and again by tile_poly.
+    template <class Setup>
+    Reveal test_and_tile(int l, int cx, int cy, Setup& setup) {
         count_visit(l, cx, cy);
-        if (l == 0) return m_pyr.fine(cx, cy) != kAllOnes;
-        const Mask64 rows = subcells_of(m_rx, l, cx, cy);
-        const TriageMask& m = m_pyr.triage(l, cx, cy);
-        if (rows & m.v) return true;
-        Mask64 active = rows & ~m.c & ~m.v;
-        while (active) {
-            const int b = __builtin_ctzll(active);
-            active &= active - 1;
-            if (rect_visible(l - 1, cx * 8 + (b & 7), cy * 8 + (b >> 3))) return true;
+        const TilePoly& tp = *m_poly;
+        int64_t E[kMaxEdges];
+        if (l == 0) {
+            if (m_pyr.fine(cx, cy) == kAllOnes) return Reveal::Hidden;
+            if (!setup()) return Reveal::Nothing;
+            corner_values(tp, 0, cx, cy, E);
+            tile_fine_cell(cx, cy, all_edges(tp), E);
+            return Reveal::Tiled;
         }
-        return false;
+        const Mask64 rows = subcells_of(m_rx, l, cx, cy);
+        TriageMask& cell = m_pyr.triage(l, cx, cy);
+        Mask64 skip = 0;
+        if (!(rows & cell.v)) {
+            Reveal r = Reveal::Hidden;
+            for (Mask64 active = rows & ~cell.c & ~cell.v; active && r == Reveal::Hidden; active &= active - 1) {
+                const int b = __builtin_ctzll(active);
+                const int sx = cx * 8 + (b & 7), sy = cy * 8 + (b >> 3);
+                r = test_and_tile(l - 1, sx, sy, setup);
+                if (r == Reveal::Nothing) return r;
+                // A subcell hidden under the rectangle is skipped below unless the polygon
+                // reaches past the rectangle in it (a BSP piece's test is its leaf's silhouette).
+                if (r == Reveal::Tiled || test_covers_bounds(l - 1, sx, sy)) skip |= Mask64(1) << b;
+                if (r == Reveal::Tiled && m_mode == Mode::Tile) {
+                    const Mask64 bit = Mask64(1) << b;
+                    if (m_pyr.cell_covered(l - 1, sx, sy)) cell.c |= bit;
+                    if (!m_pyr.cell_vacant(l - 1, sx, sy)) cell.v &= ~bit;
+                }
+            }
+            if (r == Reveal::Hidden) return r;
+        } else if (!setup()) {
+            return Reveal::Nothing;
+        }
+        corner_values(tp, l, cx, cy, E);
+        tile_cell(l, cx, cy, all_edges(tp), E, skip);
+        return Reveal::Tiled;
+    }
+
+    // Whether, within cell (l, cx, cy), the test rectangle m_rx reaches as far as the bounds.
+    bool test_covers_bounds(int l, int cx, int cy) const {
+        if (!m_poly->tight_test) return true;
+        const int sh = 3 * l;
+        const int x0 = cx << sh, y0 = cy << sh, x1 = ((cx + 1) << sh) - 1, y1 = ((cy + 1) << sh) - 1;
+        auto clamp = [&](const CellRect& r) {
+            return CellRect{std::max(r.x0, x0), std::max(r.y0, y0), std::min(r.x1, x1), std::min(r.y1, y1)};
+        };
+        const CellRect t = clamp(m_rx), b = clamp(m_bounds);
+        return t.x0 == b.x0 && t.y0 == b.y0 && t.x1 == b.x1 && t.y1 == b.y1;
     }
 
     // LISTING 1, tile_poly, at a triage level l >= 1: the polygon's triage mask from its edges'
@@ -1012,6 +1092,11 @@ private:
     // of active subcells with the edges that cross them, and propagation of their status.
     bool tile(int l, int cx, int cy, uint32_t edges, const int64_t* E) {
         count_visit(l, cx, cy);
+        return tile_cell(l, cx, cy, edges, E, 0);
+    }
+
+    // tile's work at the cell, whose visit is counted; subcells `skip` are done already.
+    bool tile_cell(int l, int cx, int cy, uint32_t edges, const int64_t* E, Mask64 skip) {
         const TilePoly& tp = *m_poly;
         const int64_t S = m_S0 << (3 * l), sub = S >> 3;
         const TriageTable& table = m_triage_table;
@@ -1032,7 +1117,7 @@ private:
         TriageMask& cell = m_pyr.triage(l, cx, cy);
         Mask64 active;
         if (mode_is(Mode::Tile)) {
-            const Mask64 w = cell.v & pc;
+            const Mask64 w = cell.v & pc & ~skip;
             cell.c |= w;
             cell.v &= ~w;
             if (w) write_cells(l, cx, cy, w);
@@ -1041,7 +1126,7 @@ private:
             if (mode_is(Mode::Probe) && (cell.v & pc)) return true;
             active = ~(cell.c | pv);  // z mode also descends into vacant cells: it needs depths
         }
-        active &= bounds_mask(l, cx, cy);
+        active &= bounds_mask(l, cx, cy) & ~skip;
         int64_t child[kMaxEdges];
         while (active) {
             const int b = __builtin_ctzll(active);
@@ -1083,6 +1168,10 @@ private:
     // tile_poly at level 0: a one-bit mask of the cell's samples.
     bool tile_fine(int cx, int cy, uint32_t edges, const int64_t* E) {
         count_visit(0, cx, cy);
+        return tile_fine_cell(cx, cy, edges, E);
+    }
+
+    bool tile_fine_cell(int cx, int cy, uint32_t edges, const int64_t* E) {
         const TilePoly& tp = *m_poly;
         Mask64& cell = m_pyr.fine(cx, cy);
         const Mask64 vacant = ~cell;
