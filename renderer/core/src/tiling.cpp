@@ -864,10 +864,10 @@ private:
     // The cells to tile `tp` into, and the bounding-box test's first step: a covered ancestor
     // hides a cell; a vacant ancestor means the cell is vacant (its masks pristine) and shows the
     // polygon; the other cells are left to test_and_tile. Needs only the bounds, so a fragment is
-    // placed before its edges are set up, and a hidden one never is. The seed tiles into the smallest enclosing cell (4.3); a small
-    // polygon that straddles a coarse cell's border would then start at that coarse cell (the
-    // root for one on the window's middle line) and visit every level down to its size, twice,
-    // with the box test (ARCHITECTURE.md, "Tiling").
+    // placed before its edges are set up, and a hidden one never is. The seed tiles into the
+    // smallest enclosing cell (4.3); a small polygon that straddles a coarse cell's border would
+    // then start at that coarse cell (the root for one on the window's middle line) and visit
+    // every level down to its size (ARCHITECTURE.md, "Tiling").
     Placement place(TilePoly& tp, Mode mode, std::vector<std::vector<uint32_t>>& visits) {
         m_visits = &visits;
         m_poly = &tp;
