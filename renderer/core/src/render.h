@@ -50,6 +50,8 @@ struct Stats {
     uint64_t nodes_visited = 0, nodes_culled_frustum = 0, nodes_culled_occlusion = 0;
     uint64_t instances_visited = 0;
     uint64_t prims_considered = 0;   // primitives of visited nodes (after the mailbox)
+    // prims_tested: hzb, tested against the z-pyramid; tiling, fragments whose bounding-box test
+    // looked into a cell (not those their start cells' ancestors settled: covered, or vacant).
     uint64_t prims_in_frustum = 0, prims_front_facing = 0, prims_tested = 0, prims_tiled = 0;
     uint64_t pyramid_cells_visited = 0;
     uint64_t samples_traversed = 0;  // samples inside scan-converted primitives
