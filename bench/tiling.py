@@ -198,8 +198,9 @@ def cube_part(cfg: Settings, say) -> None:
     say()
 
 
-def instanced_part(cfg: Settings, say, spec: str, views: list[tuple[str, str]]) -> None:
-    """For each (camera, title): tiling 64 (box, cosine), point sampled, hzb 64 and 1 on that view."""
+def instanced_part(cfg: Settings, say, spec: str, views: list[tuple[str, str]], walk: str | None = None) -> None:
+    """For each (camera, title): tiling 64 (box, cosine), point sampled, hzb 64 and 1 on that view;
+    then tiling 64 (box) along the camera path `walk`, if given."""
     from renderer.scenes import load_scene_spec
 
     t = time.perf_counter()
@@ -218,6 +219,28 @@ def instanced_part(cfg: Settings, say, spec: str, views: list[tuple[str, str]]) 
             f"{info['conflict_groups']} conflict groups, {info['bytes'] / 1e6:.1f} MB.")
         say()
         view_runs(cfg, say, core, scene_camera(scene, camera_name, cfg.size))
+    if walk:
+        walk_runs(cfg, say, core, scene, walk)
+
+
+def walk_runs(cfg: Settings, say, core, scene, walk: str, step: int = 3) -> None:
+    """Cells per pixel and time of tiling 64 (box) on every `step`-th frame of a camera path: the
+    issue names no view, and a user renders the whole animation."""
+    S = cfg.size
+    path = parse_camera_path(scene.cameras[walk])
+    first, last = path.frames
+    opts = RenderOptions(algorithm="tiling", samples=64)
+    cells, times = [], []
+    for f in range(first, last + 1, step):
+        cam = camera_at(path, f, S, S)
+        dt, _, r = timed(lambda cam=cam: frame(core, cam, opts, cfg.threads), 1)
+        cells.append(cells_per_pixel(r, S * S)[2])
+        times.append(dt)
+    say(f"Along the `{walk}` camera path, one frame in {step} of frames {first}-{last} ({len(cells)} frames), "
+        f"tiling 64 (box), one run each: cells visited per pixel mean {statistics.mean(cells):.2f} "
+        f"(from {min(cells):.2f} to {max(cells):.2f}; issue target: at most 1.2), "
+        f"time mean {statistics.mean(times) * 1e3:.0f} ms (from {min(times) * 1e3:.0f} to {max(times) * 1e3:.0f}).")
+    say()
 
 
 def view_runs(cfg: Settings, say, core, cam: Camera) -> None:
@@ -267,7 +290,7 @@ def tower_part(cfg: Settings, say) -> None:
 
 
 def office_part(cfg: Settings, say) -> None:
-    instanced_part(cfg, say, f"office:{cfg.office}", [("corridor", "Office block")])
+    instanced_part(cfg, say, f"office:{cfg.office}", [("corridor", "Office block")], walk="walkthrough")
 
 
 def modeling_part(cfg: Settings, say) -> None:
