@@ -20,6 +20,12 @@ from schemathesis.checks import positive_data_acceptance
 from tests.api.conftest import ApiServer, create_token
 
 MAX_EXAMPLES = 12
+# POST /v1/scenes?wait=W holds the answer up to W seconds (at most 120) while the bundle is
+# ingested. No worker ingests here, so a bundle that passes the upload checks stays "ingesting"
+# and the request takes all W seconds: generated waits are cut to this, within the client's
+# timeout (hypothesis once drew a valid zip with wait=119 against a 30 s timeout).
+MAX_WAIT_S = 2.0
+REQUEST_TIMEOUT_S = 30
 
 
 @pytest.fixture(scope="session")
@@ -51,7 +57,10 @@ def test_api_conforms_to_its_schema(api_schema, fuzz_api):
         @settings(max_examples=MAX_EXAMPLES, deadline=None, database=None,
                   suppress_health_check=list(HealthCheck))
         def run(case):
-            case.call_and_validate(base_url=fuzz_api.url, timeout=30, headers=headers,
+            wait = (case.query or {}).get("wait")
+            if isinstance(wait, (int, float)) and not isinstance(wait, bool) and wait > MAX_WAIT_S:
+                case.query["wait"] = MAX_WAIT_S
+            case.call_and_validate(base_url=fuzz_api.url, timeout=REQUEST_TIMEOUT_S, headers=headers,
                                    excluded_checks=[positive_data_acceptance])
 
         try:
