@@ -223,9 +223,9 @@ def instanced_part(cfg: Settings, say, spec: str, views: list[tuple[str, str]], 
         walk_runs(cfg, say, core, scene, walk)
 
 
-def walk_runs(cfg: Settings, say, core, scene, walk: str, step: int = 3) -> None:
-    """Cells per pixel and time of tiling 64 (box) on every `step`-th frame of a camera path: the
-    issue names no view, and a user renders the whole animation."""
+def walk_cells(cfg: Settings, core, scene, walk: str, step: int) -> tuple[list[float], list[float]]:
+    """Cells per pixel and seconds of tiling 64 (box), one run each, on every `step`-th frame of
+    camera path `walk`."""
     S = cfg.size
     path = parse_camera_path(scene.cameras[walk])
     first, last = path.frames
@@ -236,6 +236,14 @@ def walk_runs(cfg: Settings, say, core, scene, walk: str, step: int = 3) -> None
         dt, _, r = timed(lambda cam=cam: frame(core, cam, opts, cfg.threads), 1)
         cells.append(cells_per_pixel(r, S * S)[2])
         times.append(dt)
+    return cells, times
+
+
+def walk_runs(cfg: Settings, say, core, scene, walk: str, step: int = 3) -> None:
+    """Tiling 64 (box) along a camera path: the issue names no view, and a user renders the
+    whole animation."""
+    first, last = parse_camera_path(scene.cameras[walk]).frames
+    cells, times = walk_cells(cfg, core, scene, walk, step)
     say(f"Along the `{walk}` camera path, one frame in {step} of frames {first}-{last} ({len(cells)} frames), "
         f"tiling 64 (box), one run each: cells visited per pixel mean {statistics.mean(cells):.2f} "
         f"(from {min(cells):.2f} to {max(cells):.2f}; issue target: at most 1.2), "
@@ -291,6 +299,39 @@ def tower_part(cfg: Settings, say) -> None:
 
 def office_part(cfg: Settings, say) -> None:
     instanced_part(cfg, say, f"office:{cfg.office}", [("corridor", "Office block")], walk="walkthrough")
+    office_modeling(cfg, say)
+
+
+def office_modeling(cfg: Settings, say, step: int = 3) -> None:
+    """The office module as built against one with 12-sided columns: what its 32-sided columns
+    cost hierarchical tiling, on the corridor view and along the walkthrough."""
+    from renderer.scenes.office import COLUMN_SEGMENTS, office_scene
+
+    S, n = cfg.size, cfg.office
+    opts = RenderOptions(algorithm="tiling", samples=64)
+    say(f"### What the office's columns cost: office:{n} with {COLUMN_SEGMENTS}-sided and 12-sided columns, "
+        f"{S} x {S}, tiling 64 (box)")
+    say()
+    say("The module's 16 columns are open tubes of radius 0.15 m at the corridor crossings "
+        "(renderer/scenes/office.py); a corridor view looks down a line of them. The benchmark's scene "
+        f"stays as built; the other row is `office_scene({n}, column_segments=12)`.")
+    say()
+    say(f"| columns | triangles per module | corridor: ms, cells / pixel (cube + polygon) "
+        f"| walkthrough, one frame in {step}: mean cells / pixel (min - max), mean ms |")
+    say("|---|---|---|---|")
+    for segments in (COLUMN_SEGMENTS, 12):
+        scene = office_scene(n, column_segments=segments)
+        core, _, _ = build_core(scene)
+        cam = scene_camera(scene, "corridor", S)
+        frame(core, cam, opts, cfg.threads)  # first touch
+        dt, _, r = timed(lambda core=core, cam=cam: frame(core, cam, opts, cfg.threads), cfg.repeat)
+        cc, cp, ct, _ = cells_per_pixel(r, S * S)
+        cells, times = walk_cells(cfg, core, scene, "walkthrough", step)
+        label = f"{segments}-sided" + (" (as built: the benchmark above)" if segments == COLUMN_SEGMENTS else "")
+        say(f"| {label} | {scene.prototypes[0].triangle_count:,} | {dt * 1e3:.0f} ms, "
+            f"{ct:.2f} ({cc:.2f} + {cp:.2f}) | {statistics.mean(cells):.2f} ({min(cells):.2f} - {max(cells):.2f}), "
+            f"{statistics.mean(times) * 1e3:.0f} ms |")
+    say()
 
 
 def modeling_part(cfg: Settings, say) -> None:

@@ -635,22 +635,24 @@ class OfficeModule:
         return out
 
 
-_MODULE_CACHE: OfficeModule | None = None
+_MODULE_CACHE: dict[int, OfficeModule] = {}
 
 
-def build_office_module() -> OfficeModule:
-    """The module with its part list (cached: the build is deterministic)."""
-    global _MODULE_CACHE
-    if _MODULE_CACHE is None:
-        _MODULE_CACHE = _build_module()
-    return _MODULE_CACHE
+def build_office_module(column_segments: int = COLUMN_SEGMENTS) -> OfficeModule:
+    """The module with its part list (cached: the build is deterministic). `column_segments`
+    other than the default is for bench/tiling.py's modeling part (what the columns cost)."""
+    if not isinstance(column_segments, (int, np.integer)) or column_segments < 3:
+        raise ValueError(f"columns need at least 3 sides, got {column_segments!r}")
+    if column_segments not in _MODULE_CACHE:
+        _MODULE_CACHE[column_segments] = _build_module(column_segments)
+    return _MODULE_CACHE[column_segments]
 
 
-def _build_module() -> OfficeModule:
+def _build_module(column_segments: int = COLUMN_SEGMENTS) -> OfficeModule:
     rng = np.random.default_rng(RNG_SEED)
     mb = MeshBuilder()
     _add_slab(mb)
-    _add_columns(mb)
+    _add_columns(mb, column_segments)
     for name in POD_QUADRANTS:
         _add_pod(mb, QUADRANTS[name], rng)
     for hole in HOLES:
@@ -683,10 +685,10 @@ def _check_n(n: int) -> None:
         raise ValueError(f"office block size must be an integer >= 1, got {n!r}")
 
 
-def office_scene(n: int) -> Scene:
+def office_scene(n: int, column_segments: int = COLUMN_SEGMENTS) -> Scene:
     """n x n x n modules: one prototype, n^3 translated instances (never flattened)."""
     _check_n(n)
-    m = build_office_module()
+    m = build_office_module(column_segments)
     offsets = grid_offsets(n)
     transforms = np.zeros((len(offsets), 3, 4), dtype=np.float32)
     transforms[:, :, :3] = np.eye(3, dtype=np.float32)
@@ -699,7 +701,7 @@ def office_scene(n: int) -> Scene:
         material_double_sided=np.zeros(len(m.material_colors), dtype=bool),
         material_names=list(m.material_names),
         cameras={"walkthrough": walkthrough_path(n), "corridor": corridor_camera(n)},
-        name=f"office:{n}",
+        name=f"office:{n}" + ("" if column_segments == COLUMN_SEGMENTS else f" ({column_segments}-sided columns)"),
     )
 
 

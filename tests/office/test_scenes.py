@@ -120,3 +120,19 @@ def test_scene_files_go_through_ingest(tmp_path):
     junk.write_bytes(b"definitely not glTF")
     with pytest.raises(ValueError, match="junk.glb"):
         load_scene_spec(str(junk))
+
+
+def test_fewer_column_sides_change_only_the_columns(module):
+    """The modeling benchmark's variant (bench/tiling.py): only the columns' triangles go, the
+    name says so, and the benchmark's scene is untouched."""
+    column = list(module.material_names).index("column")
+    variant = office_scene(2, column_segments=12)
+    v = variant.prototypes[0]
+    assert (module.material_ids == column).sum() == 16 * 32 * 2
+    assert (v.material_ids == column).sum() == 16 * 12 * 2
+    assert v.triangle_count == module.triangle_count - 16 * 20 * 2
+    assert np.array_equal(v.material_ids[v.material_ids != column], module.material_ids[module.material_ids != column])
+    assert variant.name == "office:2 (12-sided columns)" and office_scene(2).name == "office:2"
+    assert office_scene(2).prototypes[0].triangle_count == module.triangle_count
+    with pytest.raises(ValueError, match="at least 3 sides"):
+        office_scene(2, column_segments=2)
