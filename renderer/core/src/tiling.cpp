@@ -303,7 +303,6 @@ private:
         InstanceView v;
         v.cam_from_local = m_camera.view.to_float();
         v.eye_local = {float(m_camera.position[0]), float(m_camera.position[1]), float(m_camera.position[2])};
-        v.similar = m_camera.view.is_similarity();
         return v;
     }
 
@@ -914,12 +913,6 @@ private:
         for (int a = m_pyr.root(); a > shared && !shared_covered && !shared_vacant; --a) step(a, xa, ya, shared_covered, shared_vacant);
         if (shared_covered) { at.verdict = Placement::Hidden; return at; }
         if (shared_vacant && mode == Mode::Probe) { at.verdict = Placement::ShowsVacant; return at; }
-        // The rectangle's part in cell (x, y) of level l, in level-0 cells (empty if x0 > x1).
-        auto part = [&](const CellRect& r, int x, int y) {
-            const int sh = 3 * l;
-            return CellRect{std::max(r.x0, x << sh), std::max(r.y0, y << sh), std::min(r.x1, ((x + 1) << sh) - 1),
-                            std::min(r.y1, ((y + 1) << sh) - 1)};
-        };
         bool shown = tp.inst == kNone;  // visible by the box test (which is for the model's polygons)
         m_rx = test;
         for (int y = ya; y <= yb; ++y) {
@@ -931,7 +924,7 @@ private:
                 for (int a = shared; a > l && !covered && !vacant_path; --a) step(a, x, y, covered, vacant_path);
                 if (covered) continue;
                 // A cell the test rectangle does not reach is tiled only if the polygon shows.
-                const CellRect t = part(test, x, y);
+                const CellRect t = part_in_cell(test, l, x, y);
                 if (t.x0 > t.x1 || t.y0 > t.y1) { at.deferred |= 1u << k; continue; }
                 if (vacant_path) {
                     if (mode == Mode::Probe) { at.verdict = Placement::ShowsVacant; return at; }
@@ -1060,11 +1053,7 @@ private:
                 // A subcell hidden under the rectangle is skipped below unless the polygon
                 // reaches past the rectangle in it (a BSP piece's test is its leaf's silhouette).
                 if (r == Reveal::Tiled || test_covers_bounds(l - 1, sx, sy)) skip |= Mask64(1) << b;
-                if (r == Reveal::Tiled && m_mode == Mode::Tile) {
-                    const Mask64 bit = Mask64(1) << b;
-                    if (m_pyr.cell_covered(l - 1, sx, sy)) cell.c |= bit;
-                    if (!m_pyr.cell_vacant(l - 1, sx, sy)) cell.v &= ~bit;
-                }
+                if (r == Reveal::Tiled && m_mode == Mode::Tile) absorb_subcell(cell, l, b, sx, sy);
             }
             if (r == Reveal::Hidden) return r;
         } else if (!setup()) {
@@ -1078,13 +1067,15 @@ private:
     // Whether, within cell (l, cx, cy), the test rectangle m_rx reaches as far as the bounds.
     bool test_covers_bounds(int l, int cx, int cy) const {
         if (!m_poly->tight_test) return true;
-        const int sh = 3 * l;
-        const int x0 = cx << sh, y0 = cy << sh, x1 = ((cx + 1) << sh) - 1, y1 = ((cy + 1) << sh) - 1;
-        auto clamp = [&](const CellRect& r) {
-            return CellRect{std::max(r.x0, x0), std::max(r.y0, y0), std::min(r.x1, x1), std::min(r.y1, y1)};
-        };
-        const CellRect t = clamp(m_rx), b = clamp(m_bounds);
+        const CellRect t = part_in_cell(m_rx, l, cx, cy), b = part_in_cell(m_bounds, l, cx, cy);
         return t.x0 == b.x0 && t.y0 == b.y0 && t.x1 == b.x1 && t.y1 == b.y1;
+    }
+
+    // Rectangle `r`'s part in cell (cx, cy) of level l, in level-0 cells (empty if x0 > x1).
+    static CellRect part_in_cell(const CellRect& r, int l, int cx, int cy) {
+        const int sh = 3 * l;
+        return CellRect{std::max(r.x0, cx << sh), std::max(r.y0, cy << sh), std::min(r.x1, ((cx + 1) << sh) - 1),
+                        std::min(r.y1, ((cy + 1) << sh) - 1)};
     }
 
     // LISTING 1, tile_poly, at a triage level l >= 1: the polygon's triage mask from its edges'
@@ -1142,16 +1133,20 @@ private:
                 if (r) return true;
                 continue;
             }
-            if (m_mode == Mode::Tile) {
-                const Mask64 bit = Mask64(1) << b;
-                if (m_pyr.cell_covered(l - 1, sx, sy)) cell.c |= bit;
-                if (!m_pyr.cell_vacant(l - 1, sx, sy)) cell.v &= ~bit;
-            }
+            if (m_mode == Mode::Tile) absorb_subcell(cell, l, b, sx, sy);
         }
         return false;
     }
 
     bool mode_is(Mode m) const { return m_mode == m; }
+
+    // LISTING 1's propagation: subcell b of `cell` (level l), cell (sx, sy) of level l - 1, was
+    // tiled; its covered and vacant status goes into the cell's masks.
+    void absorb_subcell(TriageMask& cell, int l, int b, int sx, int sy) {
+        const Mask64 bit = Mask64(1) << b;
+        if (m_pyr.cell_covered(l - 1, sx, sy)) cell.c |= bit;
+        if (!m_pyr.cell_vacant(l - 1, sx, sy)) cell.v &= ~bit;
+    }
 
     // The subcells of cell (l, cx, cy) that the polygon's bounding box reaches. An addition to
     // LISTING 1: near a vertex the edges' conservative masks leave subcells active that lie
@@ -1171,6 +1166,7 @@ private:
         return tile_fine_cell(cx, cy, edges, E);
     }
 
+    // tile_fine's work at the cell, whose visit is counted.
     bool tile_fine_cell(int cx, int cy, uint32_t edges, const int64_t* E) {
         const TilePoly& tp = *m_poly;
         Mask64& cell = m_pyr.fine(cx, cy);
