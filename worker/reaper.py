@@ -91,7 +91,11 @@ def reconcile(farm: Farm) -> dict[str, int]:
     fixed = {"rebuilt": 0, "requeued": 0}
     root = Storage(farm.settings.storage_url, farm.settings.storage_options)
     for job_id in root.listdir("active"):
-        if job_id.startswith(".") or farm.state.job_exists(job_id):
+        if job_id.startswith("."):
+            continue
+        if farm.state.job_exists(job_id):
+            if farm.state.job_state(job_id) in TERMINAL:  # its horse died before saying so
+                farm.mark_inactive(job_id)
             continue
         if rebuild_job(farm, job_id):
             fixed["rebuilt"] += 1

@@ -207,16 +207,25 @@ def _assemble_here(farm: Farm, context, job_id: str, frame: int, worker: str) ->
 
 
 def _assemble(farm: Farm, context, job_id: str, task_id: str, token: str) -> str:
+    """Stitch a frame. The frame is noted assembled before the task is done: a horse that dies
+    between the two leaves the task running on a lost worker, and its retry (re-queued by the
+    reaper) finds the frame assembled and only completes. The other order left a done task and
+    a frame never noted, and the job waited for it for ever."""
     state = farm.state
     job, spec, plan, store = context
     frame = int(task_id[1:])
+    if frame in state.assembled(job_id):  # a retry of an attempt that died after noting it
+        state.complete(job_id, task_id, token)
+        farm.promote_ready(job_id)  # the finish task, if that attempt died before queueing it
+        farm.finish_due(job_id)
+        return "assembled"
     clock = time.perf_counter()
     parts = [WindowPart.from_stored(*store.read_part(frame, w.key)) for w in plan.windows]
     read_ms = (time.perf_counter() - clock) * 1000
     timings = write_frame(store, spec, plan, frame, parts, float(job["created_at"]))
     state.r.hset(state._k(job_id, "assembly"), str(frame), json.dumps({**timings, "read_ms": read_ms}))
-    state.complete(job_id, task_id, token)
     last = state.frame_assembled(job_id, frame)
+    state.complete(job_id, task_id, token)
     store.drop_parts(frame)
     if last:
         farm.finish_due(job_id)
@@ -233,8 +242,10 @@ def _finish(farm: Farm, context, job_id: str, token: str) -> str:
     assembly = [json.loads(v) for v in state.r.hvals(state._k(job_id, "assembly"))]
     finish_job(store, spec, plan, record, float(job["created_at"]), assembly=assembly)
     store.storage.delete("parts")
-    state.complete(job_id, FINISH_TASK, token)
+    # Finished before the task is done (as _assemble): a horse dying between the two leaves a
+    # finished job, not a done finish task under a job that runs for ever.
     state.set_job_state(job_id, "finished")
+    state.complete(job_id, FINISH_TASK, token)
     farm.mark_inactive(job_id)
     return "finished"
 
