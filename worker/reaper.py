@@ -94,7 +94,9 @@ def reconcile(farm: Farm) -> dict[str, int]:
         if job_id.startswith("."):
             continue
         if farm.state.job_exists(job_id):
-            if farm.state.job_state(job_id) in TERMINAL:  # its horse died before saying so
+            ended = farm.state.job_state(job_id)
+            if ended in TERMINAL:  # whoever ended it died (or the reaper failed it) before saying so
+                farm._write_state(job_id, ended)
                 farm.mark_inactive(job_id)
             continue
         if rebuild_job(farm, job_id):

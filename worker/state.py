@@ -306,8 +306,10 @@ class FarmState:
         fails_key = self._k(job_id, f"failures:{task_id}")
         running_key = self._k(job_id, "running")
         wf_key = self._k(job_id, "worker-fails")
+        jkey = self.job_key(job_id)
         entry = json.dumps({"worker": worker, "reason": reason, "at": time.time(), "lost": lost})
         previous = [json.loads(x) for x in self.r.lrange(fails_key, 0, -1)]
+        job_reason = {}
 
         def decide(task, job_state):
             if not task or task.get("token") != token or task["state"] not in ("running", "queued"):
@@ -320,11 +322,22 @@ class FarmState:
             if job_state in TERMINAL:
                 give_up = True
 
+            # A task failed for good fails its job in the same transaction: a caller dying after
+            # it (a horse killed, Redis gone) must not leave a failed task under a running job,
+            # which nothing would ever finish.
+            fail_job = give_up and job_state not in TERMINAL
+            if fail_job:
+                job_reason["reason"] = f"{task.get('kind')} task {task_id} failed: {reason}"
+
             def extra(p):
                 p.rpush(fails_key, entry)
                 p.srem(running_key, task_id)
                 if not lost:
                     p.hincrby(wf_key, worker, 1)
+                if fail_job:
+                    p.hset(jkey, mapping={"state": "failed", "reason": job_reason["reason"],
+                                          "finished_at": time.time()})
+                    p.srem(f"{PREFIX}:active", job_id)
 
             if give_up:
                 return "failed", {"state": "failed", "reason": reason, "ended_at": time.time()}, extra
@@ -334,10 +347,8 @@ class FarmState:
             return "retry", {"state": "queued", "worker": "", "reason": reason}, extra
 
         verdict = self._task_cas(job_id, task_id, decide)
-        if verdict == "failed":
-            kind = self.r.hget(self.task_key(job_id, task_id), "kind")
-            where = f"{kind} task {task_id}"
-            self.set_job_state(job_id, "failed", reason=f"{where} failed: {reason}")
+        if verdict == "failed" and job_reason:
+            self.event(job_id, "job", state="failed", reason=job_reason["reason"])
         if verdict != "stale":
             self.event(job_id, "task", task=task_id, outcome=verdict, reason=reason, worker=worker)
         return verdict

@@ -222,11 +222,12 @@ class FarmWorker(Worker):
         reason = self._kill_reason or f"work horse died ({how}; out of memory?)"
         if len(job.args) >= 3:
             job_id, task_id, token = job.args[:3]
-            outcome = FarmState(self.connection).record_failure(
-                job_id, task_id, token, self.name, reason, permanent=permanent,
-                max_attempts=self.settings.max_attempts)
+            outcome = record_horse_death(FarmState(self.connection), job_id, task_id, token, self.name,
+                                         reason, permanent=permanent, max_attempts=self.settings.max_attempts)
             log.warning("task %s/%s: %s -> %s", job_id, task_id, reason, outcome)
-            if outcome != "retry":
+            if outcome == "recorded":
+                pass  # the horse counted this attempt itself; RQ retries it as the horse said
+            elif outcome != "retry":
                 job.retries_left = 0  # failed for good, or stale: RQ must not run it again
             else:
                 job.retry_intervals = [0]  # at once, first in line: the task did nothing wrong
@@ -238,6 +239,19 @@ class FarmWorker(Worker):
                 farm._write_state(job_id, "failed")
                 farm.mark_inactive(job_id)
         super().handle_work_horse_killed(job, retpid, ret_val, rusage)
+
+
+def record_horse_death(state, job_id: str, task_id: str, token: str, worker: str, reason: str, *,
+                       permanent: bool, max_attempts: int) -> str:
+    """Count a dead horse's attempt: record_failure's outcome, or 'recorded' when the horse had
+    already counted this attempt (its task code filed a failure for a retry under the same
+    token, then the horse was killed before it exited): counting it again would make one
+    attempt two, and a healthy job fail one failure early."""
+    task = state.task(job_id, task_id)
+    if task.get("token") == token and task.get("state") == "queued":
+        return "recorded"
+    return state.record_failure(job_id, task_id, token, worker, reason, permanent=permanent,
+                                max_attempts=max_attempts)
 
 
 def wait_for_redis(conn: redis.Redis, timeout: float | None = None) -> None:

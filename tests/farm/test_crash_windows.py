@@ -1,5 +1,7 @@
-"""A work horse that dies at any step of a frame's assembly or of the job's finish still leaves
-a job the farm finishes.
+"""A work horse that dies between two steps the farm state must take together still leaves a
+job that ends as it should: at any step of a frame's assembly or of the job's finish (the job
+finishes), right after a task failed for good (the job fails), or right after filing a failure
+for a retry (the attempt is counted once).
 
 The SIGKILL tests (test_farm_reliability.py) kill a real worker wherever its horse happens to
 be, so they reach each step only by chance: once in a while (a CI run here) the kill fell
@@ -25,6 +27,7 @@ from worker.settings import get_settings
 from worker.spec import JobSpec
 from worker.state import FarmState
 from worker.storage import JobStore
+from worker.workerproc import record_horse_death
 
 SPEC = JobSpec(scene="office:1", frames=(0, 3), width=64, height=64, window=32, chunk=4)
 
@@ -100,3 +103,75 @@ def test_a_horse_dying_after_any_step_of_assembly_or_finish_leaves_a_job_that_fi
     assert_same_frames(root / "jobs" / job_id, reference(SPEC, tmp_path), SPEC.frame_list())
     reconcile(farm)  # and nothing is left marked active in storage
     assert not (root / "active" / job_id).exists()
+
+
+def test_a_task_failed_for_good_fails_its_job_even_if_its_horse_dies_at_once(harness, monkeypatch):
+    """The task's failure and its job's are one transaction: a horse killed right after the
+    first used to leave the job running with a failed task, and nothing ever ended it."""
+    for key, value in harness.env.items():
+        monkeypatch.setenv(key, value)
+    get_settings.cache_clear()
+    monkeypatch.setattr(tasks, "limit_memory", lambda cap_mb: None)
+    real_render = tasks._render
+
+    def render_or_exceed(farm, context, job_id, task_id, token, worker):
+        if task_id == "r0001-0000":
+            raise tasks.ResourceLimitExceeded("memory limit of 1 MiB exceeded")
+        return real_render(farm, context, job_id, task_id, token, worker)
+
+    monkeypatch.setattr(tasks, "_render", render_or_exceed)
+    original = FarmState._task_cas
+
+    def cas_then_die(self, *args):
+        result = original(self, *args)
+        if result == "failed":  # the task filed as failed for good
+            raise HorseDied("after the task's failure")
+        return result
+
+    monkeypatch.setattr(FarmState, "_task_cas", cas_then_die)
+    farm = harness.farm()
+    job_id = farm.submit(SPEC)
+    monkeypatch.setenv("RQ_WORKER_ID", "w-dead")
+    with pytest.raises(HorseDied):
+        drain(farm)
+    state = farm.state
+    assert state.job_state(job_id) == "failed"
+    assert "r0001-0000 failed: memory limit of 1 MiB exceeded" in state.job(job_id)["reason"]
+    assert job_id not in state.active_jobs()
+    # The storage record too, once the reconciler has been by.
+    root = Path(harness.storage_url[len("file://"):])
+    reconcile(farm)
+    assert (root / "jobs" / job_id / "job.json").read_text().count('"failed"') >= 1
+    assert not (root / "active" / job_id).exists()
+
+
+def test_an_attempt_the_horse_filed_before_it_was_killed_counts_once(harness):
+    """The task code files a transient failure for a retry; the horse is killed before it
+    exits, and the worker then notices the death of the same attempt."""
+    farm = harness.farm()
+    job_id = farm.submit(SPEC)
+    state = farm.state
+    task_id = "r0000-0000"
+
+    def attempt(worker: str) -> str:
+        token = state.task(job_id, task_id)["token"]
+        assert state.claim(job_id, task_id, token, worker) == "ok"
+        return token
+
+    token = attempt("w1")
+    assert state.record_failure(job_id, task_id, token, "w1", "OSError: blip", max_attempts=3) == "retry"
+    died = "work horse died (signal SIGKILL; out of memory?)"
+    assert record_horse_death(state, job_id, task_id, token, "w1", died, permanent=False,
+                              max_attempts=3) == "recorded"
+    assert len(state.failures(job_id, task_id)) == 1 and state.worker_failures(job_id) == {"w1": 1}
+    # RQ's retry hits one more transient error: the third attempt is still allowed.
+    token = attempt("w2")
+    # (Another reason: the same one on two workers would fail the task as broken.)
+    assert state.record_failure(job_id, task_id, token, "w2", "OSError: timed out",
+                                max_attempts=3) == "retry"
+    assert state.job_state(job_id) != "failed"
+    # A horse that dies mid-attempt, with nothing filed, is counted.
+    token = attempt("w3")
+    assert record_horse_death(state, job_id, task_id, token, "w3", died, permanent=False,
+                              max_attempts=3) == "failed"
+    assert state.job_state(job_id) == "failed"
