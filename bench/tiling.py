@@ -223,9 +223,9 @@ def instanced_part(cfg: Settings, say, spec: str, views: list[tuple[str, str]], 
         walk_runs(cfg, say, core, scene, walk)
 
 
-def walk_cells(cfg: Settings, core, scene, walk: str, step: int) -> tuple[list[float], list[float]]:
+def walk_cells(cfg: Settings, core, scene, walk: str, step: int) -> tuple[list[float], list[float], tuple[int, int]]:
     """Cells per pixel and seconds of tiling 64 (box), one run each, on every `step`-th frame of
-    camera path `walk`."""
+    camera path `walk`; and the path's frame range."""
     S = cfg.size
     path = parse_camera_path(scene.cameras[walk])
     first, last = path.frames
@@ -236,14 +236,13 @@ def walk_cells(cfg: Settings, core, scene, walk: str, step: int) -> tuple[list[f
         dt, _, r = timed(lambda cam=cam: frame(core, cam, opts, cfg.threads), 1)
         cells.append(cells_per_pixel(r, S * S)[2])
         times.append(dt)
-    return cells, times
+    return cells, times, (first, last)
 
 
 def walk_runs(cfg: Settings, say, core, scene, walk: str, step: int = 3) -> None:
     """Tiling 64 (box) along a camera path: the issue names no view, and a user renders the
     whole animation."""
-    first, last = parse_camera_path(scene.cameras[walk]).frames
-    cells, times = walk_cells(cfg, core, scene, walk, step)
+    cells, times, (first, last) = walk_cells(cfg, core, scene, walk, step)
     say(f"Along the `{walk}` camera path, one frame in {step} of frames {first}-{last} ({len(cells)} frames), "
         f"tiling 64 (box), one run each: cells visited per pixel mean {statistics.mean(cells):.2f} "
         f"(from {min(cells):.2f} to {max(cells):.2f}; issue target: at most 1.2), "
@@ -326,7 +325,7 @@ def office_modeling(cfg: Settings, say, step: int = 3) -> None:
         frame(core, cam, opts, cfg.threads)  # first touch
         dt, _, r = timed(lambda core=core, cam=cam: frame(core, cam, opts, cfg.threads), cfg.repeat)
         cc, cp, ct, _ = cells_per_pixel(r, S * S)
-        cells, times = walk_cells(cfg, core, scene, "walkthrough", step)
+        cells, times, _ = walk_cells(cfg, core, scene, "walkthrough", step)
         label = f"{segments}-sided" + (" (as built: the benchmark above)" if segments == COLUMN_SEGMENTS else "")
         say(f"| {label} | {scene.prototypes[0].triangle_count:,} | {dt * 1e3:.0f} ms, "
             f"{ct:.2f} ({cc:.2f} + {cp:.2f}) | {statistics.mean(cells):.2f} ({min(cells):.2f} - {max(cells):.2f}), "

@@ -93,11 +93,11 @@ def reconcile(farm: Farm) -> dict[str, int]:
     for job_id in root.listdir("active"):
         if job_id.startswith("."):
             continue
-        if farm.state.job_exists(job_id):
-            ended = farm.state.job_state(job_id)
-            if ended in TERMINAL:  # whoever ended it died (or the reaper failed it) before saying so
-                farm._write_state(job_id, ended)
-                farm.mark_inactive(job_id)
+        known = farm.state.job_state(job_id)  # None: Redis lost the job
+        if known in TERMINAL:  # whoever ended it died (or the reaper failed it) before saying so
+            farm._write_state(job_id, known)
+            farm.mark_inactive(job_id)
+        if known is not None:
             continue
         if rebuild_job(farm, job_id):
             fixed["rebuilt"] += 1

@@ -149,16 +149,13 @@ class FarmState:
             fields: dict[str, Any] = {"state": new}
             if reason is not None:
                 fields["reason"] = reason
-            now = time.time()
             if new == "running" and not pipe.hget(key, "started_at"):
-                fields["started_at"] = now
-            if new in TERMINAL:
-                fields["finished_at"] = now
+                fields["started_at"] = time.time()
             pipe.multi()
-            pipe.hset(key, mapping=fields)
             if new in TERMINAL:
-                pipe.srem(f"{PREFIX}:active", job_id)
+                self._end_job(pipe, job_id, fields)
             else:
+                pipe.hset(key, mapping=fields)
                 pipe.sadd(f"{PREFIX}:active", job_id)
             return True
 
@@ -166,6 +163,11 @@ class FarmState:
         if changed:
             self.event(job_id, "job", state=new, reason=reason or "")
         return changed
+
+    def _end_job(self, pipe: redis.client.Pipeline, job_id: str, fields: dict[str, Any]) -> None:
+        """In a transaction: the job takes `fields` (a terminal state) and leaves the active set."""
+        pipe.hset(self.job_key(job_id), mapping={**fields, "finished_at": time.time()})
+        pipe.srem(f"{PREFIX}:active", job_id)
 
     def delete_job(self, job_id: str) -> None:
         keys = list(self.r.scan_iter(f"{self.job_key(job_id)}:*", count=1000))
@@ -306,10 +308,9 @@ class FarmState:
         fails_key = self._k(job_id, f"failures:{task_id}")
         running_key = self._k(job_id, "running")
         wf_key = self._k(job_id, "worker-fails")
-        jkey = self.job_key(job_id)
         entry = json.dumps({"worker": worker, "reason": reason, "at": time.time(), "lost": lost})
         previous = [json.loads(x) for x in self.r.lrange(fails_key, 0, -1)]
-        job_reason = {}
+        job_end: dict[str, str] = {}  # the job's state and reason, if this failure ends it
 
         def decide(task, job_state):
             if not task or task.get("token") != token or task["state"] not in ("running", "queued"):
@@ -325,19 +326,16 @@ class FarmState:
             # A task failed for good fails its job in the same transaction: a caller dying after
             # it (a horse killed, Redis gone) must not leave a failed task under a running job,
             # which nothing would ever finish.
-            fail_job = give_up and job_state not in TERMINAL
-            if fail_job:
-                job_reason["reason"] = f"{task.get('kind')} task {task_id} failed: {reason}"
+            if give_up and job_state not in TERMINAL:
+                job_end.update(state="failed", reason=f"{task.get('kind')} task {task_id} failed: {reason}")
 
             def extra(p):
                 p.rpush(fails_key, entry)
                 p.srem(running_key, task_id)
                 if not lost:
                     p.hincrby(wf_key, worker, 1)
-                if fail_job:
-                    p.hset(jkey, mapping={"state": "failed", "reason": job_reason["reason"],
-                                          "finished_at": time.time()})
-                    p.srem(f"{PREFIX}:active", job_id)
+                if job_end:
+                    self._end_job(p, job_id, job_end)
 
             if give_up:
                 return "failed", {"state": "failed", "reason": reason, "ended_at": time.time()}, extra
@@ -347,8 +345,8 @@ class FarmState:
             return "retry", {"state": "queued", "worker": "", "reason": reason}, extra
 
         verdict = self._task_cas(job_id, task_id, decide)
-        if verdict == "failed" and job_reason:
-            self.event(job_id, "job", state="failed", reason=job_reason["reason"])
+        if verdict == "failed" and job_end:
+            self.event(job_id, "job", **job_end)
         if verdict != "stale":
             self.event(job_id, "task", task=task_id, outcome=verdict, reason=reason, worker=worker)
         return verdict
