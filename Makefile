@@ -6,10 +6,12 @@ BUILD_LOCK := /tmp/hiviz-build.lock
 
 .PHONY: dev build demo test test-fast bench lint clean
 
-$(VENV)/.deps: pyproject.toml
+# Build backends of dependencies that come as sdists only: the build below runs without isolation,
+# so they must be here (compose-go, a test dependency, builds with poetry-core).
+$(VENV)/.deps: pyproject.toml Makefile
 	python3 -m venv $(VENV)
 	$(PIP) install -q -U pip
-	$(PIP) install -q "scikit-build-core>=0.10" "nanobind>=2.4"
+	$(PIP) install -q "scikit-build-core>=0.10" "nanobind>=2.4" poetry-core
 	touch $@
 
 # Editable install: Python sources come from the work tree; the compiled core is (re)built here,
