@@ -71,10 +71,18 @@ def reap(farm: Farm) -> int:
 
 
 def _still_running(beat: dict, job_id: str, task_id: str, task: dict, ttl: float) -> bool:
-    """Does the worker's heartbeat say it runs this task? A claim just made may not show yet."""
-    if beat.get("job") == job_id and beat.get("task") == task_id:
+    """Does the worker's heartbeat say it runs this task? A claim just made may not show yet.
+
+    The heartbeat names the RQ job the worker's horse runs. A task of the same job the worker
+    claimed since that horse started (a frame's inline assembly, tasks._assemble_here) runs in
+    that horse: it is alive as long as the heartbeat names the job. One claimed before (by an
+    earlier horse that died) is not.
+    """
+    started = float(task.get("started_at") or 0)
+    same_horse = beat.get("task") == task_id or started >= float(beat.get("since") or "inf")
+    if beat.get("job") == job_id and same_horse:
         return True
-    return time.time() - float(task.get("started_at") or 0) < ttl
+    return time.time() - started < ttl
 
 
 def move_due_retries(farm: Farm, scheduler: RQScheduler) -> None:

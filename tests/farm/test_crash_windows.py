@@ -9,11 +9,13 @@ between an assembly's task being marked done and its frame being noted assembled
 waited for that frame for ever. Here the farm's own functions run in this process against a
 real Redis and real storage, and the horse "dies" right after a chosen step: a BaseException
 that nothing in the task code catches, as nothing runs after a SIGKILL. The worker it ran on
-has no heartbeat, so the reaper and the reconciler must bring the job to the end.
+has no heartbeat, so the reaper and the reconciler must bring the job to the end. The last test
+is the other side: a horse that is alive and busy is not taken for dead.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import pytest
@@ -25,7 +27,7 @@ from worker.dispatch import ALL_QUEUES
 from worker.reaper import reap, reconcile, requeue_lost
 from worker.settings import get_settings
 from worker.spec import JobSpec
-from worker.state import FarmState
+from worker.state import FarmState, assemble_task_id
 from worker.storage import JobStore
 from worker.workerproc import record_horse_death
 
@@ -175,3 +177,30 @@ def test_an_attempt_the_horse_filed_before_it_was_killed_counts_once(harness):
     assert record_horse_death(state, job_id, task_id, token, "w3", died, permanent=False,
                               max_attempts=3) == "failed"
     assert state.job_state(job_id) == "failed"
+
+
+def test_an_inline_assembly_outlasting_the_heartbeat_ttl_is_left_to_its_horse(harness):
+    """A frame's assembly runs in the horse of the render task that completed the frame, while
+    the worker's heartbeat names that render task. An assembly longer than heartbeat_ttl (a big
+    frame) was reaped while healthy: a second copy ran elsewhere and the attempt counted as lost.
+    Once the worker has moved on to another task, an assembly left running is reaped."""
+    farm = harness.farm()
+    job_id = farm.submit(SPEC)
+    state = farm.state
+    ttl = farm.settings.heartbeat_ttl
+    render, assembly = "r0000-0000", assemble_task_id(0)
+    assert state.claim(job_id, render, state.task(job_id, render)["token"], "w1") == "ok"
+    token = "assembly-token"
+    # (As if the frame's last window had been stored: the assembly is due.)
+    assert state.mark_queued(job_id, assembly, token, expect=("waiting",))
+    assert state.claim(job_id, assembly, token, "w1") == "ok"
+    now = time.time()
+    # The horse started 3 ttl ago and claimed the assembly 2 ttl ago; it is still at it.
+    state.r.hset(state.task_key(job_id, assembly), "started_at", now - 2 * ttl)
+    state.heartbeat("w1", {"job": job_id, "task": render, "since": now - 3 * ttl}, ttl)
+    assert reap(farm) == 0
+    assert state.task(job_id, assembly)["token"] == token and state.task(job_id, assembly)["state"] == "running"
+    # The horse died; the worker now runs another task of the job: the assembly is lost.
+    state.heartbeat("w1", {"job": job_id, "task": "r0001-0000", "since": now}, ttl)
+    assert reap(farm) == 1
+    assert state.task(job_id, assembly)["state"] == "queued" and state.task(job_id, assembly)["token"] != token
