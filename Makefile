@@ -4,11 +4,15 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 BUILD_LOCK := /tmp/hiviz-build.lock
 
-.PHONY: dev build demo test test-fast bench lint clean
+.PHONY: dev build demo test test-fast bench lint lock clean
+
+# Every dependency at the version the tests last passed with, so a release made since cannot
+# break a fresh clone; `make lock` writes the file again after a dependency changes.
+export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
 # Build backends of dependencies that come as sdists only: the build below runs without isolation,
 # so they must be here (compose-go, a test dependency, builds with poetry-core).
-$(VENV)/.deps: pyproject.toml Makefile
+$(VENV)/.deps: pyproject.toml Makefile constraints.txt
 	python3 -m venv $(VENV)
 	$(PIP) install -q -U pip
 	$(PIP) install -q "scikit-build-core>=0.10" "nanobind>=2.4" poetry-core
@@ -29,6 +33,9 @@ test: build
 
 bench: build
 	$(PY) bench/run_core.py
+
+lock: build
+	$(PIP) freeze --exclude-editable > constraints.txt
 
 lint:
 	$(PY) -m ruff check renderer worker api tests bench

@@ -14,14 +14,15 @@ RUN apt-get update \
  && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
 # Only what the wheel is made of (see .dockerignore): editing tests or docs keeps this cache.
-COPY pyproject.toml CMakeLists.txt README.md ./
+COPY pyproject.toml CMakeLists.txt README.md constraints.txt ./
 COPY renderer ./renderer
 COPY worker ./worker
 COPY api ./api
 # `pip wheel .` builds hiviz itself through its build backend (scikit-build-core + nanobind, in
-# an isolated build environment) and downloads wheels of all its dependencies next to it.
+# an isolated build environment) and downloads wheels of all its dependencies next to it, at
+# the versions the tests passed with (constraints.txt, as `make build` installs them).
 RUN --mount=type=cache,target=/root/.cache/pip \
-    pip wheel --wheel-dir /wheels . \
+    PIP_CONSTRAINT=/src/constraints.txt pip wheel --wheel-dir /wheels . \
  && ls /wheels/hiviz-*.whl
 
 FROM ${PYTHON_IMAGE} AS runtime
