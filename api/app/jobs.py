@@ -97,11 +97,15 @@ def check_size(ctx: Context, spec: JobSpec) -> None:
     chunks = math.ceil(frames / spec.chunk)
     size = spec.window if isinstance(spec.window, int) else auto_window_size(
         spec.width, spec.height, chunks, max(1, ctx.live_worker_count()))
-    tasks = math.ceil(spec.width / size) * math.ceil(spec.height / size) * chunks
+    # Every task the farm records at submit, in one transaction: a render task per window and
+    # frame chunk, an assembly task per frame, and the finish. (Counting render tasks alone let a
+    # million-frame job in, whose submit then timed out in Redis: a 500.)
+    tasks = math.ceil(spec.width / size) * math.ceil(spec.height / size) * chunks + frames + 1
     limit = ctx.settings.max_tasks_per_job
     if tasks > limit:
-        raise _invalid("frames", f"the job would make {tasks:,} tasks (windows x frame chunks); "
-                       f"the limit is {limit:,}: use fewer frames, a larger chunk or larger windows")
+        raise _invalid("frames", f"the job would make {tasks:,} tasks (windows x frame chunks, "
+                       f"and one assembly per frame); the limit is {limit:,}: use fewer frames, "
+                       f"a larger chunk or larger windows")
 
 
 def submit(ctx: Context, tenant: str, req: JobRequest,

@@ -41,6 +41,17 @@ def test_built_in_scenes_are_bounded_and_the_tower_is_one_of_them(tenant):
     assert tenant.post(f"/v1/jobs/{accepted.json()['id']}/cancel").status_code == 200
 
 
+def test_a_job_of_more_tasks_than_the_limit_is_refused_counting_one_assembly_per_frame(tenant):
+    """Few render tasks (one window, huge chunks) but 891,376 frames: each frame is a task of its
+    own (its assembly). Counting render tasks alone let this in, and its submit timed out: a 500
+    (found by the schema fuzzer)."""
+    response = tenant.post("/v1/jobs", json={**SMALL_JOB, "frames": [431, 891806], "chunk": 6057})
+    assert response.status_code == 422, response.text
+    error = response.json()["errors"][0]
+    assert error["path"] == "body.frames" and "one assembly per frame" in error["message"]
+    assert tenant.get("/v1/jobs").json()["total"] == 0
+
+
 def test_unknown_scene_and_missing_scene_camera(tenant, workers):
     response = tenant.post("/v1/jobs", json={"scene": "0" * 32, "frames": [0, 0]})
     assert response.status_code == 422 and response.json()["errors"][0]["path"] == "body.scene"
