@@ -1,7 +1,7 @@
 """Farm benchmark: one 48-frame 512 x 512 office job with 1 and with 2 worker processes.
 
-    .venv/bin/python bench/farm.py [--scene office:6] [--samples 16] [--frames 48] [--json out.json]
-                                   [--no-warm]
+    .venv/bin/python bench/farm.py [--scene office:6] [--algorithm hzb] [--samples 16] [--frames 48]
+                                   [--json out.json] [--no-warm]
 
 Starts its own redis-server (AOF on, noeviction) and storage in a temporary folder, runs the job
 with one worker and then with two (fresh job ids, same spec), and reports from job.json and
@@ -125,7 +125,21 @@ def metrics(job: dict, windows: list[dict], workers: int) -> dict:
         "first_window_start_s": min(w["start"] for w in windows),
         "gap_within_task_ms": sum(within) / max(1, len(within)),
         "gap_between_tasks_ms": sum(between) / max(1, len(between)),
+        # A task's first frame pays what a fresh work horse builds (and, for hzb, starts without
+        # the previous frame's visible set); the later frames of its chunk do not.
+        "first_frame_of_task_ms": _mean(w["render_ms"] for w in windows if _first_of_task(w, windows)),
+        "later_frames_ms": _mean(w["render_ms"] for w in windows if not _first_of_task(w, windows)),
     }
+
+
+def _first_of_task(w: dict, windows: list[dict]) -> bool:
+    return not any(v["window"] == w["window"] and v["frame"] == w["frame"] - 1 and v["worker"] == w["worker"]
+                   and 0 <= w["start"] - v["end"] < 1.0 for v in windows)
+
+
+def _mean(values) -> float:
+    values = list(values)
+    return sum(values) / max(1, len(values))
 
 
 def main() -> None:
@@ -133,6 +147,7 @@ def main() -> None:
     ap.add_argument("--scene", default="office:6")
     ap.add_argument("--frames", type=int, default=48)
     ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--algorithm", default="hzb", choices=["hzb", "zbuffer", "tiling"])
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--window", default="256", help="pixels, or auto (256 is what auto picks for two workers here)")
     ap.add_argument("--chunk", type=int, default=8)
@@ -142,7 +157,7 @@ def main() -> None:
     args = ap.parse_args()
     window = args.window if args.window == "auto" else int(args.window)
     spec = JobSpec(scene=args.scene, frames=(0, args.frames - 1), width=args.size, height=args.size,
-                   samples=args.samples, window=window, chunk=args.chunk)
+                   algorithm=args.algorithm, samples=args.samples, window=window, chunk=args.chunk)
     with tempfile.TemporaryDirectory(prefix="hiviz-bench-") as tmp_name:
         tmp = Path(tmp_name)
         storage_url = (tmp / "storage").as_uri()
@@ -173,7 +188,8 @@ def main() -> None:
     for r in results:
         print(f"\n{r['workers']} worker(s): first window {r['first_window_start_s']:.2f} s after submit; "
               f"gap between frames inside a task {r['gap_within_task_ms']:.1f} ms, "
-              f"between tasks {r['gap_between_tasks_ms']:.1f} ms", end="")
+              f"between tasks {r['gap_between_tasks_ms']:.1f} ms; window render of a task's first frame "
+              f"{r['first_frame_of_task_ms']:.1f} ms, of its later frames {r['later_frames_ms']:.1f} ms", end="")
     print(f"\n\nthroughput 2 workers / 1 worker: {summary['throughput_ratio']:.2f}x")
     if args.json:
         args.json.write_text(json.dumps(summary, indent=1))

@@ -45,6 +45,16 @@ class WindowResult:
     visible: Any = field(default=None, repr=False)  # opaque; pass as `previous` to the next frame
 
 
+def prepare_process(algorithm: Algorithm) -> None:
+    """Build now what `algorithm` would build on this process's first frame, so that processes
+    forked afterwards inherit it: tiling's coverage-mask and filter tables, about 0.2 s, which
+    every farm task (a work horse forked per task) otherwise paid on its first frame."""
+    if algorithm == "tiling":
+        from renderer import _core
+
+        _core.build_tables()
+
+
 def render_window(core_scene, camera: Camera, window: tuple[int, int, int, int], options: RenderOptions,
                   previous=None) -> WindowResult:
     """Render window (x0, y0, w, h) of `camera`'s frame. Releases the GIL while rendering."""

@@ -15,6 +15,7 @@ from collections import defaultdict
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
+from renderer.render import prepare_process
 from worker.assemble import finish_job, write_frame
 from worker.planner import Plan, TaskPlan, plan_job
 from worker.scenes import LoadedScene, load_scene
@@ -57,6 +58,7 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
     t0 = time.time()
     _POOL_SCENE = load_scene(spec.scene, Storage(settings.storage_url, settings.storage_options),
                              settings.cache_dir)
+    prepare_process(spec.algorithm)  # the pool's processes inherit what their first frame needs
     store.storage.write_json("plan.json", plan.to_json())
 
     parts: dict[int, list[WindowPart]] = defaultdict(list)

@@ -15,6 +15,8 @@
 #include <optional>
 #include <string>
 
+#include "coverage_masks.h"
+#include "filter.h"
 #include "painter.h"
 #include "render.h"
 #include "sampling.h"
@@ -297,6 +299,15 @@ NB_MODULE(_core, m) {
           "exact_masks"_a = true,
           "Renders window (x0, y0, w, h) of the frame; releases the GIL. Returns a dict of arrays, "
           "work images, stats and the visible set.");
+    m.def("build_tables", [] {
+              nb::gil_scoped_release unlocked;
+              build_mask_tables();
+              build_filter_tables();
+          },
+          "Builds the tables tiling builds on a process's first frame (coverage masks, filter kernels: "
+          "about 0.2 s), so processes forked afterwards share them instead of each building its own.");
+    m.def("tables_built", [] { return mask_tables_built() + filter_tables_built(); },
+          "How many of those tables this process has built (or inherited built) so far.");
     m.def("painter", &painter_window, "scene"_a, "camera"_a, "window"_a, "samples"_a = 64, "cull_backfaces"_a = true,
           "ambient"_a = 0.2f, "background"_a = std::make_tuple(0.f, 0.f, 0.f, 0.f),
           "Benchmark baseline: the painter's algorithm (back to front, no depth test) on the same jittered "

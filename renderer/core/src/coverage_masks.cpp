@@ -2,6 +2,7 @@
 #include "coverage_masks.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdlib>
 #include <mutex>
@@ -167,9 +168,12 @@ TableArena& arena() {
 
 }  // namespace
 
+std::atomic<int> g_tables_built{0};
+
 const TriageTable& triage_table() {
     static const TriageTable* const table = [] {
         build_triage(&arena().triage);
+        ++g_tables_built;
         return &arena().triage;
     }();
     return *table;
@@ -183,6 +187,7 @@ const FineTable& jittered_pixel_table(int pattern) {
         for (int k = 0; k < 64; ++k)
             s[k] = {double(sp.ox[pattern][k]) / double(kSubpixel), double(sp.oy[pattern][k]) / double(kSubpixel)};
         build_fine(&arena().jittered[pattern], s);
+        ++g_tables_built;
     });
     return arena().jittered[pattern];
 }
@@ -193,9 +198,18 @@ const FineTable& pixel_block_table() {
         for (int j = 0; j < kCellSide; ++j)
             for (int i = 0; i < kCellSide; ++i) s[j * kCellSide + i] = {(i + 0.5) / kCellSide, (j + 0.5) / kCellSide};
         build_fine(&arena().block, s);
+        ++g_tables_built;
         return &arena().block;
     }();
     return *table;
 }
+
+void build_mask_tables() {
+    triage_table();
+    for (int p = 0; p < kJitterPatterns; ++p) jittered_pixel_table(p);
+    pixel_block_table();
+}
+
+int mask_tables_built() { return g_tables_built.load(); }
 
 }  // namespace hiviz

@@ -153,5 +153,10 @@ const TriageTable& triage_table();
 const FineTable& jittered_pixel_table(int pattern);
 // The 64 pixel centers of an 8 x 8 block of pixels (point sampling, section 4.5).
 const FineTable& pixel_block_table();
+// Builds every table above now (about 0.2 s) rather than on a process's first tiling frame, so
+// processes forked afterwards (the farm's work horses, the local pool) share them.
+void build_mask_tables();
+// How many of the tables above this process has built so far (each is built once).
+int mask_tables_built();
 
 }  // namespace hiviz

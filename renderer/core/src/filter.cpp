@@ -2,6 +2,7 @@
 #include "filter.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <memory>
 
@@ -22,8 +23,11 @@ struct CosineTables {
 // The cosine hump of one-pixel radius: (1 + cos(pi r)) / 2 for r < 1 (seed 4.4, 9).
 double hump(double r) { return r < 1 ? 0.5 * (1 + std::cos(M_PI * r)) : 0.0; }
 
+std::atomic<int> g_tables_built{0};
+
 const CosineTables& cosine_tables() {
     static const std::unique_ptr<CosineTables> t = [] {
+        ++g_tables_built;
         auto t = std::make_unique<CosineTables>();
         const SamplePattern sp(kCellSide);
         for (int p = 0; p < kJitterPatterns; ++p) {
@@ -63,6 +67,7 @@ QuantColor quantize_color(float r, float g, float b, float a) {
 
 const CenterOrder& center_order() {
     static const std::unique_ptr<CenterOrder> t = [] {
+        ++g_tables_built;
         auto t = std::make_unique<CenterOrder>();
         const SamplePattern sp(kCellSide);
         for (int p = 0; p < kJitterPatterns; ++p) {
@@ -86,6 +91,13 @@ const CenterOrder& center_order() {
     }();
     return *t;
 }
+
+void build_filter_tables() {
+    cosine_tables();
+    center_order();
+}
+
+int filter_tables_built() { return g_tables_built.load(); }
 
 void FilterBuffer::reset(FilterKind kind, int x0, int y0, int w, int h) {
     m_kind = kind;

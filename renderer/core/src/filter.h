@@ -38,6 +38,10 @@ struct CenterOrder {
     Mask64 closer[kJitterPatterns][65];   // samples ranked below r
 };
 const CenterOrder& center_order();
+// Builds the cosine-hump and center-order tables now, not on first use (build_mask_tables'
+// reason); how many of the two this process has built so far.
+void build_filter_tables();
+int filter_tables_built();
 
 class FilterBuffer {
 public:
