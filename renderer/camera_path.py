@@ -43,6 +43,9 @@ from renderer.camera import Camera
 DEFAULT_UP = (0.0, 1.0, 0.0)
 # A path longer than this (11.5 hours at 24 fps) is a typo, and would make validation slow.
 MAX_FRAMES = 1_000_000
+# The largest frame number: results are named and addressed by it (frames/0000123.exr,
+# /v1/jobs/{id}/frames/123.png), and key times x fps must land within it.
+MAX_FRAME_NUMBER = 10_000_000
 # Relative tolerances for degenerate cameras: target on the eye, `up` along the view direction.
 _MIN_VIEW_LENGTH = 1e-9
 _MIN_UP_SINE = 1e-6
@@ -79,7 +82,9 @@ def _check(predicate, message: str):
 Finite = Annotated[float, Strict()]
 Positive = Annotated[float, Strict(), _check(lambda v: v > 0, "must be > 0")]
 FovY = Annotated[float, Strict(), _check(lambda v: 0 < v < 180, "must be in (0, 180)")]
-FrameNumber = Annotated[int, Strict(), _check(lambda v: v >= 0, "must be >= 0")]
+FrameNumber = Annotated[
+    int, Strict(), _check(lambda v: 0 <= v <= MAX_FRAME_NUMBER, f"must be in [0, {MAX_FRAME_NUMBER}]")
+]
 Vec3 = tuple[Finite, Finite, Finite]
 Quaternion = tuple[Finite, Finite, Finite, Finite]  # [x, y, z, w]
 
@@ -99,17 +104,23 @@ def _raise_problems(problems: list[Problem]) -> None:
 
 def _look_at_problem(position, target, up) -> Problem | None:
     """Why look_at(position, target, up) has no orientation, as (field, message), or None."""
-    view = np.subtract(target, position, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):  # overflow is checked below
+        view = np.subtract(target, position, dtype=np.float64)
+        view_length = float(np.linalg.norm(view))
     scale = max(1.0, float(np.abs(position).max()), float(np.abs(target).max()))
-    view_length = float(np.linalg.norm(view))
+    if not np.isfinite(view_length):  # finite ends 1e308 apart: the direction would be NaN
+        return "look_at", "is too far from position: their distance overflows"
     if view_length <= _MIN_VIEW_LENGTH * scale:
         return "look_at", "must differ from position"
     up = np.asarray(up, dtype=np.float64)
     up_length = float(np.linalg.norm(up))
     if up_length == 0:
         return "up", "must not be zero"
-    sine = float(np.linalg.norm(np.cross(view / view_length, up / up_length)))
-    if sine < _MIN_UP_SINE:
+    if not np.isfinite(up_length):
+        return "up", "is too long: its length overflows"
+    with np.errstate(over="ignore", invalid="ignore"):
+        sine = float(np.linalg.norm(np.cross(view / view_length, up / up_length)))
+    if not sine >= _MIN_UP_SINE:  # (NaN too)
         return "up", "must not be parallel to the view direction (look_at - position)"
     return None
 
@@ -243,6 +254,11 @@ class CameraPath(_Schema):
                     f"all keys must orient the camera the same way (keys[0] gives {kind})",
                 )
         if self.frames is None:
+            # (Checked first: 1e308 s at 24 fps is no frame number, and floor(inf) raises.)
+            if not all(abs(k.time * self.fps) <= MAX_FRAME_NUMBER for k in (keys[0], keys[-1])):
+                yield "frames", (f"the key times x fps reach past frame {MAX_FRAME_NUMBER}: give "
+                                 "frames [first, last]")
+                return
             first, last = _frames_covered(keys[0].time, keys[-1].time, self.fps)
             if last < first:
                 yield "frames", "the key times cover no frame: give frames [first, last]"

@@ -11,7 +11,10 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from renderer.camera_path import MAX_FRAME_NUMBER
+
 MIN_WINDOW = 32
+MAX_SIDE = 16384  # pixels: the largest image side, and so the largest window
 WINDOW_TOO_SMALL = (
     "window size {size} is under 32 pixels: the seed's parallel study (section 4.5, Figure 10) "
     "found rendering in windows cheap only for 32x32 windows and larger; below that the time per "
@@ -40,8 +43,8 @@ class JobSpec(BaseModel):
     frames: tuple[int, int] | None = Field(
         default=None, description="first and last frame, inclusive; none: the camera path's range",
         examples=[[0, 47]])
-    width: Annotated[int, Field(ge=1, le=16384)] = 512
-    height: Annotated[int, Field(ge=1, le=16384)] = 512
+    width: Annotated[int, Field(ge=1, le=MAX_SIDE)] = 512
+    height: Annotated[int, Field(ge=1, le=MAX_SIDE)] = 512
     algorithm: Algorithm = "hzb"
     samples: Literal[1, 4, 16, 64] = 1
     filter: Literal["box", "cosine-hump"] = "box"
@@ -58,6 +61,8 @@ class JobSpec(BaseModel):
     def _window_at_least_32(cls, value: int | str) -> int | str:
         if isinstance(value, int) and value < MIN_WINDOW:
             raise ValueError(WINDOW_TOO_SMALL.format(size=value))
+        if isinstance(value, int) and value > MAX_SIDE:
+            raise ValueError(f"window size is at most {MAX_SIDE} pixels, the largest image side")
         return value
 
     @field_validator("frames")
@@ -68,6 +73,8 @@ class JobSpec(BaseModel):
         first, last = value
         if first < 0:
             raise ValueError(f"frames start at 0 or later, got {first}")
+        if last > MAX_FRAME_NUMBER:
+            raise ValueError(f"frame numbers go up to {MAX_FRAME_NUMBER:,}")
         if last < first:
             raise ValueError(f"frames are reversed: last frame {last} comes before first frame {first}")
         return value

@@ -45,6 +45,12 @@ def _mtime(info: dict) -> float | None:
     return modified.timestamp() if hasattr(modified, "timestamp") else None
 
 
+def _position(digits: str) -> int:
+    """A byte position; past 18 digits, beyond any file (int() refuses over 4300 digits)."""
+    digits = digits.lstrip("0") or "0"
+    return int(digits) if len(digits) <= 18 else 10**18
+
+
 def parse_range(header: str | None, size: int) -> tuple[int, int] | None:
     """One `bytes=` range as (start, end inclusive); None means serve the whole file (absent,
     unparsable or several ranges, which RFC 9110 lets a server ignore)."""
@@ -54,13 +60,14 @@ def parse_range(header: str | None, size: int) -> tuple[int, int] | None:
     if not match or (not match[1] and not match[2]):
         return None
     if match[1]:
-        start = int(match[1])
-        end = int(match[2]) if match[2] else size - 1
+        start = _position(match[1])
+        end = _position(match[2]) if match[2] else size - 1
         if start >= size or end < start:
-            raise RangeNotSatisfiable(f"range {header} is outside the file's {size} bytes",
+            shown = header if len(header) <= 64 else header[:61] + "..."
+            raise RangeNotSatisfiable(f"range {shown} is outside the file's {size} bytes",
                                       headers={"Content-Range": f"bytes */{size}"})
         return start, min(end, size - 1)
-    suffix = int(match[2])
+    suffix = _position(match[2])
     if suffix == 0:
         raise RangeNotSatisfiable("a suffix range of 0 bytes selects nothing",
                                   headers={"Content-Range": f"bytes */{size}"})

@@ -94,7 +94,7 @@ def _invalid(field: str, message: str) -> InvalidRequest:
 def check_size(ctx: Context, spec: JobSpec) -> None:
     first, last = spec.frame_range()
     frames = last - first + 1
-    chunks = math.ceil(frames / spec.chunk)
+    chunks = -(-frames // spec.chunk)  # in integers: no float to overflow
     size = spec.window if isinstance(spec.window, int) else auto_window_size(
         spec.width, spec.height, chunks, max(1, ctx.live_worker_count()))
     # Every task the farm records at submit, in one transaction: a render task per window and

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import hashlib
 import re
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -151,12 +150,17 @@ async def _receive_multipart(request: Request, dest_dir: Path, limit: int,
                 raise PayloadTooLarge("form fields other than `file` are over 64 KiB")
 
     def on_part_end():
+        if part.get("name") == "file":
+            found["file_ended"] = True
         part["name"] = None
+
+    def on_end():
+        found["closed"] = True
 
     parser = MultipartParser(boundary, {
         "on_part_begin": on_part_begin, "on_header_field": on_header_field,
         "on_header_value": on_header_value, "on_headers_finished": on_headers_finished,
-        "on_part_data": on_part_data, "on_part_end": on_part_end})
+        "on_part_data": on_part_data, "on_part_end": on_part_end, "on_end": on_end})
     try:
         async for chunk in request.stream():
             try:
@@ -170,6 +174,11 @@ async def _receive_multipart(request: Request, dest_dir: Path, limit: int,
         parser.finalize()
         if sink is None:
             raise InvalidRequest("the multipart body has no `file` part")
+        # finalize() does not check that the body was whole: a connection cut inside the file
+        # part would store half a bundle.
+        if not (found.get("file_ended") and found.get("closed")):
+            raise InvalidRequest("the multipart body ends before its closing boundary: the "
+                                 "upload was cut off")
         await sink.flush(force=True)
     finally:
         if sink is not None:
@@ -189,32 +198,14 @@ def _finish(sink: _Sink, name: str) -> Upload:
 def precheck(upload: Upload) -> None:
     """Refusals that need no parse: magic bytes against the extension, and a zip's directory
     (entry names, links, counts, declared sizes). Everything else is ingest's, in its sandbox."""
-    from renderer.ingest.bundle import sniff
-    from renderer.ingest.errors import IngestError, LimitExceeded, MalformedFile, UnsafeReference
+    from renderer.ingest.bundle import sniff, zip_directory
+    from renderer.ingest.errors import IngestError
     from renderer.ingest.limits import IngestLimits
 
     try:
         kind = sniff(upload.path)
         if kind in ("zip", "usdz"):
-            limits = IngestLimits()
-            try:
-                infos = zipfile.ZipFile(upload.path).infolist()
-            except zipfile.BadZipFile as exc:
-                raise MalformedFile(f"{upload.filename}: not a readable zip archive ({exc})") from exc
-            if len(infos) > limits.max_zip_entries:
-                raise LimitExceeded("zip entry count", len(infos), limits.max_zip_entries)
-            total = sum(i.file_size for i in infos)
-            if total > limits.max_bundle_bytes:
-                raise LimitExceeded("uncompressed size", total, limits.max_bundle_bytes)
-            for info in infos:
-                name = info.filename
-                if (info.external_attr >> 16) & 0o170000 == 0o120000:
-                    raise UnsafeReference(name, "zip entries may not be symbolic links",
-                                          upload.filename)
-                if (name.startswith(("/", "\\")) or "\\" in name or ":" in name.split("/")[0]
-                        or ".." in Path(name).parts or "\x00" in name):
-                    raise UnsafeReference(name, "zip entry names must be relative paths inside "
-                                          "the archive", upload.filename)
+            zip_directory(upload.path, IngestLimits(), shown_as=upload.filename)
     except IngestError as exc:
         message = exc.message.replace("bundle" + upload.suffix, upload.filename)
         raise SceneRejected(message, code=exc.code) from exc

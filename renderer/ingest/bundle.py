@@ -158,35 +158,86 @@ def open_bundle(path: str | os.PathLike, workdir: Path, limits: IngestLimits,
     return Bundle(root=root, scene=root / scene, kind=sniff(root / scene), limits=limits)
 
 
+# Bytes of a zip's central directory allowed per entry the limits allow: a 46-byte header, a
+# name, extra fields. The directory is refused by this size before zipfile parses it, which
+# costs about 330 bytes of memory per entry: a 512 MiB upload of empty entries would take
+# 3.5 GiB before the entry count could be checked.
+_DIRECTORY_BYTES_PER_ENTRY = 1024
+_EOCD = b"PK\x05\x06"
+
+
+def _central_directory_size(path: Path) -> int:
+    """The size the zip's end record declares for its central directory (zip64 too)."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        f.seek(max(0, size - (22 + 0xFFFF)))  # the end record, then at most a 64 KiB comment
+        tail = f.read()
+        at = tail.rfind(_EOCD)
+        if at < 0 or len(tail) - at < 22:
+            raise zipfile.BadZipFile("no end of central directory record")
+        declared = int.from_bytes(tail[at + 12:at + 16], "little")
+        if declared != 0xFFFFFFFF:
+            return declared
+        locator = tail[at - 20:at] if at >= 20 else b""  # zip64: its end record holds the size
+        if locator[:4] != b"PK\x06\x07":
+            raise zipfile.BadZipFile("zip64 end record locator missing")
+        f.seek(int.from_bytes(locator[8:16], "little"))
+        record = f.read(56)
+        if record[:4] != b"PK\x06\x06" or len(record) < 56:
+            raise zipfile.BadZipFile("zip64 end of central directory record missing")
+        return int.from_bytes(record[40:48], "little")
+
+
+def zip_directory(path: Path, limits: IngestLimits, shown_as: str | None = None) -> list[zipfile.ZipInfo]:
+    """The entries of the zip at `path`, once its directory passed every check that needs no
+    inflating: directory size and entry count, declared total size, names (relative, inside the
+    archive), no links, no encryption. `shown_as` names the file in messages."""
+    shown = shown_as or path.name
+    try:
+        directory = _central_directory_size(path)
+        if directory > limits.max_zip_entries * _DIRECTORY_BYTES_PER_ENTRY:
+            raise LimitExceeded(f"{shown}: zip directory bytes", directory,
+                                limits.max_zip_entries * _DIRECTORY_BYTES_PER_ENTRY,
+                                f"at most {limits.max_zip_entries:,} entries are allowed")
+        with zipfile.ZipFile(path) as archive:
+            infos = archive.infolist()
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, UnicodeDecodeError, ValueError,
+            NotImplementedError, EOFError) as exc:
+        # (A name flagged UTF-8 that is not, a corrupt directory, an unknown feature.)
+        raise MalformedFile(f"{shown}: not a readable zip archive ({exc})") from exc
+    if len(infos) > limits.max_zip_entries:
+        raise LimitExceeded(f"{shown}: zip entry count", len(infos), limits.max_zip_entries)
+    total = sum(i.file_size for i in infos)
+    if total > limits.max_bundle_bytes:
+        raise LimitExceeded(f"{shown}: uncompressed size", total, limits.max_bundle_bytes)
+    for info in infos:
+        name = info.filename
+        if info.flag_bits & 0x1:
+            raise UnsafeReference(name, "encrypted zip entries are not supported", shown)
+        if stat.S_ISLNK(info.external_attr >> 16):
+            raise UnsafeReference(name, "zip entries may not be symbolic links", shown)
+        if (name.startswith(("/", "\\")) or "\\" in name or _SCHEME.match(name)
+                or ".." in Path(name).parts or "\x00" in name):
+            raise UnsafeReference(name, "zip entry names must be relative paths inside the "
+                                  "archive", shown)
+    return infos
+
+
 def extract_zip(path: Path, dest: Path, limits: IngestLimits) -> list[str]:
     """Extract every regular file of the zip at `path` into `dest`, refusing anything unsafe.
 
-    Counts and declared sizes are checked before any byte is inflated; inflation then stops
+    The directory is checked before any byte is inflated (zip_directory); inflation then stops
     as soon as an entry outgrows its declared size (a lying header cannot bomb us).
     """
+    infos = zip_directory(path, limits)
     try:
         archive = zipfile.ZipFile(path)
-    except zipfile.BadZipFile as exc:
+    except (zipfile.BadZipFile, UnicodeDecodeError, ValueError) as exc:
         raise MalformedFile(f"{path.name}: not a readable zip archive ({exc})") from exc
     with archive:
-        infos = archive.infolist()
-        if len(infos) > limits.max_zip_entries:
-            raise LimitExceeded(f"{path.name}: zip entry count", len(infos),
-                                limits.max_zip_entries)
-        total = sum(i.file_size for i in infos)
-        if total > limits.max_bundle_bytes:
-            raise LimitExceeded(f"{path.name}: uncompressed size", total, limits.max_bundle_bytes)
         names = []
         for info in infos:
             name = info.filename
-            if info.flag_bits & 0x1:
-                raise UnsafeReference(name, "encrypted zip entries are not supported", path.name)
-            if stat.S_ISLNK(info.external_attr >> 16):
-                raise UnsafeReference(name, "zip entries may not be symbolic links", path.name)
-            if (name.startswith(("/", "\\")) or "\\" in name or _SCHEME.match(name)
-                    or ".." in Path(name).parts or "\x00" in name):
-                raise UnsafeReference(name, "zip entry names must be relative paths inside the "
-                                      "archive", path.name)
             if info.is_dir():
                 continue
             ratio = info.file_size / max(info.compress_size, 1)

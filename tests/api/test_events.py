@@ -58,6 +58,11 @@ def test_resume_with_last_event_id(finished_job):
     assert [e.id for e in rest] == [e.id for e in everything[len(everything) // 2 + 1:]]
     bad = client.get(f"/v1/jobs/{job['id']}/events", headers={"Last-Event-ID": "nonsense"})
     assert bad.status_code == 422
+    # Past Redis's 64-bit halves, XREAD failed inside a stream already answered 200.
+    for ask in ({"headers": {"Last-Event-ID": "99999999999999999999-0"}},
+                {"params": {"after": f"{2**64}-0"}}):
+        too_far = client.get(f"/v1/jobs/{job['id']}/events", **ask)
+        assert too_far.status_code == 422 and "2^64" in too_far.json()["detail"], ask
 
 
 def test_client_wait_follows_to_the_end(api, tenant, workers):

@@ -52,6 +52,27 @@ def test_a_job_of_more_tasks_than_the_limit_is_refused_counting_one_assembly_per
     assert tenant.get("/v1/jobs").json()["total"] == 0
 
 
+def test_numbers_past_what_the_farm_can_hold_are_refused_at_submit(tenant):
+    """Each was accepted, or was a 500: a frame number of 401 digits (float overflow in the
+    task count), frame 2^63 (the frame's EXR write failed after every window rendered), key
+    times x fps past a float (floor(inf)), a window of 10^400 pixels."""
+    key = {"position": [0, 1.7, 5], "look_at": [0, 1.5, 0]}
+    cases = {
+        "body.frames": {**SMALL_JOB, "frames": [0, 10**400]},
+        "body.window": {**SMALL_JOB, "window": 10**400},
+        "body.camera": {**SMALL_JOB, "frames": None,
+                        "camera": {"version": 1, "fps": 24,
+                                   "keys": [{**key, "time": 0.0}, {**key, "time": 1e308}]}},
+    }
+    for path, body in cases.items():
+        response = tenant.post("/v1/jobs", json=body)
+        assert response.status_code == 422, (path, response.text)
+        assert response.json()["errors"][0]["path"] == path, response.text
+    last = tenant.post("/v1/jobs", json={**SMALL_JOB, "frames": [2**63, 2**63]})
+    assert last.status_code == 422 and "go up to 10,000,000" in last.json()["detail"]
+    assert tenant.get("/v1/jobs").json()["total"] == 0
+
+
 def test_unknown_scene_and_missing_scene_camera(tenant, workers):
     response = tenant.post("/v1/jobs", json={"scene": "0" * 32, "frames": [0, 0]})
     assert response.status_code == 422 and response.json()["errors"][0]["path"] == "body.scene"

@@ -62,6 +62,12 @@ def test_range_requests_and_etags(finished_job):
     assert halves == whole.content
     outside = client.get(url, headers={"Range": f"bytes={size + 10}-"})
     assert outside.status_code == 416 and outside.headers["content-range"] == f"bytes */{size}"
+    # Positions of any length: past 4300 digits int() refuses them (it was a 500).
+    far = client.get(url, headers={"Range": "bytes=" + "9" * 4301 + "-"})
+    assert far.status_code == 416 and len(far.json()["detail"]) < 200
+    ending = client.get(url, headers={"Range": "bytes=0-" + "9" * 4301})
+    assert ending.status_code == 206 and ending.content == whole.content
+    assert client.get(url, headers={"Range": "bytes=-" + "9" * 4301}).content == whole.content
     assert client.get(url, headers={"If-None-Match": etag}).status_code == 304
     stale = client.get(url, headers={"Range": "bytes=0-9", "If-Range": '"stale"'})
     assert stale.status_code == 200 and stale.content == whole.content

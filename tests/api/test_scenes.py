@@ -139,6 +139,23 @@ def test_hostile_bundles_fail_in_ingest_with_the_reason(tenant, workers):
         assert body["detail"] in job.json()["detail"]
 
 
+def test_a_multipart_upload_cut_off_before_its_closing_boundary_is_refused(tenant):
+    """python-multipart's finalize() accepts a body that stops inside the file part: half a
+    bundle was stored and ingested as if whole."""
+    data = bundles.cube_glb(size=1.85)  # (a size no other test uploads: scenes are shared by hash)
+    body = (b"--cut\r\nContent-Disposition: form-data; name=\"file\"; filename=\"cut.glb\"\r\n"
+            b"Content-Type: application/octet-stream\r\n\r\n" + data[: len(data) // 2])
+    response = tenant.post("/v1/scenes", content=body,
+                           headers={"Content-Type": "multipart/form-data; boundary=cut"})
+    assert response.status_code == 422, response.text
+    assert "closing boundary" in response.json()["detail"]
+    whole = body + data[len(data) // 2:] + b"\r\n--cut--\r\n"
+    accepted = tenant.post("/v1/scenes", content=whole,
+                           headers={"Content-Type": "multipart/form-data; boundary=cut"})
+    assert accepted.status_code == 202, accepted.text
+    assert [s["id"] for s in tenant.get("/v1/scenes").json()["scenes"]] == [accepted.json()["id"]]
+
+
 def test_delete_scene(tenant, workers, storage_root):
     scene = _raw(tenant, bundles.cube_glb(size=1.75), "gone.glb", wait=60).json()
     sha = scene["sha256"]

@@ -157,7 +157,7 @@ def test_form_of_the_path():
     errors, _ = errors_of(path_with([key(0)], frames=[10, 3]))
     assert errors == [("frames[1]", "must be >= frames[0] (10)")]
     errors, _ = errors_of(path_with([key(0)], frames=[-1, 3]))
-    assert errors == [("frames[0]", "must be >= 0")]
+    assert errors == [("frames[0]", "must be in [0, 10000000]")]
     errors, _ = errors_of(path_with([key(0)], frames=[0.5, 3]))
     assert [p for p, _ in errors] == ["frames[0]"]
     camera = {k: v for k, v in key(0).items() if k != "time"}
@@ -182,3 +182,18 @@ def test_numbers_as_strings_are_refused():
 def test_error_is_a_value_error():
     with pytest.raises(ValueError):
         parse_camera_path({"version": 1})
+
+
+def test_numbers_that_overflow_are_refused_with_the_field():
+    """Finite inputs whose arithmetic overflows: key times x fps past any frame number
+    (floor(inf) raised OverflowError, not a validation error), a look_at 2e308 from its
+    position (the direction came out NaN and passed the up-vector check)."""
+    key = {"position": [0, 1.7, 5], "look_at": [0, 1.5, 0]}
+    with pytest.raises(CameraPathError, match="reach past frame"):
+        parse_camera_path({"version": 1, "fps": 24, "keys": [{**key, "time": 0.0},
+                                                             {**key, "time": 1e308}]})
+    with pytest.raises(CameraPathError, match="frames.*must be in"):
+        parse_camera_path({"version": 1, "frames": [0, 2**63], "keys": [{**key, "time": 0.0}]})
+    with pytest.raises(CameraPathError, match="distance overflows"):
+        parse_camera_path({"version": 1, "cameras": [
+            {"position": [1e308, 0, 0], "look_at": [-1e308, 0, 0]}]})

@@ -156,6 +156,27 @@ def test_zip_entry_count_is_capped(tmp_path):
         load_scene_file(_zip(tmp_path / "b.zip", entries), max_zip_entries=10)
 
 
+def test_zip_entry_name_flagged_utf8_that_is_not_is_a_malformed_archive(tmp_path):
+    """zipfile raises UnicodeDecodeError for it, which the upload check let through as a 500."""
+    data = bytearray(_zip(tmp_path / "ok.zip", _cube_entries()).read_bytes())
+    entry = data.rfind(b"PK\x01\x02")  # the last central directory entry
+    flags = int.from_bytes(data[entry + 8:entry + 10], "little") | 0x800  # names are UTF-8
+    data[entry + 8:entry + 10] = flags.to_bytes(2, "little")
+    data[entry + 46] = 0xFF  # its name's first byte: never UTF-8
+    (tmp_path / "b.zip").write_bytes(bytes(data))
+    with pytest.raises(MalformedFile, match="not a readable zip archive"):
+        load_scene_file(tmp_path / "b.zip")
+
+
+def test_zip_directory_is_capped_by_its_size_before_it_is_parsed(tmp_path):
+    """Parsing a directory costs about 330 bytes per entry: 11 M empty entries (a 512 MiB
+    upload) would take 3.5 GiB before the entry count was checked. Its declared size is
+    checked first."""
+    entries = _cube_entries() | {f"pad/{i:05d}.txt": b"" for i in range(400)}
+    with pytest.raises(LimitExceeded, match="zip directory bytes"):
+        load_scene_file(_zip(tmp_path / "b.zip", entries), max_zip_entries=10)
+
+
 def test_zip_bomb_ratio_is_refused_before_inflating(tmp_path):
     entries = _cube_entries() | {"bomb.bin": b"\x00" * (64 << 20)}
     archive = _zip(tmp_path / "b.zip", entries)

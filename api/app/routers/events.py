@@ -15,6 +15,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Header, Query
 from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import AfterValidator
 from starlette.concurrency import run_in_threadpool
 
 from api.app.deps import CtxDep, TenantDep
@@ -26,6 +27,16 @@ router = APIRouter(prefix="/v1/jobs/{job_id}", tags=["events"])
 STREAM_ID = r"^[0-9]{1,20}-[0-9]{1,20}$"
 
 
+def _redis_stream_id(value: str | None) -> str | None:
+    """Both halves of a Redis stream id are 64-bit: past that XREAD fails inside the stream."""
+    if value is not None and any(int(part) >= 2**64 for part in value.split("-")):
+        raise ValueError("event ids are two numbers below 2^64 (as the stream gave them)")
+    return value
+
+
+StreamId = Annotated[str | None, AfterValidator(_redis_stream_id)]
+
+
 async def _owned(job_id: str, ctx: CtxDep, tenant: TenantDep) -> dict[str, Any]:
     return await run_in_threadpool(owned_job, ctx, tenant, job_id)
 
@@ -35,8 +46,8 @@ async def _owned(job_id: str, ctx: CtxDep, tenant: TenantDep) -> dict[str, Any]:
             summary="Live events of a job (server-sent events)")
 async def job_events(
     job_id: str, ctx: CtxDep, job: Annotated[dict, Depends(_owned)],
-    last_event_id: Annotated[str | None, Header(pattern=STREAM_ID)] = None,
-    after: Annotated[str | None, Query(
+    last_event_id: Annotated[StreamId, Header(pattern=STREAM_ID)] = None,
+    after: Annotated[StreamId, Query(
         pattern=STREAM_ID, description="start after this event id (as Last-Event-ID does)")] = None,
 ) -> AsyncIterator[ServerSentEvent]:
     cursor = last_event_id or after or "0-0"

@@ -13,10 +13,11 @@ from api.app.deps import CtxDep, TenantDep
 from api.app.files import file_response, require_listed
 from api.app.jobs import owned_job
 from api.app.schemas import Problem
+from renderer.camera_path import MAX_FRAME_NUMBER
 from worker.storage import JobStore, frame_name
 
 router = APIRouter(prefix="/v1/jobs/{job_id}", tags=["results"])
-Frame = Annotated[int, Path(ge=0, le=10_000_000, description="frame number")]
+Frame = Annotated[int, Path(ge=0, le=MAX_FRAME_NUMBER, description="frame number")]
 _FILE = {200: {"content": {"application/octet-stream": {}},
                "description": "the file (206 with a Range header)"},
          206: {"description": "the requested byte range"},
