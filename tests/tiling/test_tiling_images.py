@@ -136,3 +136,23 @@ def test_tiling_matches_zbuffer_through_split_cubes_and_culled_subtrees(office_b
         got1 = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=1))
         same = (got1.prim_id == ref1.prim_id) & (got1.instance_id == ref1.instance_id)
         assert (~same).mean() <= 0.002
+
+
+@pytest.mark.parametrize("samples", [64, 1])
+def test_a_polygon_crossing_the_far_plane_is_cut_there_as_the_zbuffer_cuts_it(samples):
+    """Subcells a polygon covers whole were written whole, without the per-sample far-plane
+    test: a quad seen obliquely, most of it past the far plane, kept 133 of its pixels (of 64 x
+    64) that the z-buffer cuts away."""
+    from renderer.camera import Camera
+    from renderer.scene import single_mesh_scene
+
+    quad = np.array([[-4, -1, 0], [4, -1, 0], [4, -1, -40], [-4, -1, -40]], np.float32)
+    scene = single_mesh_scene(quad, np.array([[0, 1, 2], [0, 2, 3]], np.uint32))
+    core = scene.to_core()
+    for far in (6.0, 12.0, 25.0):
+        camera = Camera.look_at((0, 0.5, 2), (0, -1, -10), near=0.1, far=far, width=64, height=64)
+        ref = render_frame(core, camera, RenderOptions(algorithm="zbuffer", samples=samples))
+        got = render_frame(core, camera, RenderOptions(algorithm="tiling", samples=samples))
+        assert 0 < ref.rgba[..., 3].sum() < 64 * 64 * 0.9, far  # cut by the far plane, not gone
+        assert np.abs(got.rgba[..., 3] - ref.rgba[..., 3]).max() < 1e-6, far
+        assert np.array_equal(np.isfinite(got.z), np.isfinite(ref.z)), far

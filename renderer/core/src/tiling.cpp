@@ -1108,7 +1108,9 @@ private:
         TriageMask& cell = m_pyr.triage(l, cx, cy);
         Mask64 active;
         if (mode_is(Mode::Tile)) {
-            const Mask64 w = cell.v & pc & ~skip;
+            // A polygon reaching past the far plane writes no subcell whole: its samples are
+            // tested one by one against the far plane (tile_fine_cell), as the z-buffer's are.
+            const Mask64 w = tp.far_test ? 0 : cell.v & pc & ~skip;
             cell.c |= w;
             cell.v &= ~w;
             if (w) write_cells(l, cx, cy, w);
