@@ -156,3 +156,53 @@ def test_a_polygon_crossing_the_far_plane_is_cut_there_as_the_zbuffer_cuts_it(sa
         assert 0 < ref.rgba[..., 3].sum() < 64 * 64 * 0.9, far  # cut by the far plane, not gone
         assert np.abs(got.rgba[..., 3] - ref.rgba[..., 3]).max() < 1e-6, far
         assert np.array_equal(np.isfinite(got.z), np.isfinite(ref.z)), far
+
+
+# Single triangles clipped by the near plane whose snapped polygons are not the z-buffer's fan:
+# found by differential fuzzing (tiling against the z-buffer on random scenes and cameras).
+NEAR_CLIPPED = {
+    # A snapped clip point dents the polygon (not convex): 2 pixels lost a sample.
+    "dented": (
+        [[-11.759175, 15.872775, 2.0079842], [11.460182, -18.298996, 1.4557348],
+         [-0.14876074, -1.2148473, 1.7316102]],
+        [[1.0842246, -1.6484883, -0.6595172, 0.514104],
+         [-1.4576979, -0.8984124, -1.0331985, 1.3408431],
+         [0.4330078, 1.1032543, -1.8268178, -0.87654525]],
+        dict(position=(-1.6337397416641086, -2.014507815093358, 3.0289168069536885),
+             rotation=((0.676170161968542, -0.18375839546615305, -0.7134611160807157),
+                       (-0.0, 0.9683956387005639, -0.2494190989995088),
+                       (0.7367454866257653, 0.16864975256854567, 0.65480023586979)),
+             fov_y=43.0347972631903, near=0.36828299373953144, far=1330877.0348829755,
+             width=39, height=66), True),
+    # The two clip points snap to one position (an edge of no length): 8 pixels lost samples.
+    "coincident clip points": (
+        [[4.8151655, 2.6095645, -20.342287], [-1.0989763, 2.0514379, 26.313004],
+         [1.8566773, 2.3314018, 2.9867694]],
+        [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]],
+        dict(position=(-9.217179924936653, 1.5019555072058897, 2.770729910811004),
+             rotation=((0.1889330352902039, 0.10287349091551554, -0.9765865824610155),
+                       (-0.0, 0.9944975088887623, 0.1047602253436192),
+                       (0.981989973561864, -0.019792667351855718, 0.1878934329429004)),
+             fov_y=47.20855553399262, near=3.561315020029825, far=10.992020314723659,
+             width=73, height=54), False),
+}
+
+
+@pytest.mark.parametrize("case", list(NEAR_CLIPPED))
+def test_a_near_clipped_triangle_covers_the_zbuffers_samples(case):
+    from renderer.camera import Camera
+    from renderer.scene import Prototype, Scene
+
+    points, transform, camera_args, culls = NEAR_CLIPPED[case]
+    scene = Scene([Prototype(np.array(points, np.float32), np.array([[0, 1, 2]], np.uint32),
+                             np.zeros(1, np.uint32))], np.zeros(1, np.uint32),
+                  np.array([transform], np.float32), np.array([[0.5, 0.5, 0.5]], np.float32),
+                  np.array([False]))
+    core, camera = scene.to_core(), Camera(**camera_args)
+    for samples in (64, 1):
+        options = dict(samples=samples, cull_backfaces=culls)
+        ref = render_frame(core, camera, RenderOptions(algorithm="zbuffer", **options))
+        got = render_frame(core, camera, RenderOptions(algorithm="tiling", **options))
+        assert samples == 1 or ref.rgba[..., 3].sum() > 0  # (a sliver may miss every center)
+        assert np.abs(got.rgba[..., 3] - ref.rgba[..., 3]).max() < 1e-6, samples
+        assert np.array_equal(got.prim_id, ref.prim_id), samples

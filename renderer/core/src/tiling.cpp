@@ -510,7 +510,9 @@ private:
     // before). A face of several triangles is drawn whole only where that covers exactly the
     // samples its triangles cover (kSplitFace: else as its triangles, each with its own setup).
     static constexpr int kSetupSlots = 1024, kCachedVertices = kMaxClippedVertices;
-    enum Stage : uint8_t { kOutsideFrustum, kBackFacing, kNothingDrawn, kSplitFace, kReady };
+    // kFan: a lone triangle, clipped, whose snapped polygon is not convex (or has an edge of
+    // no length): drawn as the fan triangles (v0, vk, vk+1) the z-buffer draws.
+    enum Stage : uint8_t { kOutsideFrustum, kBackFacing, kNothingDrawn, kSplitFace, kFan, kReady };
     struct FaceSetup {
         Stage stage = kOutsideFrustum;
         bool far_test = false, shaded = false;
@@ -599,6 +601,16 @@ private:
         }
         t.count = count;
         t.sigma = area > 0 ? 1 : -1;
+        // A clipped triangle is tiled whole as the intersection of its snapped edges' half-planes:
+        // that is the z-buffer's fan only if the snapped polygon is convex with every fan
+        // triangle turning its way (a snapped clip point can dent it, or two can coincide).
+        if (clipped && !snapped_polygon_ok(v, count, t.sigma, count - 2, [](int i, int k) { return k == 0 ? 0 : i + k; })) {
+            for (int k = 0; k < 3; ++k) t.inner[k] = 0;
+            for (int k = 0; k < count; ++k)
+                for (int a = 0; a < 3; ++a) t.inner[a] += poly[k].p[a] / count;
+            t.stage = kFan;
+            return t;
+        }
         double wmin = INFINITY, wmax = 0;
         t.minX = t.maxX = v[0].X;
         t.minY = t.maxY = v[0].Y;
@@ -637,19 +649,52 @@ private:
     // A face's snapped polygon is convex (no turn against its orientation `sigma`) and each of its
     // triangles has the face's orientation.
     static bool snapped_face_ok(const FaceLoop& loop, const ScreenVertex* v, int sigma) {
-        auto turn = [](const ScreenVertex& a, const ScreenVertex& b, const ScreenVertex& c) {
-            return (b.X - a.X) * (c.Y - a.Y) - (b.Y - a.Y) * (c.X - a.X);
-        };
-        for (int k = 0; k < loop.n; ++k) {
-            const ScreenVertex &a = v[k], &b = v[(k + 1) % loop.n], &c = v[(k + 2) % loop.n];
+        return snapped_polygon_ok(v, loop.n, sigma, loop.triangles, [&](int i, int k) { return int(loop.corner[i][k]); });
+    }
+
+    static int64_t turn(const ScreenVertex& a, const ScreenVertex& b, const ScreenVertex& c) {
+        return (b.X - a.X) * (c.Y - a.Y) - (b.Y - a.Y) * (c.X - a.X);
+    }
+
+    // The snapped polygon v[0 .. n) is convex (no turn against `sigma`) and each of its
+    // `triangles` (corner(i, k): the position in v of triangle i's corner k) turns its way.
+    template <class Corner>
+    static bool snapped_polygon_ok(const ScreenVertex* v, int n, int sigma, int triangles, Corner corner) {
+        for (int k = 0; k < n; ++k) {
+            const ScreenVertex &a = v[k], &b = v[(k + 1) % n], &c = v[(k + 2) % n];
             const int64_t tn = turn(a, b, c) * sigma;
             // A straight on (zero turn) is convex; a zero turn that doubles back is not.
             if (tn < 0 || (tn == 0 && (b.X - a.X) * (c.X - b.X) + (b.Y - a.Y) * (c.Y - b.Y) < 0)) return false;
         }
-        for (int i = 0; i < loop.triangles; ++i) {
-            const uint8_t* c = loop.corner[i];
-            if (turn(v[c[0]], v[c[1]], v[c[2]]) * sigma <= 0) return false;
+        for (int i = 0; i < triangles; ++i)
+            if (turn(v[corner(i, 0)], v[corner(i, 1)], v[corner(i, 2)]) * sigma <= 0) return false;
+        return true;
+    }
+
+    // Fan triangle k (v0, vk, vk+1) of a kFan setup, set up as a triangle of its own with the
+    // depth plane the z-buffer gives it; false if it covers no sample (no area, past the far plane).
+    bool fan_triangle(const FaceSetup& fan, int k, FaceSetup& t) const {
+        t = FaceSetup{};
+        t.v[0] = fan.v[0]; t.v[1] = fan.v[k]; t.v[2] = fan.v[k + 1];
+        const int64_t area = turn(t.v[0], t.v[1], t.v[2]);
+        if (area == 0) return false;
+        t.count = 3;
+        t.sigma = area > 0 ? 1 : -1;
+        t.normal = fan.normal;
+        for (int a = 0; a < 3; ++a) t.inner[a] = fan.inner[a];
+        double wmin = INFINITY, wmax = 0;
+        t.minX = t.maxX = t.v[0].X;
+        t.minY = t.maxY = t.v[0].Y;
+        for (int j = 0; j < 3; ++j) {
+            t.minX = std::min(t.minX, t.v[j].X); t.maxX = std::max(t.maxX, t.v[j].X);
+            t.minY = std::min(t.minY, t.v[j].Y); t.maxY = std::max(t.maxY, t.v[j].Y);
+            wmin = std::min(wmin, t.v[j].w); wmax = std::max(wmax, t.v[j].w);
         }
+        if (wmax < double(m_w_far) * (1 - kDepthSlack)) return false;
+        t.far_test = wmin < double(m_w_far) * (1 + kDepthSlack);
+        t.plane = DepthPlane::of(t.v[0], t.v[1], t.v[2]);
+        t.hit.triangles = 1;
+        t.stage = kReady;
         return true;
     }
 
@@ -700,6 +745,14 @@ private:
     }
 
     void draw_piece(const BspFragment& f, FaceSetup& t, uint32_t prim, Mode mode) {
+        if (t.stage == kFan) {
+            ++stats.faces_split;
+            const FaceSetup fan = t;  // (the fan triangles' setups are not kept: this is rare)
+            FaceSetup tri;
+            for (int k = 1; k + 1 < fan.count; ++k)
+                if (fan_triangle(fan, k, tri)) draw_piece(f, tri, prim, mode);
+            return;
+        }
         ++stats.prims_considered;
         if (t.stage == kOutsideFrustum) return;
         ++stats.prims_in_frustum;
