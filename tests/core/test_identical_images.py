@@ -76,6 +76,23 @@ def test_instanced_rotated_scaled_mirrored():
     assert len(np.unique(hzb.instance_id)) > 10
 
 
+def test_a_flattened_instance_is_drawn_by_every_algorithm():
+    """An instance whose transform has no inverse (its z axis scaled to 0: a flattened copy, which
+    scene files may hold). hzb took the eye's local position from the zero inverse, picked the
+    wrong faces of the octree box and culled the whole instance (found by differential fuzzing)."""
+    from renderer.camera import Camera
+    from renderer.scene import Prototype, Scene
+
+    flat = np.array([[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0]]], np.float32)
+    scene = Scene([Prototype(np.array([[2, -3, -1], [6, -3, 1], [4, 3, 0]], np.float32),
+                             np.array([[0, 1, 2]], np.uint32), np.zeros(1, np.uint32))],
+                  np.zeros(1, np.uint32), flat, np.array([[0.8, 0.8, 0.8]], np.float32),
+                  np.array([True]))
+    cams = [Camera.look_at((3.2, 0, 5), (3.2, 0, 0), fov_y=20, width=32, height=32)]
+    for samples in (1, 16):
+        check_all_algorithms(scene, cams, samples=samples)
+
+
 def test_camera_inside_geometry_and_near_plane_crossing():
     # The eye inside a box and among others: most primitives cross the near plane.
     scene = instanced_boxes(count=80, seed=2)

@@ -49,7 +49,9 @@ InstanceView Pipeline::instance_view(uint32_t instance) {
     v.cam_from_local = m.to_float();
     AffineD inv = m.inverse();
     v.eye_local = {float(inv.m[3]), float(inv.m[7]), float(inv.m[11])};
-    v.mirrored = m.det() < 0;
+    const double det = m.det();
+    v.mirrored = det < 0;
+    v.singular = !(det != 0) || !(std::isfinite(v.eye_local.x) && std::isfinite(v.eye_local.y) && std::isfinite(v.eye_local.z));
     set_local_planes(v, m);
     return v;
 }
@@ -99,7 +101,7 @@ Visibility Pipeline::box_visibility(const Box3& box, const Box3& reach, const In
         // The box inside is necessary for what it stands for (its reach) to be inside.
         inside = side > 0 && box_frustum_side(reach, view) > 0;
     }
-    if (!occlusion) return Visibility::Visible;
+    if (!occlusion || view.singular) return Visibility::Visible;
     Vec3 c[8];
     for (int i = 0; i < 8; ++i) c[i] = view.cam_from_local.apply(box.corner(i));
     // The viewpoint inside the cube, or the cube meeting the near plane: visible (seed 2.1.1).

@@ -26,6 +26,9 @@ struct InstanceView {
     Vec3 eye_local;
     bool mirrored = false;  // negative determinant: front faces wind clockwise (as glTF says)
     bool similar = false;   // camera from local keeps angles (AffineD::is_similarity); set by tiling only
+    // No inverse (a flattened instance, determinant 0): no eye in local space, so its boxes are
+    // taken as visible rather than tested face by face from a wrong eye.
+    bool singular = false;
     // The window's frustum planes in local space (normal, offset): boxes are tested by their
     // center and half extent against these instead of transforming eight corners.
     float plane_n[6][3];
