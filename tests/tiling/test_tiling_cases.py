@@ -73,6 +73,25 @@ def test_hidden_instance_is_culled_by_its_silhouette():
     assert not (got.instance_id == 1).any()
 
 
+def test_a_prototype_of_degenerate_triangles_only_is_drawn_as_nothing_not_refused():
+    """It makes no BSP fragment, which tiling took for a prototype over its piece budget: the
+    whole scene was refused, "its triangles cut each other into too many pieces"."""
+    seen = Prototype(np.array([[-1, -1, 0], [1, -1, 0], [0, 1, 0]], np.float32),
+                     np.array([[0, 1, 2]], np.uint32), np.zeros(1, np.uint32))
+    cam = Camera.look_at((0.1, 0.05, 3), (0, 0, 0), width=32, height=32)
+    for points in ([[0.2, 0.2, 0.5]] * 3, [[0, 0, 0.5], [1, 1, 0.5], [2, 2, 0.5]]):
+        flat = Prototype(np.array(points, np.float32), np.array([[0, 1, 2]], np.uint32),
+                         np.zeros(1, np.uint32))
+        scene = Scene([seen, flat], np.array([0, 1], np.uint32),
+                      np.repeat(np.eye(3, 4, dtype=np.float32)[None], 2, 0),
+                      np.array([[0.8, 0.8, 0.8]], np.float32), np.array([False]))
+        core = scene.to_core()
+        ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", samples=64))
+        got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=64))
+        assert ref.rgba[..., 3].sum() > 0
+        assert np.abs(got.rgba[..., 3] - ref.rgba[..., 3]).max() < 1e-6
+
+
 def test_degenerate_and_sliver_triangles_never_crash_nor_write_nan():
     rng = np.random.default_rng(3)
     pos = [[0, 0, -1], [0, 0, -1], [0, 0, -1],  # a point

@@ -535,8 +535,27 @@ void TilingStructures::build(const Scene& scene, const BspBuildParams& params) {
     m_built = true;
 }
 
+namespace {
+
+// Whether every face of `p` is degenerate (no area: the builder's own test), so that it makes no
+// fragment and needs none: nothing of it covers a sample.
+bool all_faces_degenerate(const Prototype& p) {
+    for (uint32_t t = 0; t < p.n_triangles; t += uint32_t(face_triangles(p, t))) {
+        const FaceLoop loop = face_loop(p, t);
+        if (loop.n == 0) continue;
+        const uint8_t* c = loop.corner[0];
+        auto d3 = [&](int k) { const Vec3 f = p.vertex(loop.vertex[c[k]]); return D3{f.x, f.y, f.z}; };
+        const D3 n = cross(d3(1) - d3(0), d3(2) - d3(0));
+        if (std::sqrt(dot(n, n)) > 0) return false;
+    }
+    return true;
+}
+
+}  // namespace
+
 bool TilingStructures::available(const Scene& scene, size_t prototype) const {
-    return scene.prototypes[prototype].n_triangles == 0 || m_protos[prototype].fragments.size > 0;
+    // No fragments: over the piece budget (build() dropped them), unless there were none to make.
+    return m_protos[prototype].fragments.size > 0 || all_faces_degenerate(scene.prototypes[prototype]);
 }
 
 void TilingStructures::summarize() {
