@@ -12,6 +12,8 @@ Parts (--parts, comma separated, default all):
   the same runs.
 - peer: office-flat:7 (one 5M-triangle mesh), corridor camera, both cores: tiling 64 (box) and 1
   sample against Mitsuba 3 (llvm_ad_rgb, depth integrator) at 64 and 1 spp, in this one run.
+  Mitsuba is the `bench` extra: `.venv/bin/python -m pip install -e '.[bench]'` (and Debian's
+  libllvm19 for its LLVM backend).
 
 Prints the figures and writes each part's section into docs/benchmarks-tiling.md (a part run
 alone replaces its own section and keeps the others), with the command that made it.
@@ -368,17 +370,29 @@ def modeling_part(cfg: Settings, say) -> None:
     say()
 
 
+def _newest_libllvm() -> str | None:
+    """The newest LLVM shared library Debian installed (libllvmNN), for Dr.Jit's LLVM backend."""
+    import glob
+
+    found = {}
+    for path in glob.glob("/usr/lib/*/libLLVM-*.so") + glob.glob("/usr/lib/llvm-*/lib/libLLVM.so"):
+        if m := re.search(r"(?:LLVM-|llvm-)(\d+)", path):
+            found[int(m[1])] = path
+    return found[max(found)] if found else None
+
+
 def mitsuba(spec: str, size: int, spp: int) -> dict | None:
     """bench/mitsuba_peer.py in a child process (Dr.Jit needs DRJIT_LIBLLVM_PATH before import)."""
-    llvm = next((p for p in ("/usr/lib/x86_64-linux-gnu/libLLVM-19.so", "/usr/lib/llvm-19/lib/libLLVM.so")
-                 if os.path.exists(p)), None)
+    llvm = _newest_libllvm()
     env = dict(os.environ, DRJIT_LIBLLVM_PATH=llvm or "")
     try:
         out = subprocess.run([sys.executable, str(ROOT / "bench" / "mitsuba_peer.py"), spec, str(size), str(spp)],
                              capture_output=True, text=True, env=env, timeout=1800, check=True, cwd=ROOT)
         return json.loads(out.stdout.strip().splitlines()[-1])
     except (subprocess.SubprocessError, json.JSONDecodeError, IndexError) as exc:
-        print(f"  mitsuba {spp} spp not measured: {exc}", flush=True)
+        why = (exc.stderr or "").strip().splitlines()[-1:] if isinstance(exc, subprocess.CalledProcessError) else []
+        print(f"  mitsuba {spp} spp not measured: {exc} {' '.join(why)}\n"
+              f"  (Mitsuba is the `bench` extra: .venv/bin/python -m pip install -e '.[bench]')", flush=True)
         return None
 
 

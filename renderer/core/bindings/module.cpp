@@ -12,6 +12,9 @@
 
 #include <chrono>
 #include <memory>
+#ifdef __GLIBC__
+#include <malloc.h>
+#endif
 #include <optional>
 #include <string>
 
@@ -231,8 +234,20 @@ nb::dict painter_window(const PyScene& ps, const Camera& camera, std::tuple<int,
 }  // namespace
 }  // namespace hiviz
 
+// A process rendering windows allocates the same few megabytes for each (its buffers, the arrays
+// handed to Python) and frees them after. glibc returns such blocks to the system (mmap above
+// 128 KiB, heap trimming above 128 KiB free) and each window then faults fresh zeroed pages back
+// in: a tenth of a tiling frame (peer frame 24.5 -> 21.6 ms on 2 threads). Keep them in the heap.
+static void keep_freed_blocks() {
+#ifdef __GLIBC__
+    mallopt(M_MMAP_THRESHOLD, 64 << 20);   // blocks under 64 MiB come from the heap
+    mallopt(M_TRIM_THRESHOLD, 256 << 20);  // and up to 256 MiB freed stays for the next window
+#endif
+}
+
 NB_MODULE(_core, m) {
     using namespace hiviz;
+    keep_freed_blocks();
     m.doc() = "hiviz core: hierarchical z-buffer visibility (Greene). See renderer/core/src/camera.h for conventions.";
     // The recipe of the structures scene packs carry (tiling's section): a cache of packs keys on it.
     m.attr("TILING_STRUCTURES_VERSION") = kTilingStructuresVersion;
