@@ -396,34 +396,78 @@ def mitsuba(spec: str, size: int, spp: int) -> dict | None:
         return None
 
 
-def peer_part(cfg: Settings, say) -> None:
-    from renderer.scenes.office import corridor_camera, office_flat_scene
+def peer_frames(pack: Path, size: int, n: int, reps: int) -> dict:
+    """The peer's tiling frames (64 samples box, and 1 sample) on the office-flat pack, 2 threads.
+
+    256-pixel windows: the fastest on this frame of 64, 128, 160, 192 and 256 (43.8, 36.7, 37.3,
+    37.0 and 35.4 ms on 2 threads, 2026-12-15; 128 and 256 tied at 102 ms before the x86-64-v2
+    build): fewer windows re-walk the octree's top and re-tile its cubes, and here the four split
+    evenly, the two upper ones (the corridor's far end) taking most of the time.
+    """
+    from renderer.pack import open_pack
+    from renderer.scenes.office import corridor_camera
+
+    scene, octrees = open_pack(pack)
+    core = scene.to_core(octrees=octrees)
+    cam = camera_at(parse_camera_path(corridor_camera(n)), 0, size, size)
+    box, one = RenderOptions(algorithm="tiling", samples=64), RenderOptions(algorithm="tiling", samples=1)
+    win = 256
+    frame(core, cam, box, 2, win)  # first touch
+    b64, med64, _ = timed(lambda: frame(core, cam, box, 2, win), reps)
+    _, med1, _ = timed(lambda: frame(core, cam, one, 2, win), reps)
+    return {"best64": b64, "median64": med64, "median1": med1, "window": win}
+
+
+def peer_part(cfg: Settings, say, rounds: int = 3) -> None:
+    from renderer.pack import core_structures, write_pack
+    from renderer.scenes.office import office_flat_scene
 
     S, n = cfg.size, cfg.flat
     spec = f"office-flat:{n}"
-    # Mitsuba first, in its own process, before the core's structures take their memory.
-    m64, m1 = mitsuba(spec, S, 64), mitsuba(spec, S, 1)
     flat = office_flat_scene(n)
     core, t_octrees, t_tiling = build_core(flat)
-    cam = camera_at(parse_camera_path(corridor_camera(n)), 0, S, S)
-    box, one = RenderOptions(algorithm="tiling", samples=64), RenderOptions(algorithm="tiling", samples=1)
-    # 256-pixel windows: the fastest on this frame of 64, 128, 160, 192 and 256 (43.8, 36.7, 37.3,
-    # 37.0 and 35.4 ms on 2 threads, 2026-12-15; 128 and 256 tied at 102 ms before the x86-64-v2
-    # build): fewer windows re-walk the octree's top and re-tile its cubes, and here the four
-    # split evenly, the two upper ones (the corridor's far end) taking 25 ms each, the two lower
-    # ones 9 ms.
-    win = 256
-    frame(core, cam, box, 2, win)  # first touch
-    reps = max(cfg.repeat, 15)  # a frame is 35 ms: 15 of them give a steadier median on this noisy machine
-    b64, med64, _ = timed(lambda: frame(core, cam, box, 2, win), reps)
-    _, med1, _ = timed(lambda: frame(core, cam, one, 2, win), reps)
+    # Each renderer's frames are timed in a fresh process of its own, tiling's on the scene opened
+    # from its pack as `hiviz render` and the farm's workers open it. (In this process, after the
+    # build's gigabytes were allocated and freed, the same frames took 10 % longer.) The two take
+    # turns, `rounds` times: this machine's speed drifts by a fifth within minutes, and a ratio of
+    # two runs minutes apart measured the drift.
+    reps = max(cfg.repeat, 15)  # a frame is 25 ms: 15 of them give a steadier median
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="hiviz-peer-") as tmp:
+        pack = Path(tmp) / "flat.hvpack"
+        write_pack(flat, pack, core_structures(core))
+        del core
+
+        def tiling_frames() -> dict:
+            out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--peer-frames", str(pack),
+                                  "--size", str(S), "--flat", str(n), "--repeat", str(reps)],
+                                 capture_output=True, text=True, check=True, cwd=ROOT)
+            return json.loads(out.stdout.strip().splitlines()[-1])
+
+        turns = []
+        for _ in range(rounds):
+            turns.append((mitsuba(spec, S, 64), tiling_frames()))
+        m1 = mitsuba(spec, S, 1)
+    tiles = [t for _, t in turns]
+    med64 = statistics.median(t["median64"] for t in tiles)
+    med1 = statistics.median(t["median1"] for t in tiles)
+    b64, win = min(t["best64"] for t in tiles), tiles[0]["window"]
+    m64s = [m["ms"] for m, _ in turns if m]
+    m64 = {"ms": statistics.median(m64s)} if m64s else None
+    ratios = [m["ms"] / (t["median64"] * 1e3) for m, t in turns if m]
     say(f"## Peer: Mitsuba 3 on {spec} ({flat.triangle_count:,} triangles in one mesh), corridor camera, "
         f"{S} x {S}, both cores")
     say()
-    say(f"Core build: octree {t_octrees:.1f} s, BSP trees of the one mesh {t_tiling:.1f} s. Times are medians of {reps} "
-        "frames (Mitsuba: of 5 renders after one that compiles its kernel). Mitsuba renders depth only "
-        "(`depth` integrator, `llvm_ad_rgb`, independent sampler); tiling resolves color, coverage, Z "
-        f"and ids. Tiling: {win}-pixel windows on 2 threads.")
+    say(f"Core build: octree {t_octrees:.1f} s, BSP trees of the one mesh {t_tiling:.1f} s. Each renderer runs in a "
+        f"fresh process of its own, the two taking turns {rounds} times; the table gives the medians of "
+        f"the turns. A turn's time is the median of {reps} frames (Mitsuba: of 5 renders after one "
+        "that compiles its kernel). Mitsuba renders depth only (`depth` integrator, `llvm_ad_rgb`, "
+        "independent sampler); tiling resolves color, coverage, Z and ids. Tiling: "
+        f"{win}-pixel windows on 2 threads, the scene opened from its pack as `hiviz render` and the "
+        "farm's workers open it. This machine's CPU has AVX-512, which Mitsuba's LLVM back end uses "
+        "(16 rays a vector); the core is built for x86-64-v2 (SSE4.2), and built for this CPU "
+        "(`HIVIZ_ARCH=native`) it was no faster here.")
     say()
     say("| renderer | 64 samples (ms) | 1 sample (ms) | 64 / 1 |")
     say("|---|---|---|---|")
@@ -434,7 +478,9 @@ def peer_part(cfg: Settings, say) -> None:
         say("| Mitsuba 3, depth | not measured (see the run's output) | | |")
     say()
     if m64:
-        say(f"- tiling 64 (box) vs Mitsuba 64 spp: {speedup(m64['ms'], med64 * 1e3)} (issue target: at "
+        turns_text = ", ".join(f"{m['ms']:.0f} / {t['median64'] * 1e3:.1f} ms" for m, t in turns if m)
+        say(f"- tiling 64 (box) vs Mitsuba 64 spp: {speedup(m64['ms'], med64 * 1e3)}, turn by turn "
+            f"{', '.join(f'{r:.1f}x' for r in ratios)} (Mitsuba / tiling: {turns_text}; issue target: at "
             f"least 10x, 35 ms or less; tiling took {med64 * 1e3:.1f} ms)")
     say("- the issue's reference for Mitsuba on this machine: 347 ms at 64 spp, 26x its 1 spp cost "
         "(compare with the row above, measured in this run)")
@@ -474,7 +520,11 @@ def main() -> int:
     ap.add_argument("--tower", type=int, help="tower:N stories (default 408)")
     ap.add_argument("--flat", type=int, help="office-flat:N for the peer (default 7)")
     ap.add_argument("--out", type=Path, help=f"default {DOC.relative_to(ROOT)} (none with --quick)")
+    ap.add_argument("--peer-frames", type=Path, help=argparse.SUPPRESS)  # the peer part's child process
     args = ap.parse_args()
+    if args.peer_frames:
+        print(json.dumps(peer_frames(args.peer_frames, args.size, args.flat, args.repeat)))
+        return 0
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
     unknown = sorted(set(parts) - set(PARTS))
     if unknown:
