@@ -43,7 +43,7 @@ from renderer.camera import Camera
 DEFAULT_UP = (0.0, 1.0, 0.0)
 # A path longer than this (11.5 hours at 24 fps) is a typo, and would make validation slow.
 MAX_FRAMES = 1_000_000
-# The largest frame number: results are named and addressed by it (frames/0000123.exr,
+# The largest frame number: results are named and addressed by it (frames/0123.exr,
 # /v1/jobs/{id}/frames/123.png), and key times x fps must land within it.
 MAX_FRAME_NUMBER = 10_000_000
 # Relative tolerances for degenerate cameras: target on the eye, `up` along the view direction.
@@ -254,10 +254,12 @@ class CameraPath(_Schema):
                     f"all keys must orient the camera the same way (keys[0] gives {kind})",
                 )
         if self.frames is None:
-            # (Checked first: 1e308 s at 24 fps is no frame number, and floor(inf) raises.)
-            if not all(abs(k.time * self.fps) <= MAX_FRAME_NUMBER for k in (keys[0], keys[-1])):
-                yield "frames", (f"the key times x fps reach past frame {MAX_FRAME_NUMBER}: give "
-                                 "frames [first, last]")
+            # (Checked first: 1e308 s at 24 fps is no frame number, and ceil(-inf) or floor(inf)
+            # raises. Keys before time 0 are fine: frames start at 0.)
+            first_at, last_at = keys[0].time * self.fps, keys[-1].time * self.fps
+            if not (math.isfinite(first_at) and last_at <= MAX_FRAME_NUMBER):
+                yield "frames", (f"the key times x fps reach outside frames 0 to {MAX_FRAME_NUMBER}: "
+                                 "give frames [first, last]")
                 return
             first, last = _frames_covered(keys[0].time, keys[-1].time, self.fps)
             if last < first:

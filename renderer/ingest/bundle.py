@@ -163,29 +163,18 @@ def open_bundle(path: str | os.PathLike, workdir: Path, limits: IngestLimits,
 # costs about 330 bytes of memory per entry: a 512 MiB upload of empty entries would take
 # 3.5 GiB before the entry count could be checked.
 _DIRECTORY_BYTES_PER_ENTRY = 1024
-_EOCD = b"PK\x05\x06"
 
 
 def _central_directory_size(path: Path) -> int:
-    """The size the zip's end record declares for its central directory (zip64 too)."""
-    size = path.stat().st_size
+    """The central directory size zipfile will read for the zip at `path`: the one its own end
+    record reader finds (zipfile._EndRecData: the end record, or the zip64 record before its
+    locator, which zipfile prefers whatever the end record says). A private function, used so
+    that the size checked is exactly the size parsed."""
     with open(path, "rb") as f:
-        f.seek(max(0, size - (22 + 0xFFFF)))  # the end record, then at most a 64 KiB comment
-        tail = f.read()
-        at = tail.rfind(_EOCD)
-        if at < 0 or len(tail) - at < 22:
-            raise zipfile.BadZipFile("no end of central directory record")
-        declared = int.from_bytes(tail[at + 12:at + 16], "little")
-        if declared != 0xFFFFFFFF:
-            return declared
-        locator = tail[at - 20:at] if at >= 20 else b""  # zip64: its end record holds the size
-        if locator[:4] != b"PK\x06\x07":
-            raise zipfile.BadZipFile("zip64 end record locator missing")
-        f.seek(int.from_bytes(locator[8:16], "little"))
-        record = f.read(56)
-        if record[:4] != b"PK\x06\x06" or len(record) < 56:
-            raise zipfile.BadZipFile("zip64 end of central directory record missing")
-        return int.from_bytes(record[40:48], "little")
+        end = zipfile._EndRecData(f)
+    if end is None:
+        raise zipfile.BadZipFile("no end of central directory record")
+    return int(end[zipfile._ECD_SIZE])
 
 
 def zip_directory(path: Path, limits: IngestLimits, shown_as: str | None = None) -> list[zipfile.ZipInfo]:

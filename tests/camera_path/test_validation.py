@@ -189,7 +189,7 @@ def test_numbers_that_overflow_are_refused_with_the_field():
     (floor(inf) raised OverflowError, not a validation error), a look_at 2e308 from its
     position (the direction came out NaN and passed the up-vector check)."""
     key = {"position": [0, 1.7, 5], "look_at": [0, 1.5, 0]}
-    with pytest.raises(CameraPathError, match="reach past frame"):
+    with pytest.raises(CameraPathError, match="reach outside frames 0 to"):
         parse_camera_path({"version": 1, "fps": 24, "keys": [{**key, "time": 0.0},
                                                              {**key, "time": 1e308}]})
     with pytest.raises(CameraPathError, match="frames.*must be in"):
@@ -197,3 +197,14 @@ def test_numbers_that_overflow_are_refused_with_the_field():
     with pytest.raises(CameraPathError, match="distance overflows"):
         parse_camera_path({"version": 1, "cameras": [
             {"position": [1e308, 0, 0], "look_at": [-1e308, 0, 0]}]})
+
+
+def test_keys_before_time_zero_cover_frames_from_zero():
+    """The frame cap must not refuse a first key far before 0 (its frames start at 0)."""
+    key = {"position": [0, 1.7, 5], "look_at": [0, 1.5, 0]}
+    path = parse_camera_path({"version": 1, "fps": 24, "keys": [{**key, "time": -500000.0},
+                                                              {**key, "time": 2.0}]})
+    assert path.frame_range() == range(49)
+    with pytest.raises(CameraPathError, match="reach outside"):
+        parse_camera_path({"version": 1, "fps": 24, "keys": [{**key, "time": -1e308},
+                                                             {**key, "time": 2.0}]})

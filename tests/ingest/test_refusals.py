@@ -177,6 +177,25 @@ def test_zip_directory_is_capped_by_its_size_before_it_is_parsed(tmp_path):
         load_scene_file(_zip(tmp_path / "b.zip", entries), max_zip_entries=10)
 
 
+def test_zip_directory_size_is_the_one_zipfile_reads_zip64_included(tmp_path):
+    """zipfile takes the directory size from the zip64 record before its locator, whatever the
+    end record says: an end record declaring 22 bytes over a zip64 record declaring the real
+    directory passed a check of the end record alone."""
+    import struct
+
+    entries = _cube_entries() | {f"pad/{i:05d}.txt": b"" for i in range(400)}
+    data = _zip(tmp_path / "plain.zip", entries).read_bytes()
+    end = data.rfind(b"PK\x05\x06")
+    *_, n_total, size, offset, _ = struct.unpack("<4s4H2LH", data[end:end + 22])
+    zip64 = struct.pack("<4sQ2H2L4Q", b"PK\x06\x06", 44, 45, 45, 0, 0, n_total, n_total, size, offset)
+    locator = struct.pack("<4sLQL", b"PK\x06\x07", 0, end, 1)
+    small_end = struct.pack("<4s4H2LH", b"PK\x05\x06", 0, 0, 0xFFFF, 0xFFFF, 22, offset, 0)
+    (tmp_path / "b.zip").write_bytes(data[:end] + zip64 + locator + small_end)
+    assert len(zipfile.ZipFile(tmp_path / "b.zip").infolist()) == len(entries)  # zipfile reads it all
+    with pytest.raises(LimitExceeded, match="zip directory bytes"):
+        load_scene_file(tmp_path / "b.zip", max_zip_entries=10)
+
+
 def test_zip_bomb_ratio_is_refused_before_inflating(tmp_path):
     entries = _cube_entries() | {"bomb.bin": b"\x00" * (64 << 20)}
     archive = _zip(tmp_path / "b.zip", entries)
