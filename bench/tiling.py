@@ -522,6 +522,9 @@ def main() -> int:
     ap.add_argument("--out", type=Path, help=f"default {DOC.relative_to(ROOT)} (none with --quick)")
     ap.add_argument("--peer-frames", type=Path, help=argparse.SUPPRESS)  # the peer part's child process
     args = ap.parse_args()
+    from renderer.render import keep_freed_blocks
+
+    keep_freed_blocks()  # as the farm's work horses and the local pool render
     if args.peer_frames:
         print(json.dumps(peer_frames(args.peer_frames, args.size, args.flat, args.repeat)))
         return 0

@@ -55,6 +55,17 @@ def prepare_process(algorithm: Algorithm) -> None:
         _core.build_tables()
 
 
+def keep_freed_blocks() -> None:
+    """For a process that renders window after window (a work horse, a pool process): keep the
+    blocks each window frees for the next one, instead of glibc giving them back to the system
+    and the next window faulting fresh pages in (a tenth of a tiling frame). Not for a process
+    that lives long and renders little (the worker that forks the horses): it would keep up to
+    256 MiB of freed heap."""
+    from renderer import _core
+
+    _core.keep_freed_blocks()
+
+
 def render_window(core_scene, camera: Camera, window: tuple[int, int, int, int], options: RenderOptions,
                   previous=None) -> WindowResult:
     """Render window (x0, y0, w, h) of `camera`'s frame. Releases the GIL while rendering."""

@@ -15,7 +15,7 @@ from collections import defaultdict
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from renderer.render import prepare_process
+from renderer.render import keep_freed_blocks, prepare_process
 from worker.assemble import finish_job, write_frame
 from worker.planner import Plan, TaskPlan, plan_job
 from worker.scenes import LoadedScene, load_scene
@@ -68,7 +68,8 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
     spec_json = spec.model_dump_json()
     plan_json = plan.to_json()
     try:
-        with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("fork")) as pool:
+        with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("fork"),
+                                 initializer=keep_freed_blocks) as pool:
             pending = {pool.submit(_render_task, spec_json, plan_json, t) for t in plan.tasks}
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)

@@ -182,6 +182,12 @@ class FarmWorker(Worker):
         _die_with_parent()
         if self.settings.horse_nice:
             os.nice(self.settings.horse_nice)
+        try:
+            from renderer.render import keep_freed_blocks
+
+            keep_freed_blocks()  # the horse renders window after window; it exits after its task
+        except ImportError:  # no compiled core: the horse can still assemble
+            pass
         from worker import tasks
 
         signal.signal(signal.SIGUSR1, lambda *_: tasks.STOP_REQUESTED.set())

@@ -66,3 +66,27 @@ def test_the_local_renderers_pool_inherits_the_tables(tmp_path):
                        algorithm="tiling", samples=64)
         local.render_local(spec, {str(tmp_path / "out")!r}, progress=False, processes=2, report=False)
     """)
+
+
+def test_only_a_rendering_process_keeps_freed_blocks():
+    """keep_freed_blocks() (work horses, the local pool) keeps what a window frees for the next
+    one; importing the core alone (the worker that forks the horses) leaves glibc's policy, so a
+    long-lived process gives freed memory back. Measured by RSS after 200 MiB of 2 MiB arrays
+    are allocated and freed."""
+    script = """
+        import numpy as np
+        from renderer import _core
+        from renderer.render import keep_freed_blocks
+
+        def kept_after_free():
+            rss = lambda: int(open("/proc/self/status").read().split("VmRSS:")[1].split()[0]) >> 10
+            before = rss()
+            arrays = [np.ones(1 << 18) for _ in range(100)]
+            del arrays
+            return rss() - before
+
+        assert kept_after_free() < 50, "importing the core changed the heap policy"
+        keep_freed_blocks()
+        assert kept_after_free() > 150, "freed blocks were given back"
+    """
+    run(script)

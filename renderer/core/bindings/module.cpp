@@ -237,7 +237,8 @@ nb::dict painter_window(const PyScene& ps, const Camera& camera, std::tuple<int,
 // A process rendering windows allocates the same few megabytes for each (its buffers, the arrays
 // handed to Python) and frees them after. glibc returns such blocks to the system (mmap above
 // 128 KiB, heap trimming above 128 KiB free) and each window then faults fresh zeroed pages back
-// in: a tenth of a tiling frame (peer frame 24.5 -> 21.6 ms on 2 threads). Keep them in the heap.
+// in: a tenth of a tiling frame (peer frame 26.2 -> 22.0 ms on 2 threads). Called by the
+// processes that render (work horses, the local pool's), not by the worker that forks them.
 static void keep_freed_blocks() {
 #ifdef __GLIBC__
     mallopt(M_MMAP_THRESHOLD, 64 << 20);   // blocks under 64 MiB come from the heap
@@ -247,7 +248,6 @@ static void keep_freed_blocks() {
 
 NB_MODULE(_core, m) {
     using namespace hiviz;
-    keep_freed_blocks();
     m.doc() = "hiviz core: hierarchical z-buffer visibility (Greene). See renderer/core/src/camera.h for conventions.";
     // The recipe of the structures scene packs carry (tiling's section): a cache of packs keys on it.
     m.attr("TILING_STRUCTURES_VERSION") = kTilingStructuresVersion;
@@ -321,6 +321,9 @@ NB_MODULE(_core, m) {
           },
           "Builds the tables tiling builds on a process's first frame (coverage masks, filter kernels: "
           "about 0.2 s), so processes forked afterwards share them instead of each building its own.");
+    m.def("keep_freed_blocks", &keep_freed_blocks,
+          "For a process that renders window after window: keep freed blocks in the heap (under "
+          "64 MiB, up to 256 MiB free) instead of giving them back and faulting them in again.");
     m.def("tables_built", [] { return mask_tables_built() + filter_tables_built(); },
           "How many of those tables this process has built (or inherited built) so far.");
     m.def("painter", &painter_window, "scene"_a, "camera"_a, "window"_a, "samples"_a = 64, "cull_backfaces"_a = true,
