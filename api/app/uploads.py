@@ -124,12 +124,18 @@ async def _receive_multipart(request: Request, dest_dir: Path, limit: int,
 
     def on_part_begin():
         part["headers"] = {}
+        part["field"] = b""
 
+    # A header's name and value may each come in several callbacks (split across the body's
+    # chunks): both accumulate until the header ends.
     def on_header_field(data, start, end):
-        part["field"] = data[start:end].lower()
+        part["field"] += data[start:end].lower()
 
     def on_header_value(data, start, end):
         part["headers"][part["field"]] = part["headers"].get(part["field"], b"") + data[start:end]
+
+    def on_header_end():
+        part["field"] = b""
 
     def on_headers_finished():
         nonlocal sink
@@ -159,7 +165,8 @@ async def _receive_multipart(request: Request, dest_dir: Path, limit: int,
 
     parser = MultipartParser(boundary, {
         "on_part_begin": on_part_begin, "on_header_field": on_header_field,
-        "on_header_value": on_header_value, "on_headers_finished": on_headers_finished,
+        "on_header_value": on_header_value, "on_header_end": on_header_end,
+        "on_headers_finished": on_headers_finished,
         "on_part_data": on_part_data, "on_part_end": on_part_end, "on_end": on_end})
     try:
         async for chunk in request.stream():

@@ -171,3 +171,30 @@ def test_wrong_content_type(tenant):
                            headers={"Content-Type": "text/plain"})
     assert response.status_code == 415
     assert response.json()["type"] == "/problems/unsupported-media-type"
+
+
+def test_a_multipart_body_in_chunks_of_any_size_is_read_whole(tmp_path):
+    """The network may split a part's headers anywhere: a header name cut in two was lost (its
+    halves overwrote each other) and the upload refused as having no `file` part."""
+    import asyncio
+
+    from api.app.uploads import _receive_multipart
+
+    data = bundles.cube_glb(size=1.95)
+    body = (b"--cut\r\nContent-Disposition: form-data; name=\"file\"; filename=\"c.glb\"\r\n"
+            b"Content-Type: application/octet-stream\r\n\r\n" + data + b"\r\n--cut--\r\n")
+
+    class Chunked:  # a request whose body arrives `step` bytes at a time
+        def __init__(self, step):
+            self.step = step
+
+        async def stream(self):
+            for i in range(0, len(body), self.step):
+                yield body[i:i + self.step]
+
+    for step in (1, 7, 64, len(body)):
+        dest = tmp_path / str(step)
+        dest.mkdir()
+        upload = asyncio.run(_receive_multipart(Chunked(step), dest, 1 << 20, b"cut"))
+        assert upload.filename == "c.glb" and upload.size == len(data), step
+        assert upload.path.read_bytes() == data, step
