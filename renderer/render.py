@@ -45,13 +45,15 @@ class WindowResult:
     visible: Any = field(default=None, repr=False)  # opaque; pass as `previous` to the next frame
 
 
-def prepare_process(algorithm: Algorithm) -> None:
-    """Build now what `algorithm` would build on this process's first frame, so that processes
-    forked afterwards inherit it: tiling's coverage-mask and filter tables, about 0.2 s, which
-    every farm task (a work horse forked per task) otherwise paid on its first frame."""
+def prepare_process(core_scene, algorithm: Algorithm) -> None:
+    """Build now what `algorithm` would build on this process's first frame of `core_scene`, so
+    that processes forked afterwards inherit it: for tiling, the scene's octrees of BSP trees
+    when its pack did not bring them, and the coverage-mask and filter tables (about 0.2 s,
+    which every farm task, a work horse forked per task, otherwise paid on its first frame)."""
     if algorithm == "tiling":
         from renderer import _core
 
+        core_scene.tiling_info  # noqa: B018 (reading it builds them)
         _core.build_tables()
 
 

@@ -58,7 +58,7 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
     t0 = time.time()
     _POOL_SCENE = load_scene(spec.scene, Storage(settings.storage_url, settings.storage_options),
                              settings.cache_dir)
-    prepare_process(spec.algorithm)  # the pool's processes inherit what their first frame needs
+    prepare_process(_POOL_SCENE.core, spec.algorithm)  # the pool's processes inherit it
     store.storage.write_json("plan.json", plan.to_json())
 
     parts: dict[int, list[WindowPart]] = defaultdict(list)

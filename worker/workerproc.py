@@ -166,11 +166,9 @@ class FarmWorker(Worker):
                 spec = JobSpec.model_validate_json(raw)
                 loaded = SCENES.get(spec.scene, Storage(storage_url, self.settings.storage_options),
                                     self.settings.cache_dir)
-                if spec.algorithm == "tiling":  # a pack without them: build them once, here
-                    loaded.core.tiling_info  # noqa: B018
                 from renderer.render import prepare_process
 
-                prepare_process(spec.algorithm)  # horses inherit the tables of their first frame
+                prepare_process(loaded.core, spec.algorithm)  # horses inherit it
         except Exception as exc:  # noqa: BLE001 (the horse loads it again and fails with the reason)
             log.warning("could not preload the scene of job %s: %s", job_id, exc)
 

@@ -205,14 +205,14 @@ def _finish(sink: _Sink, name: str) -> Upload:
 def precheck(upload: Upload) -> None:
     """Refusals that need no parse: magic bytes against the extension, and a zip's directory
     (entry names, links, counts, declared sizes). Everything else is ingest's, in its sandbox."""
-    from renderer.ingest.bundle import sniff, zip_directory
+    from renderer.ingest.bundle import open_checked_zip, sniff
     from renderer.ingest.errors import IngestError
     from renderer.ingest.limits import IngestLimits
 
     try:
         kind = sniff(upload.path)
         if kind in ("zip", "usdz"):
-            zip_directory(upload.path, IngestLimits(), shown_as=upload.filename)
+            open_checked_zip(upload.path, IngestLimits(), shown_as=upload.filename).close()
     except IngestError as exc:
         message = exc.message.replace("bundle" + upload.suffix, upload.filename)
         raise SceneRejected(message, code=exc.code) from exc

@@ -177,10 +177,10 @@ def _central_directory_size(path: Path) -> int:
     return int(end[zipfile._ECD_SIZE])
 
 
-def zip_directory(path: Path, limits: IngestLimits, shown_as: str | None = None) -> list[zipfile.ZipInfo]:
-    """The entries of the zip at `path`, once its directory passed every check that needs no
-    inflating: directory size and entry count, declared total size, names (relative, inside the
-    archive), no links, no encryption. `shown_as` names the file in messages."""
+def open_checked_zip(path: Path, limits: IngestLimits, shown_as: str | None = None) -> zipfile.ZipFile:
+    """The zip at `path`, open, once its directory passed every check that needs no inflating:
+    directory size and entry count, declared total size, names (relative, inside the archive),
+    no links, no encryption. `shown_as` names the file in messages. The caller closes it."""
     shown = shown_as or path.name
     try:
         directory = _central_directory_size(path)
@@ -188,12 +188,20 @@ def zip_directory(path: Path, limits: IngestLimits, shown_as: str | None = None)
             raise LimitExceeded(f"{shown}: zip directory bytes", directory,
                                 limits.max_zip_entries * _DIRECTORY_BYTES_PER_ENTRY,
                                 f"at most {limits.max_zip_entries:,} entries are allowed")
-        with zipfile.ZipFile(path) as archive:
-            infos = archive.infolist()
+        archive = zipfile.ZipFile(path)
     except (zipfile.BadZipFile, zipfile.LargeZipFile, UnicodeDecodeError, ValueError,
             NotImplementedError, EOFError) as exc:
         # (A name flagged UTF-8 that is not, a corrupt directory, an unknown feature.)
         raise MalformedFile(f"{shown}: not a readable zip archive ({exc})") from exc
+    try:
+        _check_directory(archive.infolist(), limits, shown)
+    except BaseException:
+        archive.close()
+        raise
+    return archive
+
+
+def _check_directory(infos: list[zipfile.ZipInfo], limits: IngestLimits, shown: str) -> None:
     if len(infos) > limits.max_zip_entries:
         raise LimitExceeded(f"{shown}: zip entry count", len(infos), limits.max_zip_entries)
     total = sum(i.file_size for i in infos)
@@ -209,23 +217,17 @@ def zip_directory(path: Path, limits: IngestLimits, shown_as: str | None = None)
                 or ".." in Path(name).parts or "\x00" in name):
             raise UnsafeReference(name, "zip entry names must be relative paths inside the "
                                   "archive", shown)
-    return infos
 
 
 def extract_zip(path: Path, dest: Path, limits: IngestLimits) -> list[str]:
     """Extract every regular file of the zip at `path` into `dest`, refusing anything unsafe.
 
-    The directory is checked before any byte is inflated (zip_directory); inflation then stops
+    The directory is checked before any byte is inflated (open_checked_zip); inflation then stops
     as soon as an entry outgrows its declared size (a lying header cannot bomb us).
     """
-    infos = zip_directory(path, limits)
-    try:
-        archive = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, UnicodeDecodeError, ValueError) as exc:
-        raise MalformedFile(f"{path.name}: not a readable zip archive ({exc})") from exc
-    with archive:
+    with open_checked_zip(path, limits) as archive:
         names = []
-        for info in infos:
+        for info in archive.infolist():
             name = info.filename
             if info.is_dir():
                 continue

@@ -32,7 +32,7 @@ def test_a_child_forked_after_prepare_process_renders_every_tiling_mode_without_
         core = single_mesh_scene(pos, np.array([[0, 1, 2]], np.uint32)).to_core()
         cam = Camera.look_at((0, 0, 3), (0, 0, 0), width=64, height=64)
         assert _core.tables_built() == 0
-        prepare_process("tiling")
+        prepare_process(core, "tiling")
         built = _core.tables_built()
         assert built > 0
         pid = os.fork()

@@ -166,9 +166,9 @@ TableArena& arena() {
     return *a;
 }
 
-}  // namespace
+std::atomic<int> g_tables_built{0};  // mask_tables_built()
 
-std::atomic<int> g_tables_built{0};
+}  // namespace
 
 const TriageTable& triage_table() {
     static const TriageTable* const table = [] {

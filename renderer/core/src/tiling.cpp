@@ -601,30 +601,17 @@ private:
         }
         t.count = count;
         t.sigma = area > 0 ? 1 : -1;
+        if (!bound(t)) return t;
+        for (int a = 0; a < 3; ++a) t.inner[a] = 0;
+        for (int k = 0; k < count; ++k)
+            for (int a = 0; a < 3; ++a) t.inner[a] += poly[k].p[a] / count;
         // A clipped triangle is tiled whole as the intersection of its snapped edges' half-planes:
         // that is the z-buffer's fan only if the snapped polygon is convex with every fan
         // triangle turning its way (a snapped clip point can dent it, or two can coincide).
         if (clipped && !snapped_polygon_ok(v, count, t.sigma, count - 2, [](int i, int k) { return k == 0 ? 0 : i + k; })) {
-            for (int k = 0; k < 3; ++k) t.inner[k] = 0;
-            for (int k = 0; k < count; ++k)
-                for (int a = 0; a < 3; ++a) t.inner[a] += poly[k].p[a] / count;
             t.stage = kFan;
             return t;
         }
-        double wmin = INFINITY, wmax = 0;
-        t.minX = t.maxX = v[0].X;
-        t.minY = t.maxY = v[0].Y;
-        for (int k = 0; k < count; ++k) {
-            t.minX = std::min(t.minX, v[k].X); t.maxX = std::max(t.maxX, v[k].X);
-            t.minY = std::min(t.minY, v[k].Y); t.maxY = std::max(t.maxY, v[k].Y);
-            wmin = std::min(wmin, v[k].w); wmax = std::max(wmax, v[k].w);
-        }
-        // Beyond the far plane the z-buffer draws nothing (per sample); tiling does the same.
-        if (wmax < double(m_w_far) * (1 - kDepthSlack)) return t;
-        t.far_test = wmin < double(m_w_far) * (1 + kDepthSlack);
-        for (int a = 0; a < 3; ++a) t.inner[a] = 0;
-        for (int k = 0; k < count; ++k)
-            for (int a = 0; a < 3; ++a) t.inner[a] += poly[k].p[a] / count;
         FaceHit& h = t.hit;
         h.planes_made = 0;
         h.planes = m_hit_planes[slot];
@@ -671,6 +658,22 @@ private:
         return true;
     }
 
+    // The setup's screen bounds, and whether some of it may lie past the far plane; false if all
+    // of it does: beyond the far plane the z-buffer draws nothing (per sample), nor does tiling.
+    bool bound(FaceSetup& t) const {
+        double wmin = INFINITY, wmax = 0;
+        t.minX = t.maxX = t.v[0].X;
+        t.minY = t.maxY = t.v[0].Y;
+        for (int k = 0; k < t.count; ++k) {
+            t.minX = std::min(t.minX, t.v[k].X); t.maxX = std::max(t.maxX, t.v[k].X);
+            t.minY = std::min(t.minY, t.v[k].Y); t.maxY = std::max(t.maxY, t.v[k].Y);
+            wmin = std::min(wmin, t.v[k].w); wmax = std::max(wmax, t.v[k].w);
+        }
+        if (wmax < double(m_w_far) * (1 - kDepthSlack)) return false;
+        t.far_test = wmin < double(m_w_far) * (1 + kDepthSlack);
+        return true;
+    }
+
     // Fan triangle k (v0, vk, vk+1) of a kFan setup, set up as a triangle of its own with the
     // depth plane the z-buffer gives it; false if it covers no sample (no area, past the far plane).
     bool fan_triangle(const FaceSetup& fan, int k, FaceSetup& t) const {
@@ -682,16 +685,7 @@ private:
         t.sigma = area > 0 ? 1 : -1;
         t.normal = fan.normal;
         for (int a = 0; a < 3; ++a) t.inner[a] = fan.inner[a];
-        double wmin = INFINITY, wmax = 0;
-        t.minX = t.maxX = t.v[0].X;
-        t.minY = t.maxY = t.v[0].Y;
-        for (int j = 0; j < 3; ++j) {
-            t.minX = std::min(t.minX, t.v[j].X); t.maxX = std::max(t.maxX, t.v[j].X);
-            t.minY = std::min(t.minY, t.v[j].Y); t.maxY = std::max(t.maxY, t.v[j].Y);
-            wmin = std::min(wmin, t.v[j].w); wmax = std::max(wmax, t.v[j].w);
-        }
-        if (wmax < double(m_w_far) * (1 - kDepthSlack)) return false;
-        t.far_test = wmin < double(m_w_far) * (1 + kDepthSlack);
+        if (!bound(t)) return false;
         t.plane = DepthPlane::of(t.v[0], t.v[1], t.v[2]);
         t.hit.triangles = 1;
         t.stage = kReady;
