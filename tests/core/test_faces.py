@@ -54,3 +54,18 @@ def test_a_quad_is_shaded_once_in_every_algorithm(algorithm, samples):
     inside = r.rgba[..., 3] == 1
     assert inside.sum() > 500 and set(np.unique(r.prim_id[inside])) == {0, 1}
     assert len(np.unique(r.rgba[inside][:, :3], axis=0)) == 1
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e10, 1e20])
+def test_a_huge_face_is_shaded_as_a_small_one_in_every_algorithm(scale):
+    # Shading in float overflowed: past edges of about 4e9 the face looked edge-on (ambient
+    # only), past about 2e19 the z-buffers wrote NaN colors and tiling refused the scene.
+    s = scale
+    pos = np.array([[-s, -s, -s], [s, -s, -s], [0, s, -s]], np.float32)
+    core = single_mesh_scene(pos, [[0, 1, 2]]).to_core()
+    cam = Camera.look_at((0, 0, 0), (0, 0, -1), fov_y=60, near=0.01 * s, far=10 * s, width=33, height=33)
+    for algorithm in ("zbuffer", "hzb", "tiling"):
+        r = render_frame(core, cam, RenderOptions(algorithm=algorithm, samples=1))
+        assert np.isfinite(r.rgba).all()
+        # Color 0.8 at ambient 0.2 and a cosine of 3 / sqrt(10) to the centroid.
+        assert r.rgba[16, 16, :3] == pytest.approx([0.8 * (0.2 + 0.8 * 3 / np.sqrt(10))] * 3, abs=1e-5), algorithm

@@ -162,3 +162,31 @@ def test_faces_seen_nearly_edge_on_are_culled_as_the_zbuffer_culls_them(case):
         assert culled_early >= (cosines < -0.05).sum() > 50
     else:
         assert culled_early == 0  # far: float steps too coarse for 0.16-unit faces; sheared: angles not kept
+
+
+@pytest.mark.parametrize("samples", [1, 64])
+def test_a_bsp_cut_clipped_by_a_near_plane_close_to_the_eye_stays_on_its_line(samples):
+    # Two triangles that cross: the BSP cuts one along the other's plane, and the cut's segment
+    # runs past the frame and through a near plane 0.0008 from the eye. Anchored at its clipped
+    # end (near the guard band, 2^18 pixels out), the cut's rounded direction put the line up
+    # to 2 pixels off, and tiling showed the farther triangle in a band along the crossing.
+    tris = np.array([[[-4.1740, 2.5802, -5.1024], [5.3810, 1.6004, -0.0138], [0.0975, -5.4104, -0.5987]],
+                     [[-0.4350, 2.7822, 4.1614], [1.5506, 3.5061, 1.5008], [0.4059, 0.2983, -6.4665]]],
+                    np.float32)
+    rotation = ((0.8690722143052321, -0.014402879743475776, -0.49447552353751106),
+                (0.0, 0.9995760615222545, -0.029115240539241846),
+                (0.49468523964496924, 0.02530324656546837, 0.8687037811536488))
+    core = Scene([Prototype(tris.reshape(-1, 3), np.arange(6, dtype=np.uint32).reshape(2, 3), np.zeros(2, np.uint32))],
+                 np.zeros(1, np.uint32), np.eye(3, 4, dtype=np.float32)[None].copy(),
+                 np.array([[0.8, 0.5, 0.3]], np.float32), np.array([True])).to_core()  # double-sided
+    assert core.tiling_info["cuts"] > 0
+    for near in (0.0008, 0.01):
+        cam = Camera((0.0, 0.0, 0.0), rotation, 65.5, near, 32.7, 171, 54)
+        ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", samples=samples))
+        got = render_frame(core, cam, RenderOptions(algorithm="tiling", samples=samples))
+        assert (ref.prim_id != NO_HIT).sum() > 2000
+        if samples == 1:
+            assert np.array_equal(got.prim_id, ref.prim_id), (near, int((got.prim_id != ref.prim_id).sum()))
+        # (At 64 samples a pixel's id is its sample nearest the center in tiling, its nearest
+        # sample in depth in the z-buffer: they differ along the crossing. Colors do not.)
+        assert np.abs(got.rgba - ref.rgba).max() < 2 / 255, near

@@ -89,11 +89,16 @@ inline ScreenVertex snap_vertex(const Camera& camera, const double p[3]) {
 // Flat Lambert with a headlight (the light sits at the eye), from camera-space vertices.
 inline Vec3 flat_shade(const Scene& scene, const RenderOptions& options, const Prototype& proto, bool mirrored,
                        const Vec3 c[3], uint32_t prim) {
-    Vec3 n = cross(c[1] - c[0], c[2] - c[0]);
-    if (mirrored) n = n * -1.f;
-    const Vec3 centroid = (c[0] + c[1] + c[2]) * (1.f / 3.f);
-    const float nl = std::sqrt(dot(n, n)), cl = std::sqrt(dot(centroid, centroid));
-    float cosine = (nl > 0 && cl > 0) ? -dot(n, centroid) / (nl * cl) : 1.f;
+    // In double: in float, the squared lengths overflow for edges past about 4e9 (the face
+    // then looked edge-on, ambient only) and the normal itself past about 2e19 (NaN colors).
+    auto d3 = [](Vec3 v) { return D3{v.x, v.y, v.z}; };
+    D3 n = cross(d3(c[1]) - d3(c[0]), d3(c[2]) - d3(c[0]));
+    if (mirrored) n = n * -1.0;
+    const D3 centroid = (d3(c[0]) + d3(c[1]) + d3(c[2])) * (1.0 / 3.0);
+    const double nl = std::sqrt(dot(n, n)), cl = std::sqrt(dot(centroid, centroid));
+    const double q = -dot(n, centroid) / (nl * cl);
+    // A degenerate triangle, or one past float's range in camera space: lit as facing the eye.
+    float cosine = (nl > 0 && cl > 0 && std::isfinite(q)) ? float(q) : 1.f;
     const uint32_t m = proto.materials[prim];
     if (scene.material_double_sided[m] || !options.cull_backfaces) cosine = std::fabs(cosine);
     const float intensity = options.ambient + (1 - options.ambient) * std::max(cosine, 0.f);

@@ -829,20 +829,29 @@ private:
             const Vec3 Q = m_view->cam_from_local.apply({cut.q[0], cut.q[1], cut.q[2]});
             ClipVertex seg[16] = {{{P.x, P.y, P.z}}, {{Q.x, Q.y, Q.z}}};
             const int sn = clip_segment(seg);
-            // The cut's line on screen: through P snapped, along the direction of the projected
-            // segment in double precision, drawn a fixed length so that a short (or end-on)
-            // cut still has a well-defined line. Both pieces compute it from the same record.
+            // The cut's line on screen: through the point of the projected segment nearest the
+            // frame's center, snapped, along the segment's direction in double precision, drawn
+            // a fixed length so that a short (or end-on) cut still has a well-defined line. Both
+            // pieces compute it from the same record, and no window enters it. Anchored at a
+            // clipped end instead (near the guard band, 2^18 pixels out when the near plane is
+            // close to the eye), the direction's rounding moved the line by up to 2 pixels
+            // across the frame.
             ScreenVertex sp{}, sq{};
             bool seen = sn == 2;
             if (seen) {
                 double px, py, qx, qy;
                 m_camera.project(seg[0].p[0], seg[0].p[1], seg[0].p[2], px, py);
                 m_camera.project(seg[1].p[0], seg[1].p[1], seg[1].p[2], qx, qy);
-                const double dx = qx - px, dy = qy - py, len = std::sqrt(dx * dx + dy * dy);
-                seen = len > 0;
+                const double dx = qx - px, dy = qy - py, len2 = dx * dx + dy * dy;
+                seen = len2 > 0;
                 if (seen) {
-                    project(seg[0].p, sp);
-                    constexpr double kCutLength = 1 << 16;  // fixed-point units
+                    const double cx = 0.5 * m_camera.width - px, cy = 0.5 * m_camera.height - py;
+                    const double u = std::clamp((cx * dx + cy * dy) / len2, 0.0, 1.0);
+                    sp = {int64_t(std::nearbyint((px + u * dx) * double(kSubpixel))),
+                          int64_t(std::nearbyint((py + u * dy) * double(kSubpixel))), 0};
+                    // 2^24 fixed-point units (2^16 pixels): the direction good to 2^-25 radian.
+                    constexpr double kCutLength = 1 << 24;
+                    const double len = std::sqrt(len2);
                     sq = sp;
                     sq.X += int64_t(std::nearbyint(dx / len * kCutLength));
                     sq.Y += int64_t(std::nearbyint(dy / len * kCutLength));
