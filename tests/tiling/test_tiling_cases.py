@@ -128,6 +128,26 @@ def test_overlapping_instances_are_resolved_exactly_by_lazy_z(instanced_scene, c
     assert np.array_equal(got.prim_id, ref.prim_id)
 
 
+@pytest.mark.parametrize("double_sided", [True, False])
+def test_a_flattened_instance_keeps_the_zbuffers_tie_rule(double_sided):
+    # A box's z = -0.5 and z = +0.5 faces, flattened onto z = 0 by an instance transform with no
+    # inverse: every sample is a tie, which the z-buffer gives the smaller primitive. No eye in
+    # the instance's space orders its BSP tree, so tiling resolves it by the lazy z-buffer.
+    v = np.array([[x, y, z] for z in (-0.5, 0.5) for y in (-0.5, 0.5) for x in (-0.5, 0.5)], np.float32)
+    faces = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6]], np.uint32)
+    flat = np.array([[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0]]], np.float32)
+    scene = Scene([Prototype(v, faces, np.zeros(4, np.uint32))], np.zeros(1, np.uint32), flat,
+                  np.array([[0.8, 0.8, 0.8]], np.float32), np.array([double_sided]))
+    core = scene.to_core()
+    for eye in ((0.2, 0.1, 3.0), (0.2, 0.1, -3.0)):
+        cam = Camera.look_at(eye, (0, 0, 0), fov_y=40, width=48, height=48)
+        options = dict(samples=1, cull_backfaces=False)
+        ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", **options))
+        got = render_frame(core, cam, RenderOptions(algorithm="tiling", **options))
+        assert (ref.prim_id != NO_HIT).sum() > 400
+        assert np.array_equal(got.prim_id, ref.prim_id) and got.stats["lazy_z_groups"] == 1
+
+
 def test_stored_structures_render_the_same(crossing_scene, camera):
     core = crossing_scene.to_core()
     blob = core.octree_blob()

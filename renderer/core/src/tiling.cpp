@@ -314,10 +314,17 @@ private:
         v.cam_from_local = m.to_float();
         const AffineD inv = m.inverse();
         v.eye_local = {float(inv.m[3]), float(inv.m[7]), float(inv.m[11])};
-        v.mirrored = m.det() < 0;
+        const double det = m.det();
+        v.mirrored = det < 0;
         v.similar = m.is_similarity();
+        v.singular = !(det != 0) || !(std::isfinite(v.eye_local.x) && std::isfinite(v.eye_local.y) && std::isfinite(v.eye_local.z));
         return v;
     }
+
+    // A flattened instance (no inverse) has no eye in its own space to order its BSP trees by:
+    // its faces, all in one plane or line, are resolved by the lazy z-buffer (6.1), as a
+    // conflict group is, with the z-buffer's tie rule (smaller primitive first).
+    bool instance_singular(uint32_t instance) const { return instance_view(instance).singular; }
 
     void visit_kd(uint32_t index) {
         const InstanceKdNode& n = m_tiling.kd_nodes()[index];
@@ -327,10 +334,11 @@ private:
         if (box_visibility(box, world_view()) != Visibility::Visible) return;
         if (n.axis == kKdLeaf) {
             const uint32_t* items = m_tiling.kd_items().data + n.item_begin;
-            if (n.item_count == 1) {
+            if (n.item_count == 1 && !instance_singular(items[0])) {
                 visit_instance(items[0], Mode::Tile);
             } else {
-                // A conflict group: no clean plane orders these instances (lazy z-buffer, 6.1).
+                // A conflict group: no clean plane orders these instances (lazy z-buffer, 6.1);
+                // or a flattened instance, which no eye orders.
                 ++stats.lazy_z_groups;
                 for (uint32_t k = 0; k < n.item_count; ++k) visit_instance(items[k], Mode::ZCollect);
                 commit_lazy();
