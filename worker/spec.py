@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from renderer.camera_path import MAX_FRAME_NUMBER
 
@@ -65,6 +65,12 @@ class JobSpec(BaseModel):
             raise ValueError(f"window size is at most {MAX_SIDE} pixels, the largest image side")
         return value
 
+    @field_validator("filter", mode="before")
+    @classmethod
+    def _filter_alias(cls, value: Any) -> Any:
+        # `hiviz render --filter cosine` and the issue call it so: one filter, two names.
+        return "cosine-hump" if value == "cosine" else value
+
     @field_validator("frames")
     @classmethod
     def _frames_in_order(cls, value: tuple[int, int] | None) -> tuple[int, int] | None:
@@ -101,9 +107,42 @@ class JobSpec(BaseModel):
 
     @model_validator(mode="after")
     def _frames_known(self) -> JobSpec:
-        if self.frames is None and self.camera_frame_range() is None:
+        # A scene's camera (named, or the first when none is given) brings its frames from the
+        # scene (DESIGN.md): whoever holds the scene fills them in (with_scene_frames).
+        if self.frames is None and self.camera_frame_range() is None and self.scene_camera_name() is False:
             raise ValueError("give `frames` (first, last): the camera path does not say which frames")
         return self
+
+    @field_validator("samples")
+    @classmethod
+    def _samples_fit_algorithm(cls, value: int, info: ValidationInfo) -> int:
+        if info.data.get("algorithm") == "tiling" and value not in (1, 64):
+            raise ValueError(f"tiling renders 1 (point sampled) or 64 (8 x 8 oversampled) samples per "
+                             f"pixel, not {value}")
+        return value
+
+    def scene_camera_name(self) -> str | None | bool:
+        """The scene camera the job looks through: its name, None for the scene's first camera,
+        or False when the job brings its own camera path."""
+        if self.camera is None:
+            return None
+        name = self.camera.get("scene_camera")
+        return name if isinstance(name, str) else False
+
+    def with_scene_frames(self, cameras: dict[str, dict[str, Any]]) -> JobSpec:
+        """This spec with `frames` taken from the scene's camera animation when it gives none;
+        `cameras` maps names to {"frames": [first, last] or None, ...} (the scene summary's)."""
+        if self.frames is not None or self.camera_frame_range() is not None:
+            return self
+        name = self.scene_camera_name()
+        if name is None:
+            name = next(iter(cameras), None)
+        entry = cameras.get(name) if isinstance(name, str) else None
+        frames = entry.get("frames") if entry else None
+        if not frames:
+            what = f"scene camera {name!r} has no animation" if entry else "the scene has no camera"
+            raise ValueError(f"give `frames` (first, last): the {what} to take them from")
+        return self.model_validate({**self.to_json(), "frames": [int(frames[0]), int(frames[1])]})
 
     def camera_frame_range(self) -> tuple[int, int] | None:
         if self.camera is None:
@@ -118,7 +157,9 @@ class JobSpec(BaseModel):
 
     def frame_range(self) -> tuple[int, int]:
         rng = self.frames or self.camera_frame_range()
-        assert rng is not None  # guaranteed by _frames_known
+        if rng is None:  # a scene camera's frames, not yet taken from the scene
+            raise ValueError("the job's frames come from the scene's camera: resolve them with "
+                             "with_scene_frames first")
         return rng
 
     def frame_list(self) -> list[int]:

@@ -137,6 +137,37 @@ def validation_errors(errors: list[dict]) -> list[dict[str, Any]]:
     return out
 
 
+class PlainTooLargeAsProblem:
+    """ASGI wrapper: Starlette's request-body limit (FastAPI's `max_body_size`) answers 413 in
+    plain text ("Content Too Large") before any handler runs, from Content-Length; every other
+    error of the API is application/problem+json. Uploads check their own limit, so a plain 413
+    is the JSON body limit."""
+
+    def __init__(self, app, limit: int):
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        replaced = False
+
+        async def send_problem(message):
+            nonlocal replaced
+            if message["type"] == "http.response.start" and message["status"] == 413:
+                content_type = dict(message.get("headers", [])).get(b"content-type", b"")
+                if content_type.startswith(b"text/plain"):
+                    replaced = True
+                    response = problem_response(
+                        413, PayloadTooLarge.slug, PayloadTooLarge.title,
+                        f"a JSON request body is at most {self.limit:,} bytes (HIVIZ_MAX_JSON_BYTES)",
+                        scope.get("path", ""))
+                    return await response(scope, receive, send)
+            if not replaced:
+                await send(message)
+
+        await self.app(scope, receive, send_problem)
+
+
 def register_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError):

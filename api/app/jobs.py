@@ -68,6 +68,14 @@ def resolve_scene(ctx: Context, tenant: str, req: JobRequest) -> tuple[str, dict
         top = {"office": MAX_OFFICE_N, "office-flat": MAX_OFFICE_FLAT_N, "tower": TOWER_STORIES}[builtin[1]]
         if not 1 <= n <= top:
             raise _invalid("scene", f"{builtin[1]}:N needs 1 <= N <= {top}, got {n}")
+        name = (req.camera or {}).get("scene_camera")
+        if name is not None:
+            from renderer.scenes import builtin_cameras
+
+            known = builtin_cameras(req.scene)
+            if name not in known:
+                raise _invalid("camera.scene_camera", f"the scene has no camera {name!r} "
+                               f"(its cameras: {', '.join(map(repr, known))})")
         return req.scene, None
     scene = ctx.records.scene(tenant, req.scene)
     if scene is None:
@@ -83,6 +91,21 @@ def resolve_scene(ctx: Context, tenant: str, req: JobRequest) -> tuple[str, dict
         known = ", ".join(map(repr, summary.get("cameras", {}))) or "none"
         raise _invalid("camera.scene_camera", f"the scene has no camera {name!r} (its cameras: {known})")
     return pack_ref(scene["sha"]), summary
+
+
+def scene_cameras(scene: str, summary: dict | None) -> dict[str, dict]:
+    """The scene's cameras as the scene summary lists them ({name: {"frames": [first, last] or
+    None, ...}}): an uploaded scene's from its summary, a built-in scene's from its paths."""
+    if summary is not None:
+        return summary.get("cameras", {})
+    from renderer.camera_path import parse_camera_path
+    from renderer.scenes import builtin_cameras
+
+    out = {}
+    for name, path in builtin_cameras(scene).items():
+        rng = parse_camera_path(path).frame_range()
+        out[name] = {"frames": [rng.start, rng.stop - 1] if len(rng) else None, "fps": path.get("fps")}
+    return out
 
 
 def _invalid(field: str, message: str) -> InvalidRequest:
@@ -124,13 +147,17 @@ def submit(ctx: Context, tenant: str, req: JobRequest,
         if prior_claim is not None:  # another request with the key won the race
             return _idempotent_result(ctx, tenant, prior_claim, body_hash), False
     try:
-        farm_scene, _summary = resolve_scene(ctx, tenant, req)
+        farm_scene, summary = resolve_scene(ctx, tenant, req)
         try:
             spec = JobSpec.model_validate({**body, "scene": farm_scene})
         except ValidationError as exc:
             errors = _errors([{**e, "loc": ("body", *e["loc"])} for e in exc.errors()])
             raise InvalidRequest("; ".join(f"{e['path']}: {e['message']}" for e in errors),
                                  errors=errors) from None
+        try:
+            spec = spec.with_scene_frames(scene_cameras(req.scene, summary))
+        except ValueError as exc:
+            raise _invalid("frames", str(exc)) from None
         check_size(ctx, spec)
         _reserve(ctx, tenant, job_id)
         try:

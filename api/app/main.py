@@ -11,7 +11,7 @@ from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
 from api.app.context import Context
-from api.app.errors import NotFound, all_problem_types, register_error_handlers
+from api.app.errors import NotFound, PlainTooLargeAsProblem, all_problem_types, register_error_handlers
 from api.app.metrics import FarmMetrics
 from api.app.routers import dashboard, events, health, jobs, results, scenes, workers
 from api.app.settings import ApiSettings
@@ -44,6 +44,8 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
                       "scenes", "jobs", "results", "events", "workers", "health", "dashboard")])
     app.state.ctx = ctx
     register_error_handlers(app)
+    build_stack = app.build_middleware_stack  # the body limit sits outside every handler
+    app.build_middleware_stack = lambda: PlainTooLargeAsProblem(build_stack(), settings.max_json_bytes)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
                            allow_methods=["*"], allow_headers=["*"],

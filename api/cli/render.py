@@ -168,8 +168,10 @@ def render(
         raise typer.BadParameter(
             f"must be one of {', '.join(map(str, SAMPLES))}, got {samples}", param_hint="--samples"
         )
+    if filter == "cosine-hump":  # the API's name for it
+        filter = "cosine"
     if filter not in ("box", "cosine"):
-        raise typer.BadParameter(f"must be box or cosine, got {filter}", param_hint="--filter")
+        raise typer.BadParameter(f"must be box or cosine (cosine-hump), got {filter}", param_hint="--filter")
     if threads < 1:
         raise typer.BadParameter(f"must be at least 1, got {threads}", param_hint="--threads")
     frame_numbers = parse_frames(frames) if frames is not None else None

@@ -148,7 +148,7 @@ def submit(
     samples: Annotated[int, typer.Option(help="samples per pixel: 1, 4, 16 or 64")] = 1,
     window: Annotated[str, typer.Option(help="window side in pixels (>= 32), or auto")] = "auto",
     chunk: Annotated[int, typer.Option(help="consecutive frames per task")] = 8,
-    filter: Annotated[str, typer.Option(help="box or cosine-hump")] = "box",
+    filter: Annotated[str, typer.Option(help="box or cosine-hump (cosine)")] = "box",
     temporal: Annotated[bool, typer.Option(
         "--temporal/--no-temporal", help="carry each window's visible set to its next frame")] = True,
     priority: Annotated[str, typer.Option(help="high, normal or low")] = "normal",

@@ -69,6 +69,22 @@ def load_scene_spec(spec: str) -> Scene:
     raise ValueError(f"unknown scene spec {spec!r}; accepted: {ACCEPTED}")
 
 
+def builtin_cameras(spec: str) -> dict[str, dict]:
+    """The camera paths of a built-in scene (`office:N`, `office-flat:N`, `tower:N`), in the
+    scene's order, without building its geometry; ValueError if `spec` is not one."""
+    match = _PROCEDURAL.match(spec.strip()) if isinstance(spec, str) else None
+    if not match or not re.fullmatch(r"\d+", match.group(2).strip()):
+        raise ValueError(f"not a built-in scene: {spec!r}")
+    n = int(match.group(2))
+    if match.group(1) == "tower":
+        from renderer.scenes.tower import exterior_camera, interior_camera
+
+        return {"exterior": exterior_camera(n), "interior": interior_camera(n)}
+    from renderer.scenes.office import corridor_camera, walkthrough_path
+
+    return {"walkthrough": walkthrough_path(n), "corridor": corridor_camera(n)}
+
+
 def _office(kind: str, arg: str) -> Scene:
     from renderer.scenes.office import office_flat_scene, office_scene
 

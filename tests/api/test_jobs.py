@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import shutil
 import time
+from pathlib import Path
 
 from tests.api import bundles
 from tests.api.conftest import MAX_INFLIGHT, SMALL_JOB, wait_for, wait_job
@@ -84,6 +85,47 @@ def test_unknown_scene_and_missing_scene_camera(tenant, workers):
     assert response.status_code == 422
     assert response.json()["errors"][0]["path"] == "body.camera.scene_camera"
     assert "'Cam'" in response.json()["detail"]
+
+
+def test_a_scene_cameras_frames_come_from_the_scene_when_the_job_gives_none(tenant, workers):
+    """DESIGN.md: with `scene_camera`, `frames` and `fps` default to the scene's animation. The
+    spec was refused ("give frames") before the scene was looked at."""
+    usd = Path(__file__).parents[1] / "data/ingest/openusd/testUsdAbcCamera/testShotFlattened.usd"
+    scene = tenant.post("/v1/scenes", content=usd.read_bytes(), params={"filename": usd.name, "wait": 60},
+                        headers={"Content-Type": "application/octet-stream"}).json()
+    assert scene["summary"]["cameras"]["/World/main_cam"]["frames"] == [1, 20]
+    small = {"width": 64, "height": 48, "window": 32, "chunk": 20}
+    for camera in ({"version": 1, "scene_camera": "/World/main_cam"}, None):  # named, or the first
+        job = tenant.post("/v1/jobs", json={"scene": scene["id"], "camera": camera, **small})
+        assert job.status_code == 201, job.text
+        assert job.json()["spec"]["frames"] == [1, 20]
+        assert tenant.post(f"/v1/jobs/{job.json()['id']}/cancel").status_code == 200
+    # A built-in scene's cameras too: office:N's first is the 48-frame walkthrough.
+    job = tenant.post("/v1/jobs", json={"scene": "office:1", **small})
+    assert job.status_code == 201 and job.json()["spec"]["frames"] == [0, 47]
+    assert tenant.post(f"/v1/jobs/{job.json()['id']}/cancel").status_code == 200
+    unknown = tenant.post("/v1/jobs", json={"scene": "office:1", "camera": {"version": 1, "scene_camera": "x"}})
+    assert unknown.status_code == 422 and unknown.json()["errors"][0]["path"] == "body.camera.scene_camera"
+    # A still scene camera gives its one frame.
+    still = tenant.post("/v1/scenes", content=bundles.cube_glb(size=2.0), params={"filename": "still.glb", "wait": 60},
+                        headers={"Content-Type": "application/octet-stream"}).json()
+    job = tenant.post("/v1/jobs", json={"scene": still["id"], "camera": {"version": 1, "scene_camera": "Cam"}, **small})
+    assert job.status_code == 201 and job.json()["spec"]["frames"] == [0, 0]
+    assert tenant.post(f"/v1/jobs/{job.json()['id']}/cancel").status_code == 200
+
+
+def test_tiling_samples_and_the_filters_two_names_are_settled_at_submit(tenant):
+    """tiling at 4 or 16 samples was accepted and failed at render; `cosine`, the name `hiviz
+    render` and the issue use, was refused by the API, which called it `cosine-hump` only."""
+    for samples in (4, 16):
+        response = tenant.post("/v1/jobs", json={**SMALL_JOB, "algorithm": "tiling", "samples": samples})
+        assert response.status_code == 422, response.text
+        assert "tiling renders 1 (point sampled) or 64" in response.json()["detail"]
+        assert response.json()["errors"][0]["path"] == "body.samples"
+    assert tenant.get("/v1/jobs").json()["total"] == 0
+    job = tenant.post("/v1/jobs", json={**SMALL_JOB, "algorithm": "tiling", "samples": 64, "filter": "cosine"})
+    assert job.status_code == 201 and job.json()["spec"]["filter"] == "cosine-hump"
+    assert tenant.post(f"/v1/jobs/{job.json()['id']}/cancel").status_code == 200
 
 
 def test_idempotent_submit(tenant, workers):
@@ -187,3 +229,15 @@ def test_retry_runs_failed_windows_again(tenant, workers, storage_root):
     final = wait_job(tenant, job["id"])
     assert final["state"] == "finished", final
     assert final["progress"]["windows_done"] == 8
+
+
+def test_a_json_body_over_the_limit_is_a_problem_not_plain_text(tenant):
+    """Starlette's body limit answered 413 as text/plain "Content Too Large", before any of the
+    API's handlers: every other error is application/problem+json."""
+    body = b'{"scene": "office:1", "pad": "' + b"x" * (5 << 20) + b'"}'
+    response = tenant.post("/v1/jobs", content=body, headers={"Content-Type": "application/json"})
+    assert response.status_code == 413
+    assert response.headers["content-type"].startswith("application/problem+json")
+    problem = response.json()
+    assert problem["type"].endswith("/problems/payload-too-large") and "HIVIZ_MAX_JSON_BYTES" in problem["detail"]
+    assert tenant.get("/v1/jobs").json()["total"] == 0
