@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -33,8 +35,25 @@ def _records():
         connection_class=pool.connection_class, **kwargs)))
 
 
+def bundle_name(filename: str | None, suffix: str) -> str:
+    """The local name of an uploaded bundle: the client's file name made safe (a zip's root file
+    may be chosen by it, and messages name it), with the suffix the upload was stored under."""
+    stem = re.sub(r"[^A-Za-z0-9._-]", "_", Path(filename or "").name)
+    stem = stem[:len(stem) - len(suffix)] if suffix and stem.lower().endswith(suffix) else Path(stem).stem
+    stem = stem.strip(".")[:100]
+    return f"{stem or 'bundle'}{suffix}"
+
+
+def _without_workdir(text: str, workdir: str) -> str:
+    """A refusal's message with the server's private folder taken out of its paths (warnings
+    are cleaned by the parser, renderer.ingest.loaders)."""
+    for prefix in {os.path.realpath(workdir), workdir}:
+        text = text.replace(prefix + "/bundle/", "").replace(prefix + "/", "")
+    return text
+
+
 def ingest_scene(*, sha: str, suffix: str, storage_url: str, storage_options: dict | None = None,
-                 timeout: float = 900.0) -> str:
+                 timeout: float = 900.0, filename: str | None = None) -> str:
     from renderer.ingest import ingest_bundle
     from renderer.ingest.errors import IngestError
     from worker.storage import Storage
@@ -44,7 +63,7 @@ def ingest_scene(*, sha: str, suffix: str, storage_url: str, storage_options: di
     # A private folder: a single-file bundle's references resolve inside its own folder only,
     # so it must not sit beside other people's uploads.
     with tempfile.TemporaryDirectory(prefix="hiviz-ingest-") as tmp:
-        bundle = Path(tmp) / f"bundle{suffix}"
+        bundle = Path(tmp) / bundle_name(filename, suffix)
         pack = Path(tmp) / "scene.hvpack"
         try:
             storage.get_file(f"uploads/{sha}{suffix}", bundle)
@@ -54,12 +73,12 @@ def ingest_scene(*, sha: str, suffix: str, storage_url: str, storage_options: di
             storage.write_json(f"scenes/{sha}.json", summary)
         except IngestError as exc:
             log.info("ingest of %s refused: %s", sha[:12], exc.message)
-            records.set_blob(sha, state="failed", code=exc.code, reason=exc.message)
+            records.set_blob(sha, state="failed", code=exc.code, reason=_without_workdir(exc.message, tmp))
             return f"failed: {exc.code}"
         except Exception as exc:  # a bug or a storage failure: the scene says so, no retry
             log.exception("ingest of %s failed", sha[:12])
             records.set_blob(sha, state="failed", code="ingest_failed",
-                             reason=f"{type(exc).__name__}: {exc}")
+                             reason=_without_workdir(f"{type(exc).__name__}: {exc}", tmp))
             return "failed"
     records.set_blob(sha, state="ready", code="", reason="", summary=json.dumps(summary))
     return "ready"

@@ -92,6 +92,22 @@ class Records:
                                       "created_at": time.time(), "code": "", "reason": ""})
         return bool(created)
 
+    def retry_failed_blob(self, sha: str, codes: tuple[str, ...]) -> bool:
+        """True if the blob had failed with one of `codes` and this call set it ingesting again
+        (so it must queue the ingest); atomic, so two uploads queue one ingest."""
+        script = """
+        local state = redis.call('HGET', KEYS[1], 'state')
+        local code = redis.call('HGET', KEYS[1], 'code')
+        if state ~= 'failed' then return 0 end
+        for _, c in ipairs(ARGV) do
+          if c == code then
+            redis.call('HSET', KEYS[1], 'state', 'ingesting', 'code', '', 'reason', '')
+            return 1
+          end
+        end
+        return 0"""
+        return bool(self.r.eval(script, 1, f"{P}:blob:{sha}", *codes))
+
     def set_blob(self, sha: str, **fields: Any) -> None:
         self.r.hset(f"{P}:blob:{sha}", mapping={
             k: json.dumps(v) if isinstance(v, (dict, list)) else v for k, v in fields.items()})

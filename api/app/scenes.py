@@ -76,22 +76,32 @@ def add_upload(ctx: Context, tenant: str, upload: Upload) -> tuple[dict[str, str
     """Store the bundle once and queue its ingest; returns the tenant's scene and whether it is
     new to the tenant."""
     existing = ctx.records.scene_for_sha(tenant, upload.sha256)
-    if existing:
-        scene = ctx.records.scene(tenant, existing)
-        if scene:
-            return scene, False
+    scene = ctx.records.scene(tenant, existing) if existing else None
     if ctx.records.claim_blob(upload.sha256, upload.suffix, upload.size):
         try:
             ctx.storage().put_file(upload.path, upload_ref(upload.sha256, upload.suffix), once=True)
-            enqueue_ingest(ctx, upload.sha256, upload.suffix)
+            enqueue_ingest(ctx, upload.sha256, upload.suffix, upload.filename)
         except Exception:
             ctx.records.drop_blob(upload.sha256)  # let the next upload try again
             raise
+    elif ctx.records.retry_failed_blob(upload.sha256, RETRIED_ON_UPLOAD):
+        # The same bytes again after an ingest that failed for a reason not theirs (a crash, a
+        # storage error): ingest them again rather than answer the old failure forever.
+        ctx.storage().put_file(upload.path, upload_ref(upload.sha256, upload.suffix), once=True)
+        enqueue_ingest(ctx, upload.sha256, upload.suffix, upload.filename)
+    if scene:
+        return scene, False
     scene_id, created = ctx.records.add_scene(tenant, upload.sha256, upload.filename)
     return ctx.records.scene(tenant, scene_id), created
 
 
-def enqueue_ingest(ctx: Context, sha: str, suffix: str) -> None:
+# Ingest failures that say nothing of the bytes: the parser process crashed (it re-executes the
+# installed entry point, which an upgrade can briefly remove), or an error of ours or of the
+# storage. Refusals of the bytes themselves (malformed, unsafe, over a limit) stand.
+RETRIED_ON_UPLOAD = ("ingest_failed", "parser_crashed")
+
+
+def enqueue_ingest(ctx: Context, sha: str, suffix: str, filename: str | None = None) -> None:
     rq_id = f"hiviz_ingest_{sha[:32]}_{secrets.token_hex(4)}"
     ctx.records.set_blob(sha, rq_id=rq_id)
     Queue(INGEST_QUEUE, connection=ctx.rq).enqueue(
@@ -100,7 +110,7 @@ def enqueue_ingest(ctx: Context, sha: str, suffix: str) -> None:
         description=f"hiviz ingest {sha[:12]}",
         kwargs={"sha": sha, "suffix": suffix, "storage_url": ctx.storage_url,
                 "storage_options": ctx.farm.settings.storage_options,
-                "timeout": ctx.settings.ingest_timeout})
+                "timeout": ctx.settings.ingest_timeout, "filename": filename})
 
 
 def get_scene(ctx: Context, tenant: str, scene_id: str) -> dict[str, str]:

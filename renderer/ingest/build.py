@@ -126,6 +126,10 @@ class SceneBuilder:
         mats = (np.concatenate(self.instance_mats) if self.instance_mats
                 else np.zeros((0, 3, 4), dtype=np.float32))
         warnings = [m if c == 1 else f"{m} (x{c})" for m, c in self._warnings.items()]
+        if len(protos) == 0 or not any(p.triangle_count for p in self.prototypes):
+            # Every frame would be the background: say so now, not after a farm rendered it.
+            why = "; ".join(warnings[:5]) or "nothing in it places a mesh with triangles in the scene"
+            raise InvalidGeometry(f"the scene has no renderable triangles ({why})")
         return Scene(prototypes=self.prototypes, instance_prototypes=protos,
                      instance_transforms=np.ascontiguousarray(mats), material_colors=colors,
                      material_double_sided=double, material_names=self.material_names,

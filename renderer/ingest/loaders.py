@@ -17,5 +17,11 @@ def parse_bundle(path: str | os.PathLike, workdir: Path, limits: IngestLimits, *
                  correct_layer_units: bool = False) -> Scene:
     bundle = open_bundle(path, workdir, limits, root=root)
     if bundle.kind in ("glb", "gltf"):
-        return load_gltf(bundle, fps=fps)
-    return load_usd(bundle, time=time, correct_layer_units=correct_layer_units)
+        scene = load_gltf(bundle, fps=fps)
+    else:
+        scene = load_usd(bundle, time=time, correct_layer_units=correct_layer_units)
+    # USD's composition errors name layers by their absolute paths, in the server's private
+    # folder: the client knows them by their place in the bundle.
+    prefix = str(bundle.root) + os.sep
+    scene.warnings = [w.replace(prefix, "") for w in scene.warnings]
+    return scene

@@ -3,6 +3,7 @@ refused with the reason when malformed or hostile, ingested by a real worker."""
 
 from __future__ import annotations
 
+import json
 import socket
 import time
 from urllib.parse import urlparse
@@ -198,3 +199,51 @@ def test_a_multipart_body_in_chunks_of_any_size_is_read_whole(tmp_path):
         upload = asyncio.run(_receive_multipart(Chunked(step), dest, 1 << 20, b"cut"))
         assert upload.filename == "c.glb" and upload.size == len(data), step
         assert upload.path.read_bytes() == data, step
+
+
+def test_a_zip_with_several_top_level_scenes_takes_the_one_named_like_it(tenant, workers):
+    """The zip rule (the top-level scene file named like the archive is the root) never held
+    through the API, which stored every upload as `bundle.zip` (and named it so in messages)."""
+    doc, blob = bundles.cube_document(size=1.5)
+    doc["buffers"][0]["uri"] = "cube.bin"
+    text = json.dumps(doc).encode()
+    data = bundles.zip_of({"Shot.gltf": text, "Other.gltf": text, "cube.bin": blob})
+    ready = _raw(tenant, data, "Shot.zip", wait=60).json()
+    assert ready["state"] == "ready", ready
+    other = _raw(tenant, bundles.zip_of({"A.gltf": text, "B.gltf": text, "cube.bin": blob}), "Take 2.zip", wait=60)
+    assert other.status_code in (201, 422), other.text
+    reason = other.json().get("reason") or other.json().get("detail")
+    assert "several scene files" in reason and "Take" in reason and "bundle.zip" not in reason, reason
+
+
+def test_warnings_name_files_inside_the_bundle_not_the_servers_folders(tenant, workers):
+    layer = b'#usda 1.0\n(\n    defaultPrim = "World"\n)\ndef Xform "World"\n{\n'
+    layer += b'    def "Ref" (\n        references = @./sub/missing.usda@</Nowhere>\n    )\n    {\n    }\n'
+    layer += b'    def Mesh "tri"\n    {\n        int[] faceVertexCounts = [3]\n'
+    layer += b'        int[] faceVertexIndices = [0, 1, 2]\n        point3f[] points = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]\n    }\n}\n'
+    sub = b'#usda 1.0\ndef Xform "Somewhere"\n{\n}\n'
+    scene = _raw(tenant, bundles.zip_of({"scene.usda": layer, "sub/missing.usda": sub}), "refs.zip", wait=60).json()
+    assert scene["state"] == "ready", scene
+    warnings = " ".join(scene["summary"]["warnings"])
+    assert "sub/missing.usda" in warnings and "hiviz-ingest-" not in warnings, warnings
+
+
+def test_the_same_bytes_again_retry_an_ingest_that_failed_for_a_reason_not_theirs(tenant, workers, farm_env):
+    """A parser crash (here: recorded as one, as when the parser's entry point vanished during an
+    upgrade) was answered to every later upload of the same bytes until the scene was deleted.
+    A refusal of the bytes themselves still stands."""
+    import redis
+
+    from api.app.records import Records
+
+    records = Records(redis.Redis.from_url(farm_env["HIVIZ_REDIS_URL"], decode_responses=True))
+    data = bundles.cube_glb(size=1.75)
+    first = _raw(tenant, data, "crash.glb", wait=60).json()
+    assert first["state"] == "ready"
+    records.set_blob(first["sha256"], state="failed", code="parser_crashed", reason="the parser exited (code 1)")
+    assert tenant.get(f"/v1/scenes/{first['id']}").json()["state"] == "failed"
+    again = _raw(tenant, data, "crash.glb", wait=60)
+    assert again.json()["id"] == first["id"] and again.json()["state"] == "ready", again.text
+    records.set_blob(first["sha256"], state="failed", code="malformed", reason="bad bytes")
+    last = _raw(tenant, data, "crash.glb", wait=5)
+    assert last.json().get("state") == "failed" or last.json().get("code") == "malformed", last.text

@@ -331,10 +331,12 @@ def test_point_instancer_containing_itself_is_refused(tmp_path):
 
 # ---- non-finite values and bad indices -------------------------------------------------------
 
-def test_non_finite_vertices_are_dropped_with_a_warning(data):
-    scene = load_scene_file(data / "malformed/assimp/BoxWithInfinites/BoxWithInfinites.glb")
-    assert scene.triangle_count == 0
-    assert any("non-finite vertices" in w for w in scene.warnings)
+def test_non_finite_vertices_are_dropped_and_a_scene_left_with_none_is_refused_saying_why(data):
+    # Every vertex of the box is infinite: nothing is left to draw. (Accepted with a warning,
+    # such a scene rendered the background only, on a farm, frame after frame.)
+    with pytest.raises(InvalidGeometry) as refused:
+        load_scene_file(data / "malformed/assimp/BoxWithInfinites/BoxWithInfinites.glb")
+    assert "no renderable triangles" in refused.value.message and "non-finite vertices" in refused.value.message
 
 
 def test_non_finite_transform_drops_the_node_with_a_warning(tmp_path):
