@@ -101,7 +101,7 @@ class Records:
         if state ~= 'failed' then return 0 end
         for _, c in ipairs(ARGV) do
           if c == code then
-            redis.call('HSET', KEYS[1], 'state', 'ingesting', 'code', '', 'reason', '')
+            redis.call('HSET', KEYS[1], 'state', 'ingesting', 'code', '', 'reason', '', 'attempts', 1)
             return 1
           end
         end

@@ -58,6 +58,20 @@ def _notice_lost_ingest(ctx: Context, sha: str, blob: dict[str, str]) -> str:
         status = job.get_status(refresh=False)
     except NoSuchJobError:
         status, job = None, None
+    if status == JobStatus.STARTED and job.worker_name and job.worker_name not in ctx.state.live_workers():
+        # Its worker died mid-ingest (no heartbeat for heartbeat_ttl): RQ would notice in its
+        # own maintenance, minutes later. The ingest is idempotent: queue it again, at most
+        # twice, by whichever request sees it first.
+        attempts = int(blob.get("attempts") or 1)
+        if ctx.rq.set(f"hiviz:ingest-requeued:{rq_id}", 1, nx=True, ex=3600):
+            job.delete()
+            if attempts >= MAX_INGEST_ATTEMPTS:
+                ctx.records.set_blob(sha, state="failed", code="ingest_failed",
+                                     reason=f"the ingest's worker was lost {attempts} times (no heartbeat)")
+                return "failed"
+            ctx.records.set_blob(sha, attempts=attempts + 1)
+            enqueue_ingest(ctx, sha, blob.get("ext", ""), blob.get("filename") or None)
+        return "ingesting"
     if status in (JobStatus.FAILED, JobStatus.STOPPED, JobStatus.CANCELED) or status is None:
         # The task marks the blob itself when it runs to the end; re-read to avoid a race.
         if ctx.records.blob(sha).get("state") != "ingesting":
@@ -99,11 +113,12 @@ def add_upload(ctx: Context, tenant: str, upload: Upload) -> tuple[dict[str, str
 # installed entry point, which an upgrade can briefly remove), or an error of ours or of the
 # storage. Refusals of the bytes themselves (malformed, unsafe, over a limit) stand.
 RETRIED_ON_UPLOAD = ("ingest_failed", "parser_crashed")
+MAX_INGEST_ATTEMPTS = 3  # an ingest whose worker dies is queued again, up to this many runs
 
 
 def enqueue_ingest(ctx: Context, sha: str, suffix: str, filename: str | None = None) -> None:
     rq_id = f"hiviz_ingest_{sha[:32]}_{secrets.token_hex(4)}"
-    ctx.records.set_blob(sha, rq_id=rq_id)
+    ctx.records.set_blob(sha, rq_id=rq_id, filename=filename or "")
     Queue(INGEST_QUEUE, connection=ctx.rq).enqueue(
         INGEST_TASK, job_id=rq_id, job_timeout=ctx.settings.ingest_timeout + 60,
         retry=Retry(max=1), result_ttl=3600, failure_ttl=24 * 3600,

@@ -8,6 +8,8 @@ import socket
 import time
 from urllib.parse import urlparse
 
+from rq import Queue
+
 from tests.api import bundles
 from tests.api.conftest import UPLOAD_LIMIT
 
@@ -247,3 +249,51 @@ def test_the_same_bytes_again_retry_an_ingest_that_failed_for_a_reason_not_their
     records.set_blob(first["sha256"], state="failed", code="malformed", reason="bad bytes")
     last = _raw(tenant, data, "crash.glb", wait=5)
     assert last.json().get("state") == "failed" or last.json().get("code") == "malformed", last.text
+
+
+def test_an_ingest_whose_worker_died_is_queued_again_at_once(redis_server, tmp_path):
+    """A worker killed mid-ingest left the scene "ingesting" until RQ's own maintenance noticed,
+    one to four minutes later. Now the first look at the scene after the worker's heartbeat ran
+    out queues the ingest again (at most three runs in all). A database of its own keeps the
+    session's workers off these ingests; the queued ones are run by a real RQ worker here."""
+    import hashlib
+
+    from rq import SimpleWorker
+    from rq.job import Job, JobStatus
+
+    from api.app.context import Context
+    from api.app.scenes import INGEST_QUEUE, add_upload, scene_out
+    from api.app.settings import ApiSettings
+    from api.app.uploads import Upload
+
+    ctx = Context(ApiSettings(redis_url=redis_server.url.rsplit("/", 1)[0] + "/7",
+                              storage_url=(tmp_path / "storage").as_uri()))
+    data = bundles.cube_glb(size=1.1)
+    path = tmp_path / "bundle.glb"
+    path.write_bytes(data)
+    sha = hashlib.sha256(data).hexdigest()
+    scene, _ = add_upload(ctx, "t", Upload(path, "cube.glb", ".glb", sha, len(data)))
+
+    def worker_dies_running_it():
+        job = Job.fetch(ctx.records.blob(sha)["rq_id"], connection=ctx.rq)
+        Queue(INGEST_QUEUE, connection=ctx.rq).remove(job)
+        job.set_status(JobStatus.STARTED)
+        job.worker_name = "ghost"  # no heartbeat
+        job.save()
+        return job.id
+
+    for attempt in (2, 3):
+        lost = worker_dies_running_it()
+        assert scene_out(ctx, scene).state == "ingesting"
+        blob = ctx.records.blob(sha)
+        assert blob["rq_id"] != lost and int(blob["attempts"]) == attempt
+    SimpleWorker([INGEST_QUEUE], connection=ctx.rq).work(burst=True)
+    assert scene_out(ctx, scene).state == "ready"
+    ctx.records.set_blob(sha, state="ingesting")
+    ctx.records.set_blob(sha, attempts=3)
+    from api.app.scenes import enqueue_ingest
+
+    enqueue_ingest(ctx, sha, ".glb", "cube.glb")
+    worker_dies_running_it()
+    out = scene_out(ctx, scene)
+    assert out.state == "failed" and "lost 3 times" in out.reason
