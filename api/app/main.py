@@ -11,7 +11,12 @@ from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
 from api.app.context import Context
-from api.app.errors import NotFound, PlainTooLargeAsProblem, all_problem_types, register_error_handlers
+from api.app.errors import (
+    NotFound,
+    PlainTooLargeAsProblem,
+    all_problem_types,
+    register_error_handlers,
+)
 from api.app.metrics import FarmMetrics
 from api.app.routers import dashboard, events, health, jobs, results, scenes, workers
 from api.app.settings import ApiSettings

@@ -28,8 +28,23 @@ def test_invalid_specs_are_refused_with_reasons():
     assert "samples" in errors_of(samples=3)
     assert "priority" in errors_of(priority="urgent")
     assert "camera" in errors_of(camera={"version": 1, "keys": []})
-    with pytest.raises(ValidationError, match="frames"):
-        JobSpec(scene="office:1")  # no camera path and no frames: nothing says what to render
+
+
+def test_a_scene_cameras_frames_are_taken_from_the_scene():
+    # No camera: the scene's first; its frames come from the scene (DESIGN.md), filled in by
+    # whoever holds the scene (the API), and are asked for until then.
+    spec = JobSpec(scene="office:1")
+    with pytest.raises(ValueError, match="with_scene_frames"):
+        spec.frame_range()
+    cameras = {"walkthrough": {"frames": [0, 47]}, "corridor": {"frames": [0, 0]}}
+    assert spec.with_scene_frames(cameras).frame_range() == (0, 47)
+    named = JobSpec(scene="office:1", camera={"version": 1, "scene_camera": "corridor"})
+    assert named.with_scene_frames(cameras).frame_range() == (0, 0)
+    assert named.with_scene_frames(cameras).camera == named.camera
+    with pytest.raises(ValueError, match="has no animation"):
+        named.with_scene_frames({"corridor": {"frames": None}})
+    given = JobSpec(scene="office:1", frames=(3, 4))
+    assert given.with_scene_frames(cameras) is given
 
 
 def test_frames_come_from_the_camera_path_when_not_given():

@@ -141,7 +141,7 @@ def test_a_flattened_instance_keeps_the_zbuffers_tie_rule(double_sided):
     core = scene.to_core()
     for eye in ((0.2, 0.1, 3.0), (0.2, 0.1, -3.0)):
         cam = Camera.look_at(eye, (0, 0, 0), fov_y=40, width=48, height=48)
-        options = dict(samples=1, cull_backfaces=False)
+        options = {"samples": 1, "cull_backfaces": False}
         ref = render_frame(core, cam, RenderOptions(algorithm="zbuffer", **options))
         got = render_frame(core, cam, RenderOptions(algorithm="tiling", **options))
         assert (ref.prim_id != NO_HIT).sum() > 400
