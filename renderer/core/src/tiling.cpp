@@ -321,10 +321,6 @@ private:
         return v;
     }
 
-    // A flattened instance (no inverse) has no eye in its own space to order its BSP trees by:
-    // its faces, all in one plane or line, are resolved by the lazy z-buffer (6.1), as a
-    // conflict group is, with the z-buffer's tie rule (smaller primitive first).
-    bool instance_singular(uint32_t instance) const { return instance_view(instance).singular; }
 
     void visit_kd(uint32_t index) {
         const InstanceKdNode& n = m_tiling.kd_nodes()[index];
@@ -334,15 +330,16 @@ private:
         if (box_visibility(box, world_view()) != Visibility::Visible) return;
         if (n.axis == kKdLeaf) {
             const uint32_t* items = m_tiling.kd_items().data + n.item_begin;
-            if (n.item_count == 1 && !instance_singular(items[0])) {
-                visit_instance(items[0], Mode::Tile);
-            } else {
-                // A conflict group: no clean plane orders these instances (lazy z-buffer, 6.1);
-                // or a flattened instance, which no eye orders.
-                ++stats.lazy_z_groups;
-                for (uint32_t k = 0; k < n.item_count; ++k) visit_instance(items[k], Mode::ZCollect);
-                commit_lazy();
+            if (n.item_count == 1) {
+                const InstanceView view = instance_view(items[0]);
+                if (!view.singular) return visit_instance(view, Mode::Tile);
             }
+            // A conflict group: no clean plane orders these instances (lazy z-buffer, 6.1); or a
+            // flattened instance, which no eye orders: its faces lie in one plane, every sample
+            // a tie, which the lazy z-buffer settles by the z-buffer's rule (smaller primitive).
+            ++stats.lazy_z_groups;
+            for (uint32_t k = 0; k < n.item_count; ++k) visit_instance(instance_view(items[k]), Mode::ZCollect);
+            commit_lazy();
             return;
         }
         const float eye = float(m_camera.position[n.axis]);
@@ -351,9 +348,8 @@ private:
         visit_kd(below_first ? n.above : n.below);
     }
 
-    void visit_instance(uint32_t inst, Mode mode) {
-        const InstanceView view = instance_view(inst);
-        const BspOctree& tree = m_tiling.prototype(m_scene.instance_prototype[inst]);
+    void visit_instance(const InstanceView& view, Mode mode) {
+        const BspOctree& tree = m_tiling.prototype(m_scene.instance_prototype[view.instance]);
         if (tree.empty()) return;
         ++stats.instances_visited;
         m_view = &view;
