@@ -6,6 +6,7 @@ rendered anywhere (threads here, farm workers elsewhere) and stitched by plain c
 
 from __future__ import annotations
 
+import functools
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -55,6 +56,19 @@ def prepare_process(core_scene, algorithm: Algorithm) -> None:
 
         core_scene.tiling_info  # noqa: B018 (reading it builds them)
         _core.build_tables()
+
+
+@functools.cache
+def core_build() -> str:
+    """Which build of the compiled core this process runs: the first 16 hex digits of its
+    extension file's SHA-256. Builds differ in their last bits (tiling at 64 samples does), so a
+    farm stitches a job's windows from one build only (worker/tasks.py)."""
+    import hashlib
+
+    from renderer import _core
+
+    with open(_core.__file__, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()[:16]
 
 
 def keep_freed_blocks() -> None:

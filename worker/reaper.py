@@ -251,7 +251,10 @@ class Maintenance(threading.Thread):
         self.stopping = threading.Event()
         self.scheduler = RQScheduler([Queue(q, connection=self.farm.rq) for q in ALL_QUEUES],
                                      connection=self.farm.rq, logging_level="WARNING")
-        self.info = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()}
+        from renderer.render import core_build
+
+        self.info = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time(),
+                     "core": core_build()}
 
     def beat(self) -> None:
         current = self.current_task() or {}

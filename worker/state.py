@@ -242,6 +242,15 @@ class FarmState:
 
         return self._task_cas(job_id, task_id, decide)
 
+    def pin_core(self, job_id: str, core: str) -> str:
+        """The core build the job's windows come from: the first to ask sets it."""
+        key = self.job_key(job_id)
+        p = self.r.pipeline(transaction=False)
+        p.hsetnx(key, "core", core)
+        p.hget(key, "core")
+        pinned = p.execute()[1]
+        return pinned.decode() if isinstance(pinned, bytes) else (pinned or core)
+
     def claim(self, job_id: str, task_id: str, token: str, worker: str,
               banned_ok: bool = True) -> str:
         """A worker takes the task: 'ok', or why not ('stale', 'cancelled', 'paused', 'banned').

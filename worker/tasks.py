@@ -45,12 +45,19 @@ def run_task(job_id: str, task_id: str, token: str) -> str:
     farm = Farm()
     state = farm.state
     worker = worker_name()
-    verdict = state.claim(job_id, task_id, token, worker, banned_ok=_may_work_on(farm, job_id, worker))
+    core = _core_mismatch(farm, job_id, task_id, worker)
+    banned_ok = _may_work_on(farm, job_id, worker) and core != "another worker has it"
+    verdict = state.claim(job_id, task_id, token, worker, banned_ok=banned_ok)
     if verdict == "banned":
         return _hand_to_another_worker(farm, job_id, task_id, token)
     if verdict != "ok":
         log.info("task %s/%s not run: %s", job_id, task_id, verdict)
         return verdict
+    if core:  # no live worker runs the job's build: its frames cannot be made of one build
+        state.record_failure(job_id, task_id, token, worker, core, permanent=True,
+                             max_attempts=farm.settings.max_attempts)
+        _job_failed(farm, job_id)
+        return f"failed: {core}"
     try:
         limit_memory(farm.settings.task_memory_mb)
         kind, context = _context(farm, job_id, task_id)
@@ -110,6 +117,25 @@ def _may_work_on(farm: Farm, job_id: str, worker: str) -> bool:
         return True
     others = [w for w in farm.state.live_workers() if w != worker and fails.get(w, 0) < limit]
     return not others
+
+
+def _core_mismatch(farm: Farm, job_id: str, task_id: str, worker: str) -> str:
+    """For a render task: "" when this worker runs the core build the job's windows come from
+    (the first render task pins it); "another worker has it" when a live worker does; else
+    why the job cannot go on. Builds differ in their last bits, and a frame stitched from two
+    would show it; a rolling upgrade leaves the old build's jobs to the old workers."""
+    if not task_id.startswith("r"):
+        return ""  # assembly and the finish read stored windows; they render nothing
+    from renderer.render import core_build
+
+    mine = core_build()
+    pinned = farm.state.pin_core(job_id, mine)
+    if pinned == mine:
+        return ""
+    if any(info.get("core") == pinned for name, info in farm.state.live_workers().items() if name != worker):
+        return "another worker has it"
+    return (f"the job's windows so far were rendered by core build {pinned}, which no live worker "
+            f"runs (this worker runs {mine}); a frame is stitched from one build only: resubmit the job")
 
 
 def _hand_to_another_worker(farm: Farm, job_id: str, task_id: str, token: str) -> str:
