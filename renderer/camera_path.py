@@ -343,6 +343,8 @@ def parse_camera_path(data: dict | str | bytes) -> CameraPath:
             data = json.loads(data)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise CameraPathError([("$", f"not valid JSON: {exc}")]) from None
+        except RecursionError:
+            raise CameraPathError([("$", "not valid JSON: nested too deeply")]) from None
     try:
         return CameraPath.model_validate(data)
     except ValidationError as exc:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import re
 import time
 from collections import defaultdict
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -39,6 +40,28 @@ def _render_task(spec_json: str, plan_json: dict, task: TaskPlan) -> list[Window
                                      worker=f"local.{os.getpid()}"))
 
 
+# The files a render writes in its folders (frames/0042.exr, stats/0042.json, work/0042.png...).
+_OWN_FILE = re.compile(r"[0-9]{4,}\.(exr|png|json)")
+
+
+def check_out_dir(out: Path) -> None:
+    """OUT/ is new, empty, or an earlier render's (its job.json), whose results this one
+    replaces; ValueError otherwise, before anything is deleted: a user's own files there, even
+    inside frames/, must not go with the old results."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ValueError(f"{out} is a file, not a folder")
+    if any(out.iterdir()) and not (out / "job.json").is_file():
+        raise ValueError(f"{out} is not empty and holds no earlier render (no job.json): "
+                         "choose a new or empty folder")
+    for folder in ("frames", "work", "stats", "timing"):
+        for path in sorted((out / folder).rglob("*")) if (out / folder).is_dir() else ():
+            if not path.is_dir() and not _OWN_FILE.fullmatch(path.name):
+                raise ValueError(f"{path} is not a file a render wrote; the new render would delete "
+                                 "it with the old results: move it away, or choose another folder")
+
+
 def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = True,
                  processes: int | None = None, report: bool = True) -> dict:
     """Render the job into `out_dir` (frames/, work/, stats/, windows.json, report.html, ...).
@@ -49,6 +72,7 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
     settings = get_settings()
     processes = processes or os.cpu_count() or 1
     out = Path(out_dir)
+    check_out_dir(out)
     out.mkdir(parents=True, exist_ok=True)
     store = JobStore.at(out)
     # Results are published write-once; a previous run's files in OUT/ must not survive.

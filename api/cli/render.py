@@ -20,6 +20,7 @@ from rich.console import Console
 
 from renderer.camera import Camera
 from renderer.camera_path import (
+    MAX_FRAMES,
     CameraPath,
     CameraPathError,
     camera_at,
@@ -38,7 +39,7 @@ class Algorithm(StrEnum):
 
 
 def parse_size(text: str) -> tuple[int, int]:
-    match = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    match = re.fullmatch(r"\s*([0-9]+)\s*[xX]\s*([0-9]+)\s*", text)
     if not match or int(match[1]) == 0 or int(match[2]) == 0:
         raise typer.BadParameter(
             f"expected WIDTHxHEIGHT with positive integers, e.g. 512x512, got {text!r}",
@@ -48,7 +49,7 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def parse_frames(text: str) -> range:
-    match = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", text)
+    match = re.fullmatch(r"\s*([0-9]+)\s*(?:-\s*([0-9]+)\s*)?", text)
     if not match:
         raise typer.BadParameter(
             f"expected FIRST-LAST or one frame number, e.g. 0-47, got {text!r}",
@@ -60,6 +61,9 @@ def parse_frames(text: str) -> range:
         raise typer.BadParameter(
             f"last frame {last} comes before first frame {first}", param_hint="--frames"
         )
+    if last - first + 1 > MAX_FRAMES:
+        raise typer.BadParameter(f"at most {MAX_FRAMES:,} frames, as in a camera path; got "
+                                 f"{last - first + 1:,}", param_hint="--frames")
     return range(first, last + 1)
 
 
@@ -237,6 +241,7 @@ def _job_spec(scene: str, camera_path: CameraPath | None, frames: range | None, 
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "job"
+        where = {"width": "size", "height": "size"}.get(where, where)  # the options' names
         raise typer.BadParameter(first["msg"].removeprefix("Value error, "),
                                  param_hint=f"--{where}") from None
 

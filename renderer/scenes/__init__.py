@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib.util
 import re
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -117,7 +118,7 @@ def load_npz_scene(path: str | Path) -> Scene:
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise ValueError(f"{path}: not a readable .npz of arrays ({exc})") from None
     missing = [name for name in ("positions", "indices") if name not in arrays]
     if missing:
@@ -130,7 +131,19 @@ def load_npz_scene(path: str | Path) -> Scene:
         raise ValueError(f"{path}: indices must be (T, 3), got {indices.shape}")
     if not np.issubdtype(indices.dtype, np.integer):
         raise ValueError(f"{path}: indices must be integers, got {indices.dtype}")
+    if not np.issubdtype(positions.dtype, np.floating) and not np.issubdtype(positions.dtype, np.integer) \
+            or positions.dtype == bool:
+        raise ValueError(f"{path}: positions must be real numbers, got {positions.dtype}")
+    # Checked before the cast to 32 bits, which would wrap 2^32 to 0 and -1 to 4294967295.
+    if indices.size and (int(indices.min()) < 0 or int(indices.max()) >= len(positions)):
+        bad = int(indices.min()) if int(indices.min()) < 0 else int(indices.max())
+        raise ValueError(f"{path}: indices must lie in 0..{len(positions) - 1} (the vertices), got {bad}")
     material_ids = arrays.get("material_ids")
+    if material_ids is not None:
+        if not np.issubdtype(material_ids.dtype, np.integer):
+            raise ValueError(f"{path}: material_ids must be integers, got {material_ids.dtype}")
+        if material_ids.size and int(material_ids.min()) < 0:
+            raise ValueError(f"{path}: material_ids must be 0 or more, got {int(material_ids.min())}")
     colors = arrays.get("colors")
     double_sided = bool(np.asarray(arrays["double_sided"]).any()) if "double_sided" in arrays \
         else False

@@ -172,6 +172,8 @@ def test_bad_json_text_and_wrong_top_level_type():
     assert errors[0][0] == "$" and "not valid JSON" in errors[0][1]
     errors, _ = errors_of("[1, 2]")
     assert errors[0][0] == "$"
+    errors, _ = errors_of("[" * 100_000 + "]" * 100_000)  # was a RecursionError traceback
+    assert errors == [("$", "not valid JSON: nested too deeply")]
 
 
 def test_numbers_as_strings_are_refused():

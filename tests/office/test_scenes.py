@@ -106,6 +106,22 @@ def test_npz_errors(tmp_path):
         load_scene_spec(str(junk))
     with pytest.raises(ValueError, match="only a single mesh"):
         save_npz_scene(tmp_path / "x.npz", office_scene(2))
+    # Found by the command-line helper: a zip's header with no zip behind it was a traceback
+    # (BadZipFile), and indices of 2^32 or more wrapped silently to 0 in the cast to 32 bits.
+    torn = tmp_path / "torn.npz"
+    torn.write_bytes(b"PK\x03\x04garbage")
+    with pytest.raises(ValueError, match="not a readable"):
+        load_scene_spec(str(torn))
+    tri = np.eye(3, dtype=np.float32)
+    for indices, shown in (([[0, 1, 2**40]], "2^40"), ([[0, 1, -1]], "-1")):
+        wrapped = tmp_path / "wrapped.npz"
+        np.savez(wrapped, positions=tri, indices=np.array(indices, np.int64))
+        with pytest.raises(ValueError, match=r"indices must lie in 0\.\.2"):
+            load_scene_spec(str(wrapped))
+    halves = tmp_path / "halves.npz"
+    np.savez(halves, positions=tri, indices=np.array([[0, 1, 2]]), material_ids=np.array([0.5]))
+    with pytest.raises(ValueError, match="material_ids must be integers"):
+        load_scene_spec(str(halves))
 
 
 def test_scene_files_go_through_ingest(tmp_path):

@@ -184,6 +184,9 @@ def test_without_a_camera_an_orbit_is_rendered(hiviz, scene_npz, tmp_path):
         (["--algorithm", "raytrace"], "--algorithm"),
         (["--window", "0"], "--window"),
         (["--samples", "3"], "--samples"),
+        (["--frames", "0-10000000"], "at most 1,000,000 frames"),  # ran for hours, growing to GBs
+        (["--size", "16385x1"], "--size"),  # was named --width, which is no option
+        (["--frames", "\u0663"], "--frames"),  # an Arabic-Indic digit: \\d took it
     ],
 )
 def test_bad_parameters_are_refused(hiviz, scene_npz, camera_json, tmp_path, args, message):
@@ -289,3 +292,22 @@ def test_tiling_and_its_references_from_the_command_line(hiviz, scene_npz, camer
         assert (diff <= 2 / 255).mean() >= 0.999, c
     assert set(np.unique(alpha["tiling1"])) <= {0.0, 1.0}
     assert not np.array_equal(frames["cosine"]["R"], frames["tiling64"]["R"])  # the kernel reaches past a pixel
+
+
+def test_an_out_folder_of_other_files_is_refused_and_loses_nothing(hiviz, scene_npz, tmp_path):
+    """OUT/'s frames/, work/, stats/ and timing/ were deleted before a render, whatever was in
+    them: a user's own files too, and with `-o ""` those of the current folder."""
+    mine = tmp_path / "notes.txt"
+    mine.write_text("mine")
+    result = hiviz("render", scene_npz, "--frames", "0-0", "--size", "32x24", "-o", tmp_path, check=False)
+    assert result.returncode == 1 and "holds no earlier render" in " ".join(result.stderr.split()), result.stderr
+    assert mine.read_text() == "mine" and not (tmp_path / "frames").exists()
+    out = tmp_path / "out"
+    hiviz("render", scene_npz, "--frames", "0-1", "--size", "32x24", "-o", out)
+    hiviz("render", scene_npz, "--frames", "0-0", "--size", "32x24", "-o", out)  # an earlier render's: replaced
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["0000.exr", "0000.png"]
+    precious = out / "frames" / "precious.txt"
+    precious.write_text("keep")
+    result = hiviz("render", scene_npz, "--frames", "0-0", "--size", "32x24", "-o", out, check=False)
+    assert result.returncode == 1 and "precious.txtisnotafilearenderwrote" in "".join(result.stderr.split())
+    assert precious.read_text() == "keep" and (out / "frames" / "0000.exr").exists()
