@@ -20,6 +20,7 @@ per result instead of four or five.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -132,8 +133,9 @@ class Storage:
         parent = final.rsplit("/", 1)[0]
         self.fs.makedirs(parent, exist_ok=True)
         tmp = f"{parent}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[-1]}"
-        self.fs.pipe_file(tmp, data)
-        return self._publish(tmp, final, once)
+        with self._removed_on_failure(tmp):
+            self.fs.pipe_file(tmp, data)
+            return self._publish(tmp, final, once)
 
     def write_json(self, rel: str, obj: Any, *, once: bool = False) -> bool:
         return self.write_bytes(rel, json.dumps(obj, indent=1, sort_keys=True).encode(), once=once)
@@ -148,8 +150,20 @@ class Storage:
         parent = final.rsplit("/", 1)[0]
         self.fs.makedirs(parent, exist_ok=True)
         tmp = f"{parent}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[-1]}"
-        shutil.copyfile(local_path, tmp)
-        return self._publish(tmp, final, once)
+        with self._removed_on_failure(tmp):
+            shutil.copyfile(local_path, tmp)
+            return self._publish(tmp, final, once)
+
+    @staticmethod
+    @contextlib.contextmanager
+    def _removed_on_failure(tmp: str):
+        """A temporary file a failed write (a full disk) leaves is removed, not left for good."""
+        try:
+            yield
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
 
     def _publish(self, tmp: str, final: str, once: bool) -> bool:
         """A local temporary file into place: replaced, or linked once (never clobbers)."""

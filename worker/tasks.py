@@ -240,7 +240,11 @@ def _assemble(farm: Farm, context, job_id: str, task_id: str, token: str) -> str
     state = farm.state
     job, spec, plan, store = context
     frame = int(task_id[1:])
-    if frame in state.assembled(job_id):  # a retry of an attempt that died after noting it
+    if frame in state.assembled(job_id) or store.frame_assembled(frame):
+        # A retry of an attempt that died after noting it; or Redis lost the note (its last
+        # second of writes, after a crash) while the frame's files, its timing file last, are
+        # stored and its parts dropped: the frame is done either way.
+        state.frame_assembled(job_id, frame)
         state.complete(job_id, task_id, token)
         farm.promote_ready(job_id)  # the finish task, if that attempt died before queueing it
         farm.finish_due(job_id)

@@ -132,3 +132,28 @@ def test_sigterm_hands_the_task_back_and_the_worker_exits(harness, tmp_path):
     assert not [f for f in state.failures(job_id, tid)]  # handed back, not failed
     assert wait_job(state, job_id, 120, harness) == "finished"
     assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
+
+
+def test_a_frame_redis_forgot_assembling_is_not_assembled_again_from_dropped_parts(harness, tmp_path):
+    """Redis can lose its last second of writes (appendfsync everysec and a crash, or a lagging
+    replica): here, that frame 0 was assembled. Its files are stored, its timing file last, and
+    its parts dropped; the reaper re-queued the assembly, which read the parts and failed the
+    job for good (found by the reliability helper). The lost writes are reverted by hand."""
+    for _ in range(2):
+        harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    job_id = farm.submit(SLOW)
+    state = farm.state
+    wait_for(lambda: 0 in state.assembled(job_id), 60, "frame 0 assembled", harness, interval=0.02)
+    harness.stop()  # warm: running tasks are handed back
+    assert (job_dir(harness, job_id) / "timing" / "0000.json").exists()
+    assert not (job_dir(harness, job_id) / "parts" / "0000").exists()
+    state.r.srem(state._k(job_id, "assembled"), 0)
+    state.r.hset(state.task_key(job_id, "a000000"), mapping={
+        "state": "running", "worker": "w1", "token": "lost-token", "started_at": time.time() - 1, "ended_at": ""})
+    state.r.sadd(state._k(job_id, "running"), "a000000")
+    state.r.hdel(state._k(job_id, "assembly"), "0")
+    harness.start_worker()
+    assert wait_job(state, job_id, 120, harness) == "finished", state.job(job_id).get("reason")
+    assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())

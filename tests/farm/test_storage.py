@@ -5,6 +5,7 @@ from __future__ import annotations
 import zipfile
 
 import numpy as np
+import pytest
 
 from worker.storage import JobStore, Storage
 
@@ -33,3 +34,17 @@ def test_plain_writes_replace_and_archive_skips_parts(tmp_path):
     store.write_archive()
     names = zipfile.ZipFile(tmp_path / "archive.zip").namelist()
     assert sorted(names) == ["frames/0000.png", "job.json"]
+
+
+def test_a_failed_write_leaves_no_temporary_file(tmp_path):
+    # A write that fails (a full disk, found by the reliability helper; here the name is taken
+    # by a folder) left its .tmp- file in the job's folder for good.
+    storage = Storage(tmp_path.as_uri())
+    (tmp_path / "jobs" / "j" / "job.json").mkdir(parents=True)
+    src = tmp_path / "src.bin"
+    src.write_bytes(b"x")
+    for write in (lambda: storage.write_bytes("jobs/j/job.json", b"{}"),
+                  lambda: storage.put_file(src, "jobs/j/job.json")):
+        with pytest.raises(OSError):
+            write()
+        assert not [p.name for p in (tmp_path / "jobs" / "j").iterdir() if p.name.startswith(".tmp-")]
