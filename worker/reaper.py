@@ -276,7 +276,13 @@ class Maintenance(threading.Thread):
                 if now >= next_reconcile:
                     next_reconcile = now + s.reconcile_interval
                     if self.farm.state.try_lock("reconciler", self.worker_name, s.reconcile_interval * 0.9):
-                        reconcile(self.farm)
+                        try:
+                            reconcile(self.farm)
+                        except Exception:
+                            # Another worker's turn next, not this one's again: a pass that
+                            # fails here (its storage, say) must not hold the farm's reconciler.
+                            self.farm.state.release_lock("reconciler")
+                            raise
             except redis.exceptions.ConnectionError as exc:
                 log.warning("maintenance: Redis unreachable (%s); retrying", exc)
             except Exception:

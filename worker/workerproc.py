@@ -45,8 +45,26 @@ BACKSTOP_SLACK_MB = 128
 PR_SET_PDEATHSIG = 1
 
 
-class RedisPolicyError(RuntimeError):
+class WorkerStartError(RuntimeError):
+    """Why a worker cannot serve the farm, said in one line before it takes any task."""
+
+
+class RedisPolicyError(WorkerStartError):
     pass
+
+
+def check_storage(settings: FarmSettings) -> None:
+    """Refuse a storage the worker cannot write: a worker that starts anyway takes tasks only to
+    fail them, and wins the reconciler's turn only to crash in it, pass after pass."""
+    from worker.storage import Storage
+
+    probe = f"workers/.probe-{uuid.uuid4().hex}"
+    try:
+        storage = Storage(settings.storage_url, settings.storage_options)
+        storage.write_bytes(probe, b"")
+        storage.delete(probe)
+    except Exception as exc:  # an unknown protocol, a missing endpoint, a read-only disk...
+        raise WorkerStartError(f"storage {settings.storage_url!r} is not usable: {type(exc).__name__}: {exc}") from None
 
 
 def check_redis_policy(conn: redis.Redis) -> None:
@@ -290,10 +308,14 @@ def run_worker(queues: list[str] | None = None, redis_url: str | None = None, na
     get_settings.cache_clear()
     settings = get_settings()
     conn = redis.Redis.from_url(url)
-    check_redis_policy(conn)
+    try:
+        check_redis_policy(conn)
+    except redis.exceptions.RedisError as exc:
+        raise WorkerStartError(f"Redis at {url} is not reachable: {exc}") from None
     if "HIVIZ_STORAGE_URL" in os.environ:
         from worker.dispatch import Farm
 
+        check_storage(settings)  # before telling every client of the farm about it
         Farm(url, settings).register_storage()
     preload()
     name = name or f"{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:4]}"
@@ -320,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         run_worker(args.queues, args.url, args.name, args.burst)
-    except RedisPolicyError as exc:
+    except WorkerStartError as exc:
         print(f"hiviz worker: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -31,11 +31,11 @@ def worker(
     burst: Annotated[bool, typer.Option(help="exit when the queues are empty")] = False,
 ) -> None:
     """Run one farm worker: renders, assembles and finishes tasks from the queues."""
-    from worker.workerproc import RedisPolicyError, run_worker
+    from worker.workerproc import WorkerStartError, run_worker
 
     try:
         run_worker(queues, url, name, burst)
-    except RedisPolicyError as exc:
+    except WorkerStartError as exc:
         typer.echo(f"hiviz worker: {exc}", err=True)
         raise typer.Exit(2)
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -262,6 +264,21 @@ def test_worker_refuses_a_redis_that_may_evict(redis_url, harness):
         assert "noeviction" in worker.log.read_text()
     finally:
         conn.config_set("maxmemory-policy", "noeviction")
+
+
+def test_worker_refuses_an_unusable_storage_or_an_unreachable_redis_in_one_line(redis_url, harness):
+    """A worker with a bad storage URL started anyway: it heartbeat, failed every maintenance
+    pass and kept winning the reconciler's turn, so a job whose tasks RQ had lost never came back
+    (found by the reliability helper); an unreachable Redis was a traceback."""
+    bad_storage = harness.start_worker(HIVIZ_STORAGE_URL="bogus:///tmp/nowhere")
+    assert bad_storage.proc.wait(30) == 2
+    text = bad_storage.log.read_text()
+    assert "storage 'bogus:///tmp/nowhere' is not usable" in text and "Traceback" not in text, text
+    assert redis.Redis.from_url(redis_url).get("hiviz:config:storage_url") is None  # not registered
+    no_redis = subprocess.run([sys.executable, "-m", "worker.workerproc", "--url", "redis://127.0.0.1:1/0"],
+                              capture_output=True, text=True, timeout=60, env=harness.env)
+    assert no_redis.returncode == 2 and "Traceback" not in no_redis.stderr, no_redis.stderr
+    assert "Redis at redis://127.0.0.1:1/0 is not reachable" in no_redis.stderr
 
 
 def test_invalid_specs_are_refused_before_anything_is_queued(redis_url):
