@@ -63,7 +63,7 @@ def check_storage(settings: FarmSettings) -> None:
         storage = Storage(settings.storage_url, settings.storage_options)
         storage.write_bytes(probe, b"")
         storage.delete(probe)
-    except Exception as exc:  # an unknown protocol, a missing endpoint, a read-only disk...
+    except Exception as exc:  # noqa: BLE001 (an unknown protocol, a missing endpoint, a read-only disk...)
         raise WorkerStartError(f"storage {settings.storage_url!r} is not usable: {type(exc).__name__}: {exc}") from None
 
 

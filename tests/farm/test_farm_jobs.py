@@ -276,7 +276,7 @@ def test_worker_refuses_an_unusable_storage_or_an_unreachable_redis_in_one_line(
     assert "storage 'bogus:///tmp/nowhere' is not usable" in text and "Traceback" not in text, text
     assert redis.Redis.from_url(redis_url).get("hiviz:config:storage_url") is None  # not registered
     no_redis = subprocess.run([sys.executable, "-m", "worker.workerproc", "--url", "redis://127.0.0.1:1/0"],
-                              capture_output=True, text=True, timeout=60, env=harness.env)
+                              check=False, capture_output=True, text=True, timeout=60, env=harness.env)
     assert no_redis.returncode == 2 and "Traceback" not in no_redis.stderr, no_redis.stderr
     assert "Redis at redis://127.0.0.1:1/0 is not reachable" in no_redis.stderr
 
