@@ -176,15 +176,22 @@ def _render(farm: Farm, context, job_id: str, task_id: str, token: str, worker: 
     stop = {"why": "", "job": job.get("state")}
 
     def should_stop(frame: int) -> bool:
-        # The job's state as of the last window stored: one round trip per frame, not two.
+        # The job's state as of the last window stored, and whether the task is still this
+        # horse's: one that was stopped (SIGSTOP, a stalled VM) while the reaper gave its task
+        # to another worker went on rendering and left parts in the finished job's folder.
         if STOP_REQUESTED.is_set():
             stop["why"] = "shutdown"
         elif stop["job"] in ("cancelled", "failed", "paused"):
             stop["why"] = stop["job"]
+        elif stop["job"] == "finished":
+            stop["why"] = "stale"
         return bool(stop["why"])
 
     for part in render_window_frames(loaded, spec, plan, window, task.frames, worker=worker,
                                      skip=stored.__contains__, should_stop=should_stop):
+        if state.task(job_id, task_id).get("token") != token:  # taken over while this frame rendered
+            stop["why"] = "stale"
+            break
         store.write_part(part.frame, window.key, part.arrays(), part.meta())
         due, stop["job"] = state.window_stored(job_id, part.frame, window.key, part.meta())
         if due:
@@ -198,6 +205,8 @@ def _render(farm: Farm, context, job_id: str, task_id: str, token: str, worker: 
     if why == "paused":
         state.release(job_id, task_id, token, "pending")
         return "paused"
+    if why == "stale":
+        return "stale"  # the task is another worker's now
     if why:
         state.release(job_id, task_id, token, "cancelled")
         return why

@@ -157,3 +157,26 @@ def test_a_frame_redis_forgot_assembling_is_not_assembled_again_from_dropped_par
     harness.start_worker()
     assert wait_job(state, job_id, 120, harness) == "finished", state.job(job_id).get("reason")
     assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
+
+
+def test_a_stopped_worker_resumed_after_its_task_was_taken_over_writes_nothing(harness, tmp_path):
+    """A worker and its work horse stopped (SIGSTOP: a stalled VM) lose their lease; another
+    worker renders the task and the job finishes. Resumed, the horse went on rendering its chunk
+    and left parts in the finished job's folder for good (found by the reliability helper)."""
+    victim, survivor = harness.start_worker(), harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    job_id = farm.submit(SLOW)
+    state = farm.state
+    wait_for(lambda: running_on(state, job_id, victim.name), 60, "a task mid-way on w1", harness, interval=0.02)
+    stopped = [victim.proc.pid, *victim.horse_pids()]
+    for pid in stopped:
+        os.kill(pid, signal.SIGSTOP)
+    try:
+        assert wait_job(state, job_id, 120, harness) == "finished"
+    finally:
+        for pid in stopped:
+            os.kill(pid, signal.SIGCONT)
+    time.sleep(4)  # the resumed horse's next frame, at most
+    assert not list((job_dir(harness, job_id) / "parts").rglob("*.part"))
+    assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
