@@ -163,7 +163,8 @@ def test_a_stopped_worker_resumed_after_its_task_was_taken_over_writes_nothing(h
     """A worker and its work horse stopped (SIGSTOP: a stalled VM) lose their lease; another
     worker renders the task and the job finishes. Resumed, the horse went on rendering its chunk
     and left parts in the finished job's folder for good (found by the reliability helper)."""
-    victim, survivor = harness.start_worker(), harness.start_worker()
+    victim = harness.start_worker()
+    harness.start_worker()  # the one that takes the task over
     harness.wait_workers_alive()
     farm = harness.farm()
     job_id = farm.submit(SLOW)
