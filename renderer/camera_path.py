@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterator
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
@@ -302,6 +302,15 @@ class CameraPath(_Schema):
         if self.cameras is not None:
             return range(len(self.cameras))
         raise ValueError(f"the frames of scene camera {self.scene_camera!r} come from the scene")
+
+
+def with_given_timing(scene_path: Any, given: CameraPath) -> Any:
+    """A scene camera's path with the `fps` its naming path gives: `frames` and `fps` only
+    default to the scene's animation (DESIGN.md). (`frames` needs nothing here: the naming
+    path's frame_range gives them.)"""
+    if isinstance(scene_path, CameraPath) and "fps" in given.model_fields_set:
+        return scene_path.model_copy(update={"fps": given.fps})
+    return scene_path
 
 
 def _frames_covered(t0: float, t1: float, fps: float) -> tuple[int, int]:

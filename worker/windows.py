@@ -71,7 +71,9 @@ def camera_path_of(spec: JobSpec, scene) -> Any:
         name = path.scene_camera
         if name not in scene.cameras:
             raise ValueError(f"scene has no camera {name!r} (it has {sorted(scene.cameras)})")
-        return _as_path(scene.cameras[name])
+        from renderer.camera_path import with_given_timing
+
+        return with_given_timing(_as_path(scene.cameras[name]), path)
     if scene.cameras:
         return _as_path(next(iter(scene.cameras.values())))
     return orbit_path(scene.bounds())  # as `hiviz render` does

@@ -26,6 +26,7 @@ from renderer.camera_path import (
     camera_at,
     orbit_path,
     parse_camera_path,
+    with_given_timing,
 )
 
 SAMPLES = (1, 4, 16, 64)
@@ -99,7 +100,7 @@ def resolve_camera_path(given: CameraPath | None, scene) -> tuple[CameraPath | C
                 param_hint="--camera",
             )
         name = given.scene_camera
-        return _as_camera_path(scene.cameras[name], name), f"scene camera {name!r}"
+        return with_given_timing(_as_camera_path(scene.cameras[name], name), given), f"scene camera {name!r}"
     if scene.cameras:
         name = next(iter(scene.cameras))
         return _as_camera_path(scene.cameras[name], name), f"scene camera {name!r}"
@@ -185,6 +186,8 @@ def render(
     loaded = _load_scene(scene)
     load_seconds = time.perf_counter() - started
     path, source = resolve_camera_path(given_path, loaded)
+    if frame_numbers is None and given_path is not None and given_path.frames is not None:
+        frame_numbers = given_path.frame_range()  # a scene camera's path may give its own frames
     if frame_numbers is None:
         try:
             frame_numbers = _frames_of(path)

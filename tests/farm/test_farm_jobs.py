@@ -289,3 +289,14 @@ def test_invalid_specs_are_refused_before_anything_is_queued(redis_url):
             JobSpec.model_validate({"scene": "office:1", "frames": [0, 3], **bad})
     rq = redis.Redis.from_url(redis_url)
     assert not rq.keys("hiviz:job:*") and not rq.keys("rq:queue:*")
+
+
+def test_a_scene_cameras_path_gives_the_workers_its_fps():
+    """The farm's side of DESIGN.md's scene_camera defaults: the naming path's fps wins."""
+    scene = load_scene_spec("office:1")
+    spec = JobSpec(scene="office:1", width=48, height=32,
+                   camera={"version": 1, "scene_camera": "walkthrough", "frames": [6, 6], "fps": 12})
+    assert spec.frame_range() == (6, 6)
+    at_24 = JobSpec(scene="office:1", width=48, height=32, frames=(12, 12),
+                    camera={"version": 1, "scene_camera": "walkthrough"})
+    assert camera_for(camera_path_of(spec, scene), 6, 48, 32) == camera_for(camera_path_of(at_24, scene), 12, 48, 32)

@@ -311,3 +311,20 @@ def test_an_out_folder_of_other_files_is_refused_and_loses_nothing(hiviz, scene_
     result = hiviz("render", scene_npz, "--frames", "0-0", "--size", "32x24", "-o", out, check=False)
     assert result.returncode == 1 and "precious.txtisnotafilearenderwrote" in "".join(result.stderr.split())
     assert precious.read_text() == "keep" and (out / "frames" / "0000.exr").exists()
+
+
+def test_a_scene_cameras_path_may_give_its_own_frames_and_fps(hiviz, tmp_path):
+    """DESIGN.md: with scene_camera, frames and fps *default* to the scene's animation. Given,
+    they were ignored: all 48 frames at the scene's 24 fps (found by the CLI-testing helper)."""
+    four = tmp_path / "four.json"
+    four.write_text(json.dumps({"version": 1, "scene_camera": "walkthrough", "frames": [0, 3], "fps": 12}))
+    hiviz("render", "office:1", "--size", "48x32", "--camera", four, "-o", tmp_path / "four")
+    assert len(list((tmp_path / "four" / "frames").glob("*.exr"))) == 4
+    at12, at24 = tmp_path / "at12.json", tmp_path / "at24.json"
+    at12.write_text(json.dumps({"version": 1, "scene_camera": "walkthrough", "frames": [6, 6], "fps": 12}))
+    at24.write_text(json.dumps({"version": 1, "scene_camera": "walkthrough", "frames": [12, 12]}))
+    hiviz("render", "office:1", "--size", "48x32", "--camera", at12, "-o", tmp_path / "at12")
+    hiviz("render", "office:1", "--size", "48x32", "--camera", at24, "-o", tmp_path / "at24")
+    half = images.read_exr(tmp_path / "at12" / "frames" / "0006.exr")
+    full = images.read_exr(tmp_path / "at24" / "frames" / "0012.exr")
+    assert all(np.array_equal(half[k], full[k]) for k in full)  # frame 6 at 12 fps is 0.5 s in
