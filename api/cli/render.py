@@ -150,7 +150,7 @@ def render(
     size: Annotated[str, typer.Option(help="WIDTHxHEIGHT of the full frame")] = "512x512",
     algorithm: Annotated[Algorithm, typer.Option(case_sensitive=False)] = Algorithm.hzb,
     samples: Annotated[int, typer.Option(help="samples per pixel: 1, 4, 16 or 64")] = 1,
-    window: Annotated[int, typer.Option(help="window side in pixels")] = 64,
+    window: Annotated[str, typer.Option(help="window side in pixels (at least 32), or auto")] = "64",
     temporal: Annotated[
         bool,
         typer.Option(
@@ -179,6 +179,9 @@ def render(
         raise typer.BadParameter(f"must be box or cosine (cosine-hump), got {filter}", param_hint="--filter")
     if threads < 1:
         raise typer.BadParameter(f"must be at least 1, got {threads}", param_hint="--threads")
+    if window.strip() != "auto" and not re.fullmatch(r"\s*[0-9]+\s*", window):
+        raise typer.BadParameter(f"a number of pixels or auto, got {window!r}", param_hint="--window")
+    window = "auto" if window.strip() == "auto" else int(window)
     frame_numbers = parse_frames(frames) if frames is not None else None
     given_path = read_camera_file(camera) if camera is not None else None
 
@@ -222,7 +225,7 @@ def render(
 
 
 def _job_spec(scene: str, camera_path: CameraPath | None, frames: range | None, width: int,
-              height: int, algorithm: str, samples: int, filter: str, window: int, chunk: int,
+              height: int, algorithm: str, samples: int, filter: str, window: int | str, chunk: int,
               temporal: bool):
     """The farm's job spec for these arguments: local and farm renders share planner and assembler."""
     from pydantic import ValidationError

@@ -186,7 +186,8 @@ def test_without_a_camera_an_orbit_is_rendered(hiviz, scene_npz, tmp_path):
         (["--samples", "3"], "--samples"),
         (["--frames", "0-10000000"], "at most 1,000,000 frames"),  # ran for hours, growing to GBs
         (["--size", "16385x1"], "--size"),  # was named --width, which is no option
-        (["--frames", "\u0663"], "--frames"),  # an Arabic-Indic digit: \\d took it
+        (["--frames", "\u0663"], "--frames"),  # an Arabic-Indic digit, which \d matched
+        (["--window", "big"], "--window"),
     ],
 )
 def test_bad_parameters_are_refused(hiviz, scene_npz, camera_json, tmp_path, args, message):
@@ -328,3 +329,9 @@ def test_a_scene_cameras_path_may_give_its_own_frames_and_fps(hiviz, tmp_path):
     half = images.read_exr(tmp_path / "at12" / "frames" / "0006.exr")
     full = images.read_exr(tmp_path / "at24" / "frames" / "0012.exr")
     assert all(np.array_equal(half[k], full[k]) for k in full)  # frame 6 at 12 fps is 0.5 s in
+
+
+def test_the_window_may_be_auto_as_in_a_job_spec(hiviz, scene_npz, tmp_path):
+    hiviz("render", scene_npz, "--frames", "0-1", "--size", "96x64", "--window", "auto", "-o", tmp_path / "auto")
+    assert json.loads((tmp_path / "auto" / "plan.json").read_text())["window_size"] >= 32
+    assert len(list((tmp_path / "auto" / "frames").glob("*.exr"))) == 2
