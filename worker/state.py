@@ -248,8 +248,11 @@ class FarmState:
         p = self.r.pipeline(transaction=False)
         p.hsetnx(key, "core", core)
         p.hget(key, "core")
-        pinned = p.execute()[1]
-        return pinned.decode() if isinstance(pinned, bytes) else (pinned or core)
+        return p.execute()[1]
+
+    def task_token(self, job_id: str, task_id: str) -> str | None:
+        """The token the task runs under now (another worker's, once the reaper re-queued it)."""
+        return self.r.hget(self.task_key(job_id, task_id), "token")
 
     def claim(self, job_id: str, task_id: str, token: str, worker: str,
               banned_ok: bool = True) -> str:

@@ -189,7 +189,7 @@ def _render(farm: Farm, context, job_id: str, task_id: str, token: str, worker: 
 
     for part in render_window_frames(loaded, spec, plan, window, task.frames, worker=worker,
                                      skip=stored.__contains__, should_stop=should_stop):
-        if state.task(job_id, task_id).get("token") != token:  # taken over while this frame rendered
+        if state.task_token(job_id, task_id) != token:  # taken over while this frame rendered
             stop["why"] = "stale"
             break
         store.write_part(part.frame, window.key, part.arrays(), part.meta())
@@ -249,17 +249,24 @@ def _assemble(farm: Farm, context, job_id: str, task_id: str, token: str) -> str
     state = farm.state
     job, spec, plan, store = context
     frame = int(task_id[1:])
-    if frame in state.assembled(job_id) or store.frame_assembled(frame):
-        # A retry of an attempt that died after noting it; or Redis lost the note (its last
-        # second of writes, after a crash) while the frame's files, its timing file last, are
-        # stored and its parts dropped: the frame is done either way.
-        state.frame_assembled(job_id, frame)
+    def already_done() -> str:
+        state.frame_assembled(job_id, frame)  # (noted already, unless Redis lost the note)
         state.complete(job_id, task_id, token)
         farm.promote_ready(job_id)  # the finish task, if that attempt died before queueing it
         farm.finish_due(job_id)
         return "assembled"
+
+    if frame in state.assembled(job_id):  # a retry of an attempt that died after noting it
+        return already_done()
     clock = time.perf_counter()
-    parts = [WindowPart.from_stored(*store.read_part(frame, w.key)) for w in plan.windows]
+    try:
+        parts = [WindowPart.from_stored(*store.read_part(frame, w.key)) for w in plan.windows]
+    except FileNotFoundError:
+        # Redis lost the note (its last second of writes, after a crash) while the frame's
+        # files, its timing file last, are stored and its parts dropped.
+        if store.frame_assembled(frame):
+            return already_done()
+        raise
     read_ms = (time.perf_counter() - clock) * 1000
     timings = write_frame(store, spec, plan, frame, parts, float(job["created_at"]))
     state.r.hset(state._k(job_id, "assembly"), str(frame), json.dumps({**timings, "read_ms": read_ms}))

@@ -58,54 +58,34 @@ class JobRequest(JobSpec):
         return value
 
 
-def resolve_scene(ctx: Context, tenant: str, req: JobRequest) -> tuple[str, dict | None]:
-    """The farm's scene string for the request, and the scene's summary when uploaded."""
+def resolve_scene(ctx: Context, tenant: str, req: JobRequest) -> tuple[str, dict]:
+    """The farm's scene string for the request, and the scene's summary: an uploaded scene's,
+    or for a built-in scene its cameras, listed as ingest lists an upload's."""
     builtin = BUILTIN.match(req.scene)
     if builtin:
-        from renderer.scenes import MAX_OFFICE_FLAT_N, MAX_OFFICE_N, TOWER_STORIES
+        from renderer.ingest import camera_summary
+        from renderer.scenes import MAX_OFFICE_FLAT_N, MAX_OFFICE_N, TOWER_STORIES, builtin_cameras
 
         n = int(builtin[2])
         top = {"office": MAX_OFFICE_N, "office-flat": MAX_OFFICE_FLAT_N, "tower": TOWER_STORIES}[builtin[1]]
         if not 1 <= n <= top:
             raise _invalid("scene", f"{builtin[1]}:N needs 1 <= N <= {top}, got {n}")
-        name = (req.camera or {}).get("scene_camera")
-        if name is not None:
-            from renderer.scenes import builtin_cameras
-
-            known = builtin_cameras(req.scene)
-            if name not in known:
-                raise _invalid("camera.scene_camera", f"the scene has no camera {name!r} "
-                               f"(its cameras: {', '.join(map(repr, known))})")
-        return req.scene, None
-    scene = ctx.records.scene(tenant, req.scene)
-    if scene is None:
-        raise _invalid("scene", f"no scene {req.scene}")
-    out = scene_out(ctx, scene)
-    if out.state != "ready":
-        why = f": {out.reason}" if out.reason else " (its ingest is still running)"
-        raise SceneNotReady(f"scene {req.scene} is {out.state}{why}", scene=req.scene,
-                            scene_state=out.state, code=out.code)
-    summary = out.summary.model_dump() if out.summary else {}
+        farm_scene, summary = req.scene, {"cameras": camera_summary(builtin_cameras(req.scene))}
+    else:
+        scene = ctx.records.scene(tenant, req.scene)
+        if scene is None:
+            raise _invalid("scene", f"no scene {req.scene}")
+        out = scene_out(ctx, scene)
+        if out.state != "ready":
+            why = f": {out.reason}" if out.reason else " (its ingest is still running)"
+            raise SceneNotReady(f"scene {req.scene} is {out.state}{why}", scene=req.scene,
+                                scene_state=out.state, code=out.code)
+        farm_scene, summary = pack_ref(scene["sha"]), (out.summary.model_dump() if out.summary else {})
     name = (req.camera or {}).get("scene_camera")
     if name is not None and name not in summary.get("cameras", {}):
         known = ", ".join(map(repr, summary.get("cameras", {}))) or "none"
         raise _invalid("camera.scene_camera", f"the scene has no camera {name!r} (its cameras: {known})")
-    return pack_ref(scene["sha"]), summary
-
-
-def scene_cameras(scene: str, summary: dict | None) -> dict[str, dict]:
-    """The scene's cameras as the scene summary lists them ({name: {"frames": [first, last] or
-    None, ...}}): an uploaded scene's from its summary, a built-in scene's from its paths."""
-    if summary is not None:
-        return summary.get("cameras", {})
-    from renderer.camera_path import parse_camera_path
-    from renderer.scenes import builtin_cameras
-
-    out = {}
-    for name, path in builtin_cameras(scene).items():
-        rng = parse_camera_path(path).frame_range()
-        out[name] = {"frames": [rng.start, rng.stop - 1] if len(rng) else None, "fps": path.get("fps")}
-    return out
+    return farm_scene, summary
 
 
 def _invalid(field: str, message: str) -> InvalidRequest:
@@ -155,7 +135,7 @@ def submit(ctx: Context, tenant: str, req: JobRequest,
             raise InvalidRequest("; ".join(f"{e['path']}: {e['message']}" for e in errors),
                                  errors=errors) from None
         try:
-            spec = spec.with_scene_frames(scene_cameras(req.scene, summary))
+            spec = spec.with_scene_frames(summary.get("cameras", {}))
         except ValueError as exc:
             raise _invalid("frames", str(exc)) from None
         check_size(ctx, spec)

@@ -100,8 +100,8 @@ def add_upload(ctx: Context, tenant: str, upload: Upload) -> tuple[dict[str, str
             raise
     elif ctx.records.retry_failed_blob(upload.sha256, RETRIED_ON_UPLOAD):
         # The same bytes again after an ingest that failed for a reason not theirs (a crash, a
-        # storage error): ingest them again rather than answer the old failure forever.
-        ctx.storage().put_file(upload.path, upload_ref(upload.sha256, upload.suffix), once=True)
+        # storage error): ingest them again rather than answer the old failure forever. The bytes
+        # were stored by the first upload, before its ingest was queued.
         enqueue_ingest(ctx, upload.sha256, upload.suffix, upload.filename)
     if scene:
         return scene, False

@@ -75,13 +75,17 @@ def ingest_bundle(path: str | os.PathLike, out_pack: str | os.PathLike, *,
     return summary
 
 
+def camera_summary(cameras: dict[str, dict]) -> dict[str, dict]:
+    """Each camera path's frames ([first, last], or None for a still camera), fps and key or
+    camera count, by name (a scene summary's `cameras`)."""
+    return {name: {"frames": path.get("frames"), "fps": path.get("fps"),
+                   "count": len(path.get("cameras", path.get("keys", [])))}
+            for name, path in cameras.items()}
+
+
 def scene_summary(scene: Scene) -> dict[str, Any]:
     """What `hiviz inspect` shows: counts, bounds, cameras with frame ranges, warnings."""
-    cameras = {}
-    for name, path in scene.cameras.items():
-        frames = path.get("frames")
-        cameras[name] = {"frames": frames, "fps": path.get("fps"),
-                         "count": len(path.get("cameras", path.get("keys", [])))}
+    cameras = camera_summary(scene.cameras)
     return {
         "name": scene.name,
         "triangles": scene.triangle_count,

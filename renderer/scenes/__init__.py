@@ -78,12 +78,12 @@ def builtin_cameras(spec: str) -> dict[str, dict]:
         raise ValueError(f"not a built-in scene: {spec!r}")
     n = int(match.group(2))
     if match.group(1) == "tower":
-        from renderer.scenes.tower import exterior_camera, interior_camera
+        from renderer.scenes.tower import tower_cameras
 
-        return {"exterior": exterior_camera(n), "interior": interior_camera(n)}
-    from renderer.scenes.office import corridor_camera, walkthrough_path
+        return tower_cameras(n)
+    from renderer.scenes.office import office_cameras
 
-    return {"walkthrough": walkthrough_path(n), "corridor": corridor_camera(n)}
+    return office_cameras(n)
 
 
 def _office(kind: str, arg: str) -> Scene:
@@ -131,24 +131,15 @@ def load_npz_scene(path: str | Path) -> Scene:
         raise ValueError(f"{path}: indices must be (T, 3), got {indices.shape}")
     if not np.issubdtype(indices.dtype, np.integer):
         raise ValueError(f"{path}: indices must be integers, got {indices.dtype}")
-    if not np.issubdtype(positions.dtype, np.floating) and not np.issubdtype(positions.dtype, np.integer) \
-            or positions.dtype == bool:
-        raise ValueError(f"{path}: positions must be real numbers, got {positions.dtype}")
-    # Checked before the cast to 32 bits, which would wrap 2^32 to 0 and -1 to 4294967295.
-    if indices.size and (int(indices.min()) < 0 or int(indices.max()) >= len(positions)):
-        bad = int(indices.min()) if int(indices.min()) < 0 else int(indices.max())
-        raise ValueError(f"{path}: indices must lie in 0..{len(positions) - 1} (the vertices), got {bad}")
     material_ids = arrays.get("material_ids")
-    if material_ids is not None:
-        if not np.issubdtype(material_ids.dtype, np.integer):
-            raise ValueError(f"{path}: material_ids must be integers, got {material_ids.dtype}")
-        if material_ids.size and int(material_ids.min()) < 0:
-            raise ValueError(f"{path}: material_ids must be 0 or more, got {int(material_ids.min())}")
     colors = arrays.get("colors")
     double_sided = bool(np.asarray(arrays["double_sided"]).any()) if "double_sided" in arrays \
         else False
-    return single_mesh_scene(positions, indices, material_ids, colors, double_sided,
-                             name=path.stem)
+    try:
+        return single_mesh_scene(positions, indices, material_ids, colors, double_sided,
+                                 name=path.stem)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def save_npz_scene(path: str | Path, scene: Scene) -> None:

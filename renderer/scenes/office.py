@@ -700,7 +700,7 @@ def office_scene(n: int, column_segments: int = COLUMN_SEGMENTS) -> Scene:
         material_colors=m.material_colors,
         material_double_sided=np.zeros(len(m.material_colors), dtype=bool),
         material_names=list(m.material_names),
-        cameras={"walkthrough": walkthrough_path(n), "corridor": corridor_camera(n)},
+        cameras=office_cameras(n),
         name=f"office:{n}" + ("" if column_segments == COLUMN_SEGMENTS else f" ({column_segments}-sided columns)"),
     )
 
@@ -727,7 +727,7 @@ def office_flat_scene(n: int) -> Scene:
         material_colors=m.material_colors,
         material_double_sided=np.zeros(len(m.material_colors), dtype=bool),
         material_names=list(m.material_names),
-        cameras={"walkthrough": walkthrough_path(n), "corridor": corridor_camera(n)},
+        cameras=office_cameras(n),
         name=f"office-flat:{n}",
     )
 
@@ -787,6 +787,11 @@ def walkthrough_path(n: int, frames: int = 48, fps: int = 24) -> dict:
                          (x + ahead, eye_y - drop, z + gaze), n))
     return {"version": 1, "fps": fps, "frames": [0, frames - 1], "interpolation": "catmull-rom",
             "keys": keys}
+
+
+def office_cameras(n: int) -> dict[str, dict]:
+    """The cameras of office:N and office-flat:N, in order (the first is the default)."""
+    return {"walkthrough": walkthrough_path(n), "corridor": corridor_camera(n)}
 
 
 def corridor_camera(n: int) -> dict:

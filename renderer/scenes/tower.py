@@ -257,7 +257,7 @@ def tower_scene(n: int = STORIES, column_segments: int = COLUMN_SEGMENTS,
         material_colors=colors,
         material_double_sided=np.zeros(len(colors), dtype=bool),
         material_names=[name for name, _ in MATERIALS],
-        cameras={"exterior": exterior_camera(n), "interior": interior_camera(n)},
+        cameras=tower_cameras(n),
         name=f"tower:{n}" + _variant_suffix(column_segments, parts_on_floor),
     )
 
@@ -281,6 +281,11 @@ def _path(eye, target, n: int) -> dict:
            "look_at": [round(float(v), 4) for v in target], "up": [0.0, 1.0, 0.0],
            "fov_y": FOV_Y, "near": NEAR, "far": _far(n)}
     return {"version": 1, "fps": 24, "frames": [0, 0], "interpolation": "linear", "keys": [key]}
+
+
+def tower_cameras(n: int) -> dict[str, dict]:
+    """The cameras of tower:N, in order (the first is the default)."""
+    return {"exterior": exterior_camera(n), "interior": interior_camera(n)}
 
 
 def exterior_camera(n: int) -> dict:

@@ -40,6 +40,14 @@ def running_on(state, job_id: str, worker: str) -> str | None:
     return None
 
 
+def start_slow_job(harness, workers: int = 2):
+    """`workers` workers alive, then the SLOW job submitted: (the workers, the farm's state, job id)."""
+    started = [harness.start_worker() for _ in range(workers)]
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    return started, farm.state, farm.submit(SLOW)
+
+
 def test_sigkilled_worker_task_runs_again_elsewhere_within_the_bound(harness, tmp_path):
     victim, survivor = harness.start_worker(), harness.start_worker()
     harness.wait_workers_alive()
@@ -89,12 +97,7 @@ def test_killed_work_horse_is_retried_at_once(harness, tmp_path):
 
 
 def test_redis_restart_mid_job_loses_nothing(harness, redis_server, tmp_path):
-    for _ in range(2):
-        harness.start_worker()
-    harness.wait_workers_alive()
-    farm = harness.farm()
-    job_id = farm.submit(SLOW)
-    state = farm.state
+    _, state, job_id = start_slow_job(harness)
     wait_for(lambda: windows_done(state, job_id) >= 3, 60, "first windows", harness)
     redis_server.restart()  # SIGTERM: the append-only file is flushed; then read back
     assert wait_job(state, job_id, 120, harness) == "finished"
@@ -139,12 +142,7 @@ def test_a_frame_redis_forgot_assembling_is_not_assembled_again_from_dropped_par
     replica): here, that frame 0 was assembled. Its files are stored, its timing file last, and
     its parts dropped; the reaper re-queued the assembly, which read the parts and failed the
     job for good (found by the reliability helper). The lost writes are reverted by hand."""
-    for _ in range(2):
-        harness.start_worker()
-    harness.wait_workers_alive()
-    farm = harness.farm()
-    job_id = farm.submit(SLOW)
-    state = farm.state
+    _, state, job_id = start_slow_job(harness)
     wait_for(lambda: 0 in state.assembled(job_id), 60, "frame 0 assembled", harness, interval=0.02)
     harness.stop()  # warm: running tasks are handed back
     assert (job_dir(harness, job_id) / "timing" / "0000.json").exists()
@@ -163,12 +161,7 @@ def test_a_stopped_worker_resumed_after_its_task_was_taken_over_writes_nothing(h
     """A worker and its work horse stopped (SIGSTOP: a stalled VM) lose their lease; another
     worker renders the task and the job finishes. Resumed, the horse went on rendering its chunk
     and left parts in the finished job's folder for good (found by the reliability helper)."""
-    victim = harness.start_worker()
-    harness.start_worker()  # the one that takes the task over
-    harness.wait_workers_alive()
-    farm = harness.farm()
-    job_id = farm.submit(SLOW)
-    state = farm.state
+    (victim, _), state, job_id = start_slow_job(harness)  # the other takes the task over
     wait_for(lambda: running_on(state, job_id, victim.name), 60, "a task mid-way on w1", harness, interval=0.02)
     stopped = [victim.proc.pid, *victim.horse_pids()]
     for pid in stopped:

@@ -13,6 +13,14 @@ namespace hiviz {
 
 namespace {
 
+// A face's normal, in double, from its first triangle (whose plane the face takes); zero length
+// for a degenerate face, which covers no sample and orders nothing.
+D3 face_normal(const Prototype& p, const FaceLoop& loop) {
+    const uint8_t* c = loop.corner[0];
+    auto d3 = [&](int k) { const Vec3 f = p.vertex(loop.vertex[c[k]]); return D3{f.x, f.y, f.z}; };
+    return cross(d3(1) - d3(0), d3(2) - d3(0));
+}
+
 // A convex polygon being clipped, with the source (facet) of the edge leaving each vertex.
 struct BuildPoly {
     uint32_t prim;
@@ -121,13 +129,12 @@ public:
                 const Vec3 f = p.vertex(loop.vertex[k]);
                 v[k] = {f.x, f.y, f.z};
             }
-            const uint8_t* c = loop.corner[0];
-            D3 n = cross(v[c[1]] - v[c[0]], v[c[2]] - v[c[0]]);
+            D3 n = face_normal(p, loop);
             const double len = std::sqrt(dot(n, n));
             if (!(len > 0)) continue;  // degenerate: covers no sample, orders nothing
             n = n * (1 / len);
             m_normal[t] = n;
-            m_offset[t] = dot(n, v[c[0]]);
+            m_offset[t] = dot(n, v[loop.corner[0][0]]);
             for (int a = 0; a < loop.n; ++a)  // the face's width: cuts are drawn this long
                 for (int b = a + 1; b < loop.n; ++b) m_size[t] = std::max(m_size[t], std::sqrt(dot(v[b] - v[a], v[b] - v[a])));
             BuildPoly poly{t, {}, {}};
@@ -543,9 +550,7 @@ bool all_faces_degenerate(const Prototype& p) {
     for (uint32_t t = 0; t < p.n_triangles; t += uint32_t(face_triangles(p, t))) {
         const FaceLoop loop = face_loop(p, t);
         if (loop.n == 0) continue;
-        const uint8_t* c = loop.corner[0];
-        auto d3 = [&](int k) { const Vec3 f = p.vertex(loop.vertex[c[k]]); return D3{f.x, f.y, f.z}; };
-        const D3 n = cross(d3(1) - d3(0), d3(2) - d3(0));
+        const D3 n = face_normal(p, loop);
         if (std::sqrt(dot(n, n)) > 0) return false;
     }
     return true;

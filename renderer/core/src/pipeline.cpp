@@ -47,11 +47,7 @@ InstanceView Pipeline::instance_view(uint32_t instance) {
     v.proto = &scene.prototypes[scene.instance_prototype[instance]];
     AffineD m = camera.view * scene.instance_affine(instance);
     v.cam_from_local = m.to_float();
-    AffineD inv = m.inverse();
-    v.eye_local = {float(inv.m[3]), float(inv.m[7]), float(inv.m[11])};
-    const double det = m.det();
-    v.mirrored = det < 0;
-    v.singular = !(det != 0) || !(std::isfinite(v.eye_local.x) && std::isfinite(v.eye_local.y) && std::isfinite(v.eye_local.z));
+    set_eye_and_handedness(v, m);
     set_local_planes(v, m);
     return v;
 }

@@ -35,6 +35,17 @@ struct InstanceView {
     float plane_d[6];
 };
 
+// The view's eye in local space, handedness and singularity, from camera-from-local `m` (hzb's
+// and tiling's views alike).
+inline void set_eye_and_handedness(InstanceView& v, const AffineD& m) {
+    const AffineD inv = m.inverse();
+    v.eye_local = {float(inv.m[3]), float(inv.m[7]), float(inv.m[11])};
+    const double det = m.det();
+    v.mirrored = det < 0;
+    v.singular = !(det != 0) || !(std::isfinite(v.eye_local.x) && std::isfinite(v.eye_local.y) &&
+                                  std::isfinite(v.eye_local.z));
+}
+
 class Pipeline {
 public:
     Pipeline(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options);

@@ -312,15 +312,10 @@ private:
         v.proto = &m_scene.prototypes[m_scene.instance_prototype[instance]];
         const AffineD m = m_camera.view * m_scene.instance_affine(instance);
         v.cam_from_local = m.to_float();
-        const AffineD inv = m.inverse();
-        v.eye_local = {float(inv.m[3]), float(inv.m[7]), float(inv.m[11])};
-        const double det = m.det();
-        v.mirrored = det < 0;
+        set_eye_and_handedness(v, m);
         v.similar = m.is_similarity();
-        v.singular = !(det != 0) || !(std::isfinite(v.eye_local.x) && std::isfinite(v.eye_local.y) && std::isfinite(v.eye_local.z));
         return v;
     }
-
 
     void visit_kd(uint32_t index) {
         const InstanceKdNode& n = m_tiling.kd_nodes()[index];
