@@ -63,10 +63,12 @@ def check_out_dir(out: Path) -> None:
 
 
 def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = True,
-                 processes: int | None = None, report: bool = True) -> dict:
+                 processes: int | None = None, report: bool = True, scene=None) -> dict:
     """Render the job into `out_dir` (frames/, work/, stats/, windows.json, report.html, ...).
 
-    Returns the job record written to `out_dir/job.json`.
+    `scene`: the `renderer.scene.Scene` that `spec.scene` names, when the caller has loaded it
+    already (a scene file is then not parsed twice). Returns the job record written to
+    `out_dir/job.json`.
     """
     global _POOL_SCENE
     settings = get_settings()
@@ -80,8 +82,11 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
         store.storage.delete(name)
     plan = plan_job(spec, workers=processes)
     t0 = time.time()
-    _POOL_SCENE = load_scene(spec.scene, Storage(settings.storage_url, settings.storage_options),
-                             settings.cache_dir)
+    if scene is not None:
+        _POOL_SCENE = LoadedScene(scene, scene.to_core(), spec.scene)
+    else:
+        _POOL_SCENE = load_scene(spec.scene, Storage(settings.storage_url, settings.storage_options),
+                                 settings.cache_dir)
     prepare_process(_POOL_SCENE.core, spec.algorithm)  # the pool's processes inherit it
     store.storage.write_json("plan.json", plan.to_json())
 

@@ -18,6 +18,7 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console
 
+from api.cli.scene_files import ROOT_OPTION, root_hint
 from renderer.camera import Camera
 from renderer.camera_path import (
     MAX_FRAMES,
@@ -28,6 +29,7 @@ from renderer.camera_path import (
     parse_camera_path,
     with_given_timing,
 )
+from renderer.scenes import is_procedural, load_scene_spec
 
 SAMPLES = (1, 4, 16, 64)
 console = Console(stderr=True)
@@ -119,13 +121,11 @@ def _frames_of(path: CameraPath | Camera) -> range:
     return path.frame_range()
 
 
-def _load_scene(spec: str):
-    from renderer.scenes import load_scene_spec
-
+def _load_scene(spec: str, root: Path | None):
     try:
-        return load_scene_spec(spec)
+        return load_scene_spec(spec, root=root)
     except (ValueError, OSError, KeyError) as exc:
-        raise typer.BadParameter(str(exc), param_hint="SCENE") from None
+        raise typer.BadParameter(str(exc) + root_hint(exc), param_hint="SCENE") from None
 
 
 def render(
@@ -166,6 +166,7 @@ def render(
         str | None,
         typer.Option(help="redis://HOST:PORT of a farm to submit to (default $HIVIZ_REDIS_URL)"),
     ] = None,
+    root: Annotated[Path | None, ROOT_OPTION] = None,
 ) -> None:
     """Render frames of a camera path to OUT/ (frames, work, stats, windows.json, report.html)."""
     width, height = parse_size(size)
@@ -185,8 +186,13 @@ def render(
     frame_numbers = parse_frames(frames) if frames is not None else None
     given_path = read_camera_file(camera) if camera is not None else None
 
+    redis_url = farm or os.environ.get("HIVIZ_REDIS_URL")
+    if root is not None and redis_url:
+        raise typer.BadParameter("the farm's workers read a scene file on their own, without it: "
+                                 "make a pack with `hiviz ingest SCENE --root DIR -o scene.pack` and "
+                                 "render that", param_hint="--root")
     started = time.perf_counter()
-    loaded = _load_scene(scene)
+    loaded = _load_scene(scene, root)
     load_seconds = time.perf_counter() - started
     path, source = resolve_camera_path(given_path, loaded)
     if frame_numbers is None and given_path is not None and given_path.frames is not None:
@@ -199,7 +205,6 @@ def render(
 
     spec = _job_spec(scene, given_path, frame_numbers, width, height, algorithm.value, samples,
                      filter, window, chunk, temporal)
-    redis_url = farm or os.environ.get("HIVIZ_REDIS_URL")
     console.print(f"[bold]{scene}[/]: {loaded.triangle_count:,} triangles in "
                   f"{loaded.instance_count:,} instances (loaded in {load_seconds:.2f} s)")
     console.print(f"camera: {source}")
@@ -213,7 +218,10 @@ def render(
         else:
             from worker.local import render_local
 
-            render_local(spec, out, progress=True, processes=threads)
+            # A scene file is not parsed again; a built-in scene comes from the host's pack cache,
+            # which keeps its tiling structures (worker.scenes.builtin_pack).
+            render_local(spec, out, progress=True, processes=threads,
+                         scene=None if is_procedural(scene) else loaded)
     except (ValueError, RuntimeError, OSError) as exc:
         console.print(f"[red]error:[/] {exc}")
         raise typer.Exit(1) from None

@@ -16,6 +16,8 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from api.cli.scene_files import ROOT_OPTION, root_hint
+
 console = Console(stderr=True)
 out = Console()
 
@@ -25,7 +27,7 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
-def _summary_of(spec: str) -> dict[str, Any]:
+def _summary_of(spec: str, root: Path | None = None) -> dict[str, Any]:
     from renderer.ingest import IngestError, scene_summary
     from renderer.pack import PackFormatError, read_pack_header
 
@@ -49,15 +51,16 @@ def _summary_of(spec: str) -> dict[str, Any]:
     from renderer.scenes import load_scene_spec
 
     try:
-        return scene_summary(load_scene_spec(spec))
+        return scene_summary(load_scene_spec(spec, root=root))
     except (IngestError, ValueError) as exc:
-        _fail(str(exc))
+        _fail(str(exc) + root_hint(exc))
 
 
 def inspect(scene: Annotated[str, typer.Argument(help="scene file, .pack, or office:N")],
-            as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False) -> None:
+            as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+            root: Annotated[Path | None, ROOT_OPTION] = None) -> None:
     """Triangles, prototypes, instances, materials, bounds, cameras and warnings of a scene."""
-    summary = _summary_of(scene)
+    summary = _summary_of(scene, root)
     if as_json:
         out.print_json(json.dumps(summary))
         return
@@ -84,14 +87,15 @@ def ingest(bundle: Annotated[Path, typer.Argument(help=".glb .gltf .usd* .zip bu
            output: Annotated[Path, typer.Option("-o", "--output", help="scene pack to write")],
            fps: Annotated[float, typer.Option(help="fps to sample glTF camera animations")] = 24.0,
            as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")]
-           = False) -> None:
+           = False,
+           root: Annotated[Path | None, ROOT_OPTION] = None) -> None:
     """Parse an (untrusted) bundle in a sandbox, build its octrees, write a scene pack."""
     from renderer.ingest import IngestError, ingest_bundle
 
     try:
-        summary = ingest_bundle(bundle, output, fps=fps)
+        summary = ingest_bundle(bundle, output, fps=fps, **({} if root is None else {"root": root}))
     except IngestError as exc:
-        _fail(f"{exc} [{exc.code}]")
+        _fail(f"{exc} [{exc.code}]{root_hint(exc)}")
     if as_json:
         out.print_json(json.dumps(summary, default=str))
         return

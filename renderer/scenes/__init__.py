@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import zipfile
 from pathlib import Path
@@ -28,6 +27,8 @@ MAX_OFFICE_FLAT_N = 10
 TOWER_STORIES = 408  # renderer.scenes.tower.STORIES, kept here so parsing a spec imports nothing
 
 INGEST_SUFFIXES = (".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz", ".zip", ".pack")
+# The single files whose references are read from the folders around them (not archives).
+SCENE_FILE_SUFFIXES = (".glb", ".gltf", ".usd", ".usda", ".usdc")
 
 ACCEPTED = (f"office:N (1 <= N <= {MAX_OFFICE_N}), office-flat:N (1 <= N <= {MAX_OFFICE_FLAT_N}), "
             f"tower:N (1 <= N <= {TOWER_STORIES} stories), "
@@ -37,34 +38,37 @@ ACCEPTED = (f"office:N (1 <= N <= {MAX_OFFICE_N}), office-flat:N (1 <= N <= {MAX
 _PROCEDURAL = re.compile(r"^(office|office-flat|tower):(.*)$")
 
 
-def load_scene_spec(spec: str) -> Scene:
-    """The scene a user names with `spec` (see the module docstring); ValueError if unknown."""
+def is_procedural(spec: str) -> bool:
+    """Whether `spec` names a generated scene (`office:N`, `office-flat:N`, `tower:N`)."""
+    return isinstance(spec, str) and bool(_PROCEDURAL.match(spec.strip()))
+
+
+def load_scene_spec(spec: str, root: str | Path | None = None) -> Scene:
+    """The scene a user names with `spec` (see the module docstring); ValueError if unknown.
+
+    `root`: for a single glTF or USD file, the folder its references may reach (default: the
+    file's own folder), e.g. an asset library whose layers share a `../_common/`."""
     if not isinstance(spec, str) or not spec.strip():
         raise ValueError(f"empty scene spec; accepted: {ACCEPTED}")
     spec = spec.strip()
+    path = Path(spec)
+    if root is not None and path.suffix.lower() not in SCENE_FILE_SUFFIXES:
+        raise ValueError(f"a root folder applies to a glTF or USD file, not to {spec!r}")
     match = _PROCEDURAL.match(spec)
     if match and match.group(1) == "tower":
         return _tower(match.group(2))
     if match:
         return _office(match.group(1), match.group(2))
 
-    path = Path(spec)
     suffix = path.suffix.lower()
     if suffix == ".npz":
         return load_npz_scene(path)
     if suffix in INGEST_SUFFIXES:
-        # Hook for the ingestion engineer: glTF / USD / bundles / scene packs.
-        if importlib.util.find_spec("renderer.ingest") is None:
-            raise ValueError(f"cannot load {spec!r}: ingestion not available yet (renderer.ingest)")
         from renderer import ingest
-
-        if not hasattr(ingest, "load_scene_file"):
-            raise ValueError(f"cannot load {spec!r}: ingestion not available yet "
-                             "(renderer.ingest has no load_scene_file)")
         from renderer.ingest.errors import IngestError
 
         try:
-            return ingest.load_scene_file(path)
+            return ingest.load_scene_file(path, **({} if root is None else {"root": root}))
         except IngestError as exc:  # callers of a spec handle ValueError; the code stays in __cause__
             raise ValueError(f"{spec}: {exc}") from exc
     raise ValueError(f"unknown scene spec {spec!r}; accepted: {ACCEPTED}")

@@ -8,6 +8,7 @@ from typer.testing import CliRunner
 
 from api.cli import _register_all, app
 from renderer.pack import open_pack
+from tests.ingest.library import library_with_shared_buffer
 
 _register_all()
 runner = CliRunner()
@@ -39,3 +40,26 @@ def test_ingest_refusal_exits_2_with_the_reason(data, tmp_path):
     assert result.exit_code == 2
     assert "out of range" in result.output and "invalid_geometry" in result.output
     assert not (tmp_path / "s.pack").exists()
+
+
+def test_root_lets_a_local_scene_reach_its_library_and_no_further(tmp_path):
+    scene = library_with_shared_buffer(tmp_path / "library")
+    refused = runner.invoke(app, ["inspect", str(scene)])
+    assert refused.exit_code == 2
+    assert "outside the bundle" in refused.output and "--root" in refused.output
+    # A root below the shared folder still confines the references.
+    inner = runner.invoke(app, ["inspect", str(scene), "--root", str(scene.parent)])
+    assert inner.exit_code == 2 and "outside the bundle" in inner.output
+
+    result = runner.invoke(app, ["inspect", str(scene), "--root", str(tmp_path / "library"), "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["triangles"] == 1
+    result = runner.invoke(app, ["ingest", str(scene), "--root", str(tmp_path / "library"),
+                                 "-o", str(tmp_path / "tri.pack")])
+    assert result.exit_code == 0, result.output
+    assert open_pack(tmp_path / "tri.pack")[0].triangle_count == 1
+    # The scene file must lie under its root.
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    outside = runner.invoke(app, ["inspect", str(scene), "--root", str(elsewhere)])
+    assert outside.exit_code == 2 and "not inside the bundle root" in outside.output
