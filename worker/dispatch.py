@@ -117,13 +117,24 @@ class Farm:
     # -- control ---------------------------------------------------------------------------
     def cancel(self, job_id: str) -> bool:
         """Outstanding tasks become no-ops (and leave the queues); running ones stop at their
-        next frame."""
+        next frame. The rendered windows of frames not yet stitched are deleted: a cancelled job
+        never runs again. (Frames already written stay, to download.)"""
         if not self.state.set_job_state(job_id, "cancelled", reason="cancelled by user"):
             return False
         self._drop_queued(job_id)
         self._write_state(job_id, "cancelled")
         self.mark_inactive(job_id)
+        self.drop_parts(job_id)
         return True
+
+    def drop_parts(self, job_id: str) -> None:
+        """Delete the job's unstitched windows (`parts/`). A task still rendering when its job
+        was cancelled calls this again after its last window is stored."""
+        self.job_store(job_id).storage.delete("parts")
+
+    def job_store(self, job_id: str) -> JobStore:
+        """The job's results store, at the storage its submitter gave it."""
+        return self.store(job_id, self.state.r.hget(self.state.job_key(job_id), "storage_url"))
 
     def pause(self, job_id: str) -> bool:
         return self.state.set_job_state(job_id, "paused", expect=("queued", "running"))
@@ -197,7 +208,7 @@ class Farm:
                 continue  # already gone or running: the token fence makes it a no-op
 
     def _write_state(self, job_id: str, state: str) -> None:
-        store = self.store(job_id)
+        store = self.job_store(job_id)
         try:
             data = store.storage.read_json("job.json")
         except FileNotFoundError:

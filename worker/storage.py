@@ -180,7 +180,10 @@ class Storage:
 
     def delete(self, rel: str, recursive: bool = True) -> None:
         if self.exists(rel):
-            self.fs.rm(self.path(rel), recursive=recursive)
+            try:
+                self.fs.rm(self.path(rel), recursive=recursive)
+            except FileNotFoundError:
+                pass  # deleted meanwhile by another process (two horses dropping parts/)
 
     def get_file(self, rel: str, local_path: str | Path) -> None:
         self.fs.get_file(self.path(rel), str(local_path))

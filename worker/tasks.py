@@ -209,6 +209,8 @@ def _render(farm: Farm, context, job_id: str, task_id: str, token: str, worker: 
         return "stale"  # the task is another worker's now
     if why:
         state.release(job_id, task_id, token, "cancelled")
+        if why == "cancelled":
+            farm.drop_parts(job_id)  # this horse's last window may have followed cancel's delete
         return why
     state.complete(job_id, task_id, token)
     return "done"
@@ -297,5 +299,7 @@ def _finish(farm: Farm, context, job_id: str, token: str) -> str:
 
 
 def _job_failed(farm: Farm, job_id: str) -> None:
-    farm._write_state(job_id, "failed")
+    # The job's state as the farm records it: a task failing for good under a job already
+    # cancelled (its parts deleted under an assembly) leaves the job cancelled, in job.json too.
+    farm._write_state(job_id, farm.state.job_state(job_id) or "failed")
     farm.mark_inactive(job_id)

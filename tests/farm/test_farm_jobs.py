@@ -111,6 +111,11 @@ def test_cancel_stops_queued_and_running_tasks(harness, tmp_path):
     rq = redis.Redis.from_url(harness.redis_url)
     assert sum(rq.llen(f"rq:queue:{q}") for q in ALL_QUEUES) == 0
     assert job_json(storage_root(harness), job_id)["state"] == "cancelled"
+    # Its unstitched windows are deleted (it never runs again); its stitched frames stay.
+    folder = storage_root(harness) / "jobs" / job_id
+    assert (folder / "job.json").exists() and not any((folder / "parts").rglob("*.part"))
+    assembled = state.assembled(job_id)
+    assert all((folder / "frames" / f"{f:04d}.exr").exists() for f in assembled)
 
 
 def test_pause_holds_the_job_and_resume_finishes_it_identically(harness, tmp_path):
