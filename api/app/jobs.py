@@ -83,8 +83,10 @@ def resolve_scene(ctx: Context, tenant: str, req: JobRequest) -> tuple[str, dict
         farm_scene, summary = pack_ref(scene["sha"]), (out.summary.model_dump() if out.summary else {})
     name = (req.camera or {}).get("scene_camera")
     if name is not None and name not in summary.get("cameras", {}):
-        known = ", ".join(map(repr, summary.get("cameras", {}))) or "none"
-        raise _invalid("camera.scene_camera", f"the scene has no camera {name!r} (its cameras: {known})")
+        from renderer.ingest import no_such_camera
+
+        raise _invalid("camera.scene_camera",
+                       no_such_camera(name, summary.get("cameras", {}), summary.get("warnings", [])))
     return farm_scene, summary
 
 

@@ -96,11 +96,10 @@ def resolve_camera_path(given: CameraPath | None, scene) -> tuple[CameraPath | C
         return given, "--camera"
     if given is not None:
         if given.scene_camera not in scene.cameras:
-            known = ", ".join(map(repr, scene.cameras)) or "none"
-            raise typer.BadParameter(
-                f"the scene has no camera {given.scene_camera!r} (its cameras: {known})",
-                param_hint="--camera",
-            )
+            from renderer.ingest import no_such_camera
+
+            raise typer.BadParameter(no_such_camera(given.scene_camera, scene.cameras, scene.warnings),
+                                     param_hint="--camera")
         name = given.scene_camera
         return with_given_timing(_as_camera_path(scene.cameras[name], name), given), f"scene camera {name!r}"
     if scene.cameras:

@@ -10,6 +10,8 @@ from pathlib import Path
 from tests.api import bundles
 from tests.api.conftest import MAX_INFLIGHT, SMALL_JOB, wait_for, wait_job
 
+DATA = Path(__file__).parents[1] / "data" / "ingest"
+
 LONG_JOB = {**SMALL_JOB, "frames": [0, 23], "chunk": 1}  # 96 render tasks of one window-frame
 
 
@@ -85,6 +87,20 @@ def test_unknown_scene_and_missing_scene_camera(tenant, workers):
     assert response.status_code == 422
     assert response.json()["errors"][0]["path"] == "body.camera.scene_camera"
     assert "'Cam'" in response.json()["detail"]
+
+
+def test_naming_a_skipped_scene_camera_says_why_it_was_skipped(tenant, workers):
+    """Khronos' Cameras.gltf has a perspective camera0 and an orthographic camera1, which
+    ingest skips with a warning: naming camera1 said only that there is no such camera."""
+    folder = DATA / "gltf-khronos" / "Cameras"
+    bundle = bundles.zip_of({name: (folder / name).read_bytes() for name in ("Cameras.gltf", "simpleSquare.bin")})
+    scene = tenant.post("/v1/scenes", content=bundle, params={"filename": "Cameras.zip", "wait": 60},
+                        headers={"Content-Type": "application/octet-stream"}).json()
+    assert scene["state"] == "ready", scene
+    response = tenant.post("/v1/jobs", json={"scene": scene["id"], "frames": [0, 0],
+                                             "camera": {"version": 1, "scene_camera": "camera1"}})
+    assert response.status_code == 422
+    assert "orthographic cameras are not supported" in response.json()["detail"]
 
 
 def test_a_scene_cameras_frames_come_from_the_scene_when_the_job_gives_none(tenant, workers):

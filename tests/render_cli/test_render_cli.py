@@ -1,6 +1,7 @@
 """`hiviz render` run as a user runs it: a subprocess writing real files."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
@@ -356,3 +357,12 @@ def test_root_lets_a_scene_file_read_its_library(hiviz, tmp_path):
     farm = hiviz("render", shared, *args, "--root", tmp_path / "library", "--farm", "redis://127.0.0.1:1",
                  "-o", tmp_path / "farm", check=False)
     assert farm.returncode == 2 and "hiviz ingest" in " ".join(farm.stderr.split())
+
+
+def test_naming_a_skipped_scene_camera_says_why(hiviz, tmp_path):
+    cameras = Path(__file__).parents[1] / "data" / "ingest" / "gltf-khronos" / "Cameras" / "Cameras.gltf"
+    named = tmp_path / "camera1.json"
+    named.write_text(json.dumps({"version": 1, "scene_camera": "camera1"}))
+    result = hiviz("render", cameras, "--camera", named, "--frames", "0", "-o", tmp_path / "out", check=False)
+    assert result.returncode == 2
+    assert "orthographic cameras are not supported" in " ".join(result.stderr.replace("│", " ").split())
