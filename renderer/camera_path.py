@@ -586,3 +586,60 @@ def orbit_path(
             )
         )
     return CameraPath(version=1, fps=fps, frames=(0, frames - 1), cameras=cameras)
+
+
+# --- which camera a render uses ------------------------------------------------------------------
+
+
+class UnknownSceneCamera(ValueError):
+    """A camera path names a scene camera the scene does not have."""
+
+
+def no_such_camera(name: str, cameras, warnings=()) -> str:
+    """Why a scene camera named `name` cannot be used: the names there are, and what ingest said
+    of a camera of that name (an orthographic one is skipped)."""
+    known = ", ".join(map(repr, cameras)) or "none"
+    said = [w for w in warnings if w.startswith(f"camera {name!r}")]
+    return (f"the scene has no camera {name!r} (its cameras: {known})"
+            + (f"; when the scene was read: {said[0]}" if said else ""))
+
+
+def choose_camera(given: CameraPath | None, scene) -> tuple[CameraPath | Camera, str]:
+    """The camera path `hiviz render` and the farm's workers render, and where it comes from: a
+    given path; the scene camera it names, whose frames and fps it may override (DESIGN.md); else
+    the scene's first camera; else one orbit around the scene's bounds. A scene camera without
+    animation is a fixed `Camera`. Raises UnknownSceneCamera, or CameraPathError for a scene
+    camera that is not a valid path."""
+    if given is not None and given.scene_camera is None:
+        return given, "the given camera path"
+    if given is not None:
+        name = given.scene_camera
+        if name not in scene.cameras:
+            raise UnknownSceneCamera(no_such_camera(name, scene.cameras, getattr(scene, "warnings", ())))
+        return with_given_timing(_scene_camera(scene, name), given), f"scene camera {name!r}"
+    if scene.cameras:
+        name = next(iter(scene.cameras))
+        return _scene_camera(scene, name), f"scene camera {name!r}"
+    return orbit_path(scene.bounds()), "an orbit around the scene's bounds"
+
+
+def _scene_camera(scene, name: str) -> CameraPath | Camera:
+    value = scene.cameras[name]
+    if isinstance(value, (CameraPath, Camera)):
+        return value
+    try:
+        return parse_camera_path(value)
+    except CameraPathError as exc:
+        raise CameraPathError([(f"scene camera {name!r}: {where}", why) for where, why in exc.errors]) from None
+
+
+def camera_of(path: CameraPath | Camera, frame: int, width: int, height: int) -> Camera:
+    """Frame `frame`'s camera of a chosen path (a fixed `Camera` is the same every frame)."""
+    if isinstance(path, Camera):
+        return path.with_size(width, height)
+    return camera_at(path, frame, width, height)
+
+
+def frames_of(path: CameraPath | Camera) -> range:
+    """A chosen path's frames (a fixed `Camera`: frame 0 alone)."""
+    return range(1) if isinstance(path, Camera) else path.frame_range()

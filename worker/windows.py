@@ -60,40 +60,10 @@ class WindowPart:
 
 
 def camera_path_of(spec: JobSpec, scene) -> Any:
-    """The job's camera path: given inline, named in the scene, or the scene's first camera,
-    else one orbit around the scene's bounds."""
-    from renderer.camera_path import orbit_path, parse_camera_path
+    """The job's camera path, chosen as `hiviz render` chooses it (renderer.camera_path)."""
+    from renderer.camera_path import choose_camera, parse_camera_path
 
-    if spec.camera is not None:
-        path = parse_camera_path(spec.camera)
-        if path.scene_camera is None:
-            return path
-        name = path.scene_camera
-        if name not in scene.cameras:
-            raise ValueError(f"scene has no camera {name!r} (it has {sorted(scene.cameras)})")
-        from renderer.camera_path import with_given_timing
-
-        return with_given_timing(_as_path(scene.cameras[name]), path)
-    if scene.cameras:
-        return _as_path(next(iter(scene.cameras.values())))
-    return orbit_path(scene.bounds())  # as `hiviz render` does
-
-
-def _as_path(value):
-    """A camera path, or a fixed `Camera` (a scene camera without animation)."""
-    from renderer.camera import Camera
-    from renderer.camera_path import CameraPath, parse_camera_path
-
-    return value if isinstance(value, (CameraPath, Camera)) else parse_camera_path(value)
-
-
-def camera_for(path, frame: int, width: int, height: int):
-    from renderer.camera import Camera
-    from renderer.camera_path import camera_at
-
-    if isinstance(path, Camera):
-        return path.with_size(width, height)
-    return camera_at(path, frame, width, height)
+    return choose_camera(None if spec.camera is None else parse_camera_path(spec.camera), scene)[0]
 
 
 def render_options(spec: JobSpec):
@@ -109,6 +79,7 @@ def render_window_frames(loaded: LoadedScene, spec: JobSpec, plan: Plan, window:
                          should_stop: Callable[[int], bool] = lambda f: False) -> Iterator[WindowPart]:
     """Yield the window's part for each frame in order; `skip` frames already stored, stop
     before a frame when `should_stop` says so (cancel, pause, shutdown)."""
+    from renderer.camera_path import camera_of
     from renderer.render import render_window
 
     path = camera_path_of(spec, loaded.scene)
@@ -131,11 +102,11 @@ def render_window_frames(loaded: LoadedScene, spec: JobSpec, plan: Plan, window:
             # The image itself would be the same without it (seed 2.3 changes no pixel).
             previous = None
             for earlier in frames[:i]:
-                warm = render_window(loaded.core, camera_for(path, earlier, plan.width, plan.height),
+                warm = render_window(loaded.core, camera_of(path, earlier, plan.width, plan.height),
                                      rect, opts, previous=previous)
                 previous = warm.visible
         broken = False
-        camera = camera_for(path, frame, plan.width, plan.height)
+        camera = camera_of(path, frame, plan.width, plan.height)
         start = time.time()
         t0 = time.perf_counter()
         res = render_window(loaded.core, camera, rect, opts,

@@ -83,7 +83,7 @@ def resolve_scene(ctx: Context, tenant: str, req: JobRequest) -> tuple[str, dict
         farm_scene, summary = pack_ref(scene["sha"]), (out.summary.model_dump() if out.summary else {})
     name = (req.camera or {}).get("scene_camera")
     if name is not None and name not in summary.get("cameras", {}):
-        from renderer.ingest import no_such_camera
+        from renderer.camera_path import no_such_camera
 
         raise _invalid("camera.scene_camera",
                        no_such_camera(name, summary.get("cameras", {}), summary.get("warnings", [])))

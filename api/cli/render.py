@@ -13,7 +13,7 @@ import re
 import time
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -24,10 +24,10 @@ from renderer.camera_path import (
     MAX_FRAMES,
     CameraPath,
     CameraPathError,
-    camera_at,
-    orbit_path,
+    UnknownSceneCamera,
+    choose_camera,
+    frames_of,
     parse_camera_path,
-    with_given_timing,
 )
 from renderer.scenes import is_procedural, load_scene_spec
 
@@ -70,15 +70,6 @@ def parse_frames(text: str) -> range:
     return range(first, last + 1)
 
 
-def _as_camera_path(value: Any, name: str) -> CameraPath | Camera:
-    if isinstance(value, (CameraPath, Camera)):
-        return value
-    try:
-        return parse_camera_path(value)
-    except CameraPathError as exc:
-        raise typer.BadParameter(f"scene camera {name!r}: {exc}", param_hint="SCENE") from None
-
-
 def read_camera_file(camera_file: Path) -> CameraPath:
     try:
         return parse_camera_path(camera_file.read_bytes())
@@ -91,33 +82,14 @@ def read_camera_file(camera_file: Path) -> CameraPath:
 
 
 def resolve_camera_path(given: CameraPath | None, scene) -> tuple[CameraPath | Camera, str]:
-    """The camera to render and its source: --camera, the scene's first camera, or an orbit."""
-    if given is not None and given.scene_camera is None:
-        return given, "--camera"
-    if given is not None:
-        if given.scene_camera not in scene.cameras:
-            from renderer.ingest import no_such_camera
-
-            raise typer.BadParameter(no_such_camera(given.scene_camera, scene.cameras, scene.warnings),
-                                     param_hint="--camera")
-        name = given.scene_camera
-        return with_given_timing(_as_camera_path(scene.cameras[name], name), given), f"scene camera {name!r}"
-    if scene.cameras:
-        name = next(iter(scene.cameras))
-        return _as_camera_path(scene.cameras[name], name), f"scene camera {name!r}"
-    return orbit_path(scene.bounds()), "an orbit around the scene's bounds"
-
-
-def _camera_for(path: CameraPath | Camera, frame: int, width: int, height: int) -> Camera:
-    if isinstance(path, Camera):
-        return path.with_size(width, height)
-    return camera_at(path, frame, width, height)
-
-
-def _frames_of(path: CameraPath | Camera) -> range:
-    if isinstance(path, Camera):
-        return range(1)
-    return path.frame_range()
+    """The camera to render and its source, chosen as the farm's workers choose it."""
+    try:
+        path, source = choose_camera(given, scene)
+    except UnknownSceneCamera as exc:
+        raise typer.BadParameter(str(exc), param_hint="--camera") from None
+    except CameraPathError as exc:
+        raise typer.BadParameter(str(exc), param_hint="SCENE") from None
+    return path, "--camera" if source == "the given camera path" else source
 
 
 def _load_scene(spec: str, root: Path | None):
@@ -198,7 +170,7 @@ def render(
         frame_numbers = given_path.frame_range()  # a scene camera's path may give its own frames
     if frame_numbers is None:
         try:
-            frame_numbers = _frames_of(path)
+            frame_numbers = frames_of(path)
         except ValueError as exc:
             raise typer.BadParameter(f"{exc}: give --frames", param_hint="--frames") from None
 

@@ -20,8 +20,7 @@ from renderer.ingest.errors import IngestError
 from renderer.ingest.limits import IngestLimits
 from renderer.scene import Scene
 
-__all__ = ["IngestError", "IngestLimits", "ingest_bundle", "load_scene_file", "no_such_camera",
-           "scene_summary"]
+__all__ = ["IngestError", "IngestLimits", "ingest_bundle", "load_scene_file", "scene_summary"]
 
 _OPTIONS = ("fps", "time", "root", "correct_layer_units")
 
@@ -82,15 +81,6 @@ def camera_summary(cameras: dict[str, dict]) -> dict[str, dict]:
     return {name: {"frames": path.get("frames"), "fps": path.get("fps"),
                    "count": len(path.get("cameras", path.get("keys", [])))}
             for name, path in cameras.items()}
-
-
-def no_such_camera(name: str, cameras, warnings=()) -> str:
-    """Why a scene camera named `name` cannot be used: the names there are, and what ingest said
-    of a camera of that name (an orthographic one is skipped)."""
-    known = ", ".join(map(repr, cameras)) or "none"
-    said = [w for w in warnings if w.startswith(f"camera {name!r}")]
-    return (f"the scene has no camera {name!r} (its cameras: {known})"
-            + (f"; when the scene was read: {said[0]}" if said else ""))
 
 
 def scene_summary(scene: Scene) -> dict[str, Any]:

@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 import redis
 
+from renderer.camera_path import camera_of
 from renderer.outputs import FrameImages, write_outputs
 from renderer.pack import write_pack
 from renderer.render import render_frame
@@ -31,7 +32,7 @@ from tests.farm.helpers import (
 from worker.client import submit_and_follow
 from worker.dispatch import ALL_QUEUES
 from worker.spec import JobSpec
-from worker.windows import camera_for, camera_path_of, render_options
+from worker.windows import camera_path_of, render_options
 from worker.workerproc import RedisPolicyError, check_redis_policy
 
 # Slow enough per task (about 1 s) that a job can be caught mid-way.
@@ -64,7 +65,7 @@ def test_two_workers_render_a_scene_pack_bit_identical_to_local_and_whole_frames
     whole = tmp_path / "whole"
     path = camera_path_of(spec, scene)
     for f in range(12):
-        result = render_frame(core, camera_for(path, f, 64, 64), render_options(spec))
+        result = render_frame(core, camera_of(path, f, 64, 64), render_options(spec))
         write_outputs(whole, f, FrameImages.of(result), [])
     assert_same_frames(out, whole, range(12))
 
@@ -304,4 +305,4 @@ def test_a_scene_cameras_path_gives_the_workers_its_fps():
     assert spec.frame_range() == (6, 6)
     at_24 = JobSpec(scene="office:1", width=48, height=32, frames=(12, 12),
                     camera={"version": 1, "scene_camera": "walkthrough"})
-    assert camera_for(camera_path_of(spec, scene), 6, 48, 32) == camera_for(camera_path_of(at_24, scene), 12, 48, 32)
+    assert camera_of(camera_path_of(spec, scene), 6, 48, 32) == camera_of(camera_path_of(at_24, scene), 12, 48, 32)

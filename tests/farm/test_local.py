@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import json
 
+from renderer.camera_path import camera_of
 from renderer.outputs import FrameImages, write_outputs
 from renderer.render import render_frame
 from tests.farm.helpers import assert_same_frames
 from worker.local import render_local
 from worker.scenes import load_scene
 from worker.spec import JobSpec
-from worker.windows import camera_for, camera_path_of, render_options
+from worker.windows import camera_path_of, render_options
 
 
 def test_cosine_hump_windows_with_apron_stitch_into_the_whole_frame(tmp_path):
@@ -21,7 +22,7 @@ def test_cosine_hump_windows_with_apron_stitch_into_the_whole_frame(tmp_path):
     loaded = load_scene(spec.scene, None, tmp_path / "cache")
     path = camera_path_of(spec, loaded.scene)
     for f in spec.frame_list():
-        whole = render_frame(loaded.core, camera_for(path, f, 96, 80), render_options(spec))
+        whole = render_frame(loaded.core, camera_of(path, f, 96, 80), render_options(spec))
         write_outputs(tmp_path / "whole", f, FrameImages.of(whole), [])
     assert_same_frames(tmp_path / "out", tmp_path / "whole", spec.frame_list())
     windows = json.loads((tmp_path / "out" / "windows.json").read_text())["windows"]
