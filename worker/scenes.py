@@ -89,9 +89,9 @@ def builtin_pack(ref: str, cache_dir: str | os.PathLike) -> Path | None:
     import renderer.scenes
     from renderer import _core
     from renderer.pack import PACK_FORMAT_VERSION, core_structures, write_pack
-    from renderer.scenes import load_scene_spec
+    from renderer.scenes import is_procedural, load_scene_spec
 
-    if not _PROCEDURAL_SPEC(ref):
+    if not is_procedural(ref):
         return None
     sources = sorted(Path(renderer.scenes.__file__).parent.glob("*.py"))
     # The core's tiling-structure recipe too: a pack from an older recipe is rebuilt here, once,
@@ -112,12 +112,6 @@ def builtin_pack(ref: str, cache_dir: str | os.PathLike) -> Path | None:
             write_pack(scene, tmp, core_structures(scene.to_core()))
             os.replace(tmp, target)
     return target
-
-
-def _PROCEDURAL_SPEC(ref: str) -> bool:
-    """`name:args` with no path in it (office:6, office-flat:2): generated, worth caching."""
-    name, sep, _ = ref.partition(":")
-    return bool(sep) and name.replace("-", "").isalnum() and "/" not in ref
 
 
 def fetch_pack(ref: str, storage: Storage | None, cache_dir: str | os.PathLike) -> Path:

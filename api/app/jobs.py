@@ -64,13 +64,13 @@ def resolve_scene(ctx: Context, tenant: str, req: JobRequest) -> tuple[str, dict
     builtin = BUILTIN.match(req.scene)
     if builtin:
         from renderer.ingest import camera_summary
-        from renderer.scenes import MAX_OFFICE_FLAT_N, MAX_OFFICE_N, TOWER_STORIES, builtin_cameras
+        from renderer.scenes import builtin_cameras
 
-        n = int(builtin[2])
-        top = {"office": MAX_OFFICE_N, "office-flat": MAX_OFFICE_FLAT_N, "tower": TOWER_STORIES}[builtin[1]]
-        if not 1 <= n <= top:
-            raise _invalid("scene", f"{builtin[1]}:N needs 1 <= N <= {top}, got {n}")
-        farm_scene, summary = req.scene, {"cameras": camera_summary(builtin_cameras(req.scene))}
+        try:
+            cameras = builtin_cameras(req.scene)  # (N checked against the scene's bounds)
+        except ValueError as exc:
+            raise _invalid("scene", str(exc)) from None
+        farm_scene, summary = req.scene, {"cameras": camera_summary(cameras)}
     else:
         scene = ctx.records.scene(tenant, req.scene)
         if scene is None:

@@ -54,11 +54,8 @@ def load_scene_spec(spec: str, root: str | Path | None = None) -> Scene:
     path = Path(spec)
     if root is not None and path.suffix.lower() not in SCENE_FILE_SUFFIXES:
         raise ValueError(f"a root folder applies to a glTF or USD file, not to {spec!r}")
-    match = _PROCEDURAL.match(spec)
-    if match and match.group(1) == "tower":
-        return _tower(match.group(2))
-    if match:
-        return _office(match.group(1), match.group(2))
+    if _PROCEDURAL.match(spec):
+        return _builtin(spec)
 
     suffix = path.suffix.lower()
     if suffix == ".npz":
@@ -77,11 +74,8 @@ def load_scene_spec(spec: str, root: str | Path | None = None) -> Scene:
 def builtin_cameras(spec: str) -> dict[str, dict]:
     """The camera paths of a built-in scene (`office:N`, `office-flat:N`, `tower:N`), in the
     scene's order, without building its geometry; ValueError if `spec` is not one."""
-    match = _PROCEDURAL.match(spec.strip()) if isinstance(spec, str) else None
-    if not match or not re.fullmatch(r"\d+", match.group(2).strip()):
-        raise ValueError(f"not a built-in scene: {spec!r}")
-    n = int(match.group(2))
-    if match.group(1) == "tower":
+    kind, n = parse_builtin(spec)
+    if kind == "tower":
         from renderer.scenes.tower import tower_cameras
 
         return tower_cameras(n)
@@ -90,28 +84,34 @@ def builtin_cameras(spec: str) -> dict[str, dict]:
     return office_cameras(n)
 
 
-def _office(kind: str, arg: str) -> Scene:
-    from renderer.scenes.office import office_flat_scene, office_scene
-
-    limit = MAX_OFFICE_N if kind == "office" else MAX_OFFICE_FLAT_N
+def parse_builtin(spec: str) -> tuple[str, int]:
+    """`office:6` -> ("office", 6), checking N against the scene's bounds; ValueError if `spec`
+    is not a built-in scene or N is out of range."""
+    match = _PROCEDURAL.match(spec.strip()) if isinstance(spec, str) else None
+    if not match:
+        raise ValueError(f"not a built-in scene: {spec!r}")
+    kind, arg = match.group(1), match.group(2)
+    limit = {"office": MAX_OFFICE_N, "office-flat": MAX_OFFICE_FLAT_N, "tower": TOWER_STORIES}[kind]
+    what = "N of stories" if kind == "tower" else "N"
     if not re.fullmatch(r"\d+", arg.strip()):
-        raise ValueError(f"{kind}:N needs an integer N (1 <= N <= {limit}), got {arg!r}")
+        raise ValueError(f"{kind}:N needs an integer {what} (1 <= N <= {limit}), got {arg!r}")
     n = int(arg)
     if not 1 <= n <= limit:
         hint = " (office:N instances, for bigger blocks)" if kind == "office-flat" else ""
-        raise ValueError(f"{kind}:N needs 1 <= N <= {limit}, got {n}{hint}")
+        raise ValueError(f"{kind}:N needs 1 <= N <= {limit}{' stories' if kind == 'tower' else ''}, "
+                         f"got {n}{hint}")
+    return kind, n
+
+
+def _builtin(spec: str) -> Scene:
+    kind, n = parse_builtin(spec)
+    if kind == "tower":
+        from renderer.scenes.tower import tower_scene
+
+        return tower_scene(n)
+    from renderer.scenes.office import office_flat_scene, office_scene
+
     return office_scene(n) if kind == "office" else office_flat_scene(n)
-
-
-def _tower(arg: str) -> Scene:
-    from renderer.scenes.tower import tower_scene
-
-    if not re.fullmatch(r"\d+", arg.strip()):
-        raise ValueError(f"tower:N needs an integer N of stories (1 <= N <= {TOWER_STORIES}), got {arg!r}")
-    n = int(arg)
-    if not 1 <= n <= TOWER_STORIES:
-        raise ValueError(f"tower:N needs 1 <= N <= {TOWER_STORIES} stories, got {n}")
-    return tower_scene(n)
 
 
 def load_npz_scene(path: str | Path) -> Scene:
