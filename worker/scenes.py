@@ -58,9 +58,6 @@ class SceneCache:
                 self._items.popitem(last=False)
         return loaded
 
-    def peek(self, ref: str) -> LoadedScene | None:
-        return self._items.get(ref)
-
 
 SCENES = SceneCache()
 

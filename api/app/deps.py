@@ -9,7 +9,6 @@ from fastapi.security import HTTPAuthorizationCredentials
 
 from api.app.auth import bearer, tenant_for_async
 from api.app.context import Context
-from api.app.settings import ApiSettings
 
 
 # async: FastAPI runs a plain `def` dependency in a worker thread, a hop per request for nothing.
@@ -17,12 +16,7 @@ async def get_context(request: Request) -> Context:
     return request.app.state.ctx
 
 
-async def get_settings(request: Request) -> ApiSettings:
-    return request.app.state.ctx.settings
-
-
 CtxDep = Annotated[Context, Depends(get_context)]
-SettingsDep = Annotated[ApiSettings, Depends(get_settings)]
 
 
 async def get_tenant(request: Request, ctx: CtxDep,

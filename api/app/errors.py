@@ -34,10 +34,6 @@ class ApiError(Exception):
         self.headers = headers or {}
         self.extra = extra
 
-    @classmethod
-    def type_uri(cls) -> str:
-        return PROBLEM_BASE + cls.slug
-
 
 class Unauthorized(ApiError):
     status, slug, title = 401, "unauthorized", "Missing or unknown bearer token"

@@ -22,7 +22,6 @@ from rq.registry import FailedJobRegistry, StartedJobRegistry
 from worker.dispatch import ALL_QUEUES
 from worker.state import PREFIX, TERMINAL, FarmState
 
-INGEST_QUEUE_NOTE = "ingest tasks share hiviz-high"
 RATE_WINDOW_S = 60.0
 MAX_TRACKED = 20_000
 

@@ -70,7 +70,20 @@ class Records:
     def tenant_of(self, token: str) -> str | None:
         return self.r.hget(f"{P}:token:{token_hash(token)}", "tenant")
 
+    def revoke_token(self, token: str) -> str | None:
+        """Revoke one token; the tenant it acted for, or None if it was unknown."""
+        h = token_hash(token)
+        tenant = self.r.hget(f"{P}:token:{h}", "tenant")
+        if tenant is None:
+            return None
+        p = self.r.pipeline()
+        p.delete(f"{P}:token:{h}")
+        p.srem(f"{P}:tenant:{tenant}:tokens", h)
+        p.execute()
+        return tenant
+
     def revoke_tokens(self, tenant: str) -> int:
+        """Revoke every token of `tenant`; how many there were."""
         hashes = self.r.smembers(f"{P}:tenant:{tenant}:tokens")
         p = self.r.pipeline()
         for h in hashes:

@@ -11,13 +11,7 @@ def _register_all() -> None:
     import importlib
 
     for name in ("render", "scenes", "farm", "service"):
-        try:
-            module = importlib.import_module(f"api.cli.{name}")
-        except ModuleNotFoundError as exc:  # a subcommand group not written yet
-            if exc.name != f"api.cli.{name}":
-                raise
-            continue
-        module.register(app)
+        importlib.import_module(f"api.cli.{name}").register(app)
 
 
 def main() -> None:

@@ -1,7 +1,8 @@
-"""`hiviz token`, `serve`, `submit`, `status`, `jobs`, `download`, `cancel`: the API's commands.
+"""`hiviz token create / revoke`, `serve`, `submit`, `status`, `jobs`, `download`, `cancel`.
 
 Clients read HIVIZ_API_URL (default http://127.0.0.1:8000) and HIVIZ_TOKEN; `hiviz token create`
-talks to the farm's Redis directly (an operator's command) and prints the new token last.
+and `revoke` talk to the farm's Redis directly (an operator's commands); create prints the new
+token last.
 """
 
 from __future__ import annotations
@@ -71,6 +72,36 @@ def token_create(
     typer.echo(f"token for tenant {tenant!r} (stored hashed; this is the only time it is shown):",
                err=True)
     typer.echo(token)
+
+
+@token_app.command("revoke")
+def token_revoke(
+    token: Annotated[str | None, typer.Argument(help="the token to revoke")] = None,
+    tenant: Annotated[str | None, typer.Option(help="revoke every token of this tenant instead")] = None,
+    redis_url: Annotated[str | None, typer.Option(
+        "--redis-url", help="the farm's Redis (default: HIVIZ_REDIS_URL)")] = None,
+) -> None:
+    """Revoke a token (a leaked one), or with --tenant all of a tenant's; effective at once.
+    The tenant's jobs, scenes and results stay."""
+    import redis
+
+    from api.app.records import Records
+    from api.app.settings import ApiSettings
+
+    if (token is None) == (tenant is None):
+        raise typer.BadParameter("give a TOKEN or --tenant NAME, not both", param_hint="TOKEN")
+    url = redis_url or ApiSettings().redis
+    try:
+        records = Records(redis.Redis.from_url(url, decode_responses=True))
+        if token is not None:
+            owner = records.revoke_token(token.strip())
+            if owner is None:
+                _fail("no such token (already revoked, or never created here)", 2)
+            typer.echo(f"revoked a token of tenant {owner!r}")
+        else:
+            typer.echo(f"revoked {records.revoke_tokens(tenant)} token(s) of tenant {tenant!r}")
+    except redis.exceptions.ConnectionError as exc:
+        _fail(f"cannot reach Redis at {url}: {exc}")
 
 
 def serve(

@@ -13,7 +13,6 @@ import json
 import math
 import struct
 import urllib.parse
-from pathlib import Path
 
 import numpy as np
 import trimesh.transformations as tf
@@ -514,7 +513,3 @@ def sample_track(times, values, interpolation: str, t: float, rotation: bool):
         q = tf.quaternion_slerp(np.roll(a, 1), np.roll(b, 1), u, shortestpath=True)
         return np.roll(q, -1)
     return (1 - u) * points[i] + u * points[i + 1]
-
-
-def is_gltf(path: Path) -> bool:
-    return path.suffix.lower() in (".gltf", ".glb")

@@ -836,24 +836,3 @@ def eye_clearance(points: np.ndarray) -> np.ndarray:
         per_part = np.maximum.reduceat(dist, starts, axis=1)
         best[near_side] = np.minimum(best[near_side], per_part.min(axis=1))
     return best
-
-
-def catmull_rom_positions(path: dict, samples_per_frame: int = 8) -> np.ndarray:
-    """Eye positions along a keyed path (uniform Catmull-Rom, end keys repeated), for checks."""
-    keys = path["keys"]
-    times = np.array([k["time"] for k in keys])
-    pos = np.array([k["position"] for k in keys], dtype=np.float64)
-    first, last = path["frames"]
-    ts = np.linspace(first / path["fps"], last / path["fps"],
-                     max(2, (last - first) * samples_per_frame + 1))
-    if len(keys) == 1:
-        return np.repeat(pos, len(ts), axis=0)
-    padded = np.concatenate([pos[:1], pos, pos[-1:]])
-    out = []
-    for t in ts:
-        seg = int(np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(keys) - 2))
-        u = (t - times[seg]) / (times[seg + 1] - times[seg])
-        p0, p1, p2, p3 = padded[seg:seg + 4]
-        out.append(0.5 * ((2 * p1) + (-p0 + p2) * u + (2 * p0 - 5 * p1 + 4 * p2 - p3) * u ** 2
-                          + (-p0 + 3 * p1 - 3 * p2 + p3) * u ** 3))
-    return np.array(out)

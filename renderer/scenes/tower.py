@@ -192,16 +192,6 @@ def tower_module(column_segments: int = COLUMN_SEGMENTS,
     return positions, indices, materials
 
 
-def module_part_breakdown() -> dict[str, tuple[int, int]]:
-    """kind -> (parts, triangles) of the module."""
-    tower_module()
-    out: dict[str, tuple[int, int]] = {}
-    for part in _MODULE_CACHE[(COLUMN_SEGMENTS, False)][3].parts:
-        count, tris = out.get(part.kind, (0, 0))
-        out[part.kind] = (count + 1, tris + part.tri_end - part.tri_start)
-    return out
-
-
 # --- The building ----------------------------------------------------------------------------
 
 def _check_stories(n: int) -> None:

@@ -41,6 +41,28 @@ def test_token_create_prints_the_token_last(api, farm_env):
     assert os.environ.get("HIVIZ_TOKEN") != token
 
 
+def test_token_revoke_shuts_a_token_out_at_once(api, farm_env):
+    def hiviz(*args):
+        return subprocess.run([sys.executable, "-c", "from api.cli import main; main()", "token", *args],
+                              check=False, env=farm_env, capture_output=True, text=True, timeout=60)
+
+    def jobs(token):
+        return httpx.get(api.url + "/v1/jobs", headers={"Authorization": f"Bearer {token}"}).status_code
+
+    first, second, other = (hiviz("create", "--tenant", t).stdout.split()[-1]
+                            for t in ("revoked", "revoked", "kept"))
+    assert jobs(first) == jobs(second) == jobs(other) == 200
+    run = hiviz("revoke", first)
+    assert run.returncode == 0 and "'revoked'" in run.stdout, run.stderr
+    assert jobs(first) == 401 and jobs(second) == 200
+    again = hiviz("revoke", first)
+    assert again.returncode == 2 and "no such token" in again.stderr
+    run = hiviz("revoke", "--tenant", "revoked")
+    assert run.returncode == 0 and "revoked 1 token(s)" in run.stdout, run.stdout
+    assert jobs(second) == 401 and jobs(other) == 200
+    assert hiviz("revoke").returncode == 2  # a token or --tenant, one of them
+
+
 def test_other_tenants_see_nothing(make_tenant, workers):
     _, a = make_tenant("a")
     _, b = make_tenant("b")
