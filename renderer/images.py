@@ -30,6 +30,8 @@ import numpy as np
 import OpenEXR
 import OpenImageIO as oiio
 
+from renderer.render import NO_HIT  # noqa: F401  (ids where nothing was hit; tests read it here)
+
 # Work PNGs map a count c to intensity log(1 + c) / log(1 + WORK_PNG_VMAX): with 255, each eighth
 # of full scale is a doubling (log2(1 + c) / 8), 255 traversals or more are white, and both the
 # seed's hzb total (2.96, grey 0.25) and its naive depth complexity (83.7, grey 0.8) are legible.
@@ -49,7 +51,6 @@ EXR_THREADS = 0
 PNG_COMPRESSION_LEVEL = 2
 PNG_FILTER_NONE = 8  # libpng's PNG_FILTER_NONE, for OIIO's "png:filter"
 RGBA_PART, ID_PART = "rgba", "id"
-NO_HIT = np.uint32(0xFFFFFFFF)
 
 _FORMATS = {"half": np.float16, "float": np.float32}
 _NUMPY_OF = {

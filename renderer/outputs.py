@@ -22,9 +22,7 @@ from typing import Any
 import numpy as np
 
 from renderer import images
-
-WORK_IMAGES = ("pyramid", "polygon", "cube")
-Rect = tuple[int, int, int, int]  # x0, y0, width, height in full-frame pixels (top-left origin)
+from renderer.render import FrameImages, Rect
 
 
 def frame_name(frame: int) -> str:
@@ -56,59 +54,6 @@ class WindowRecord:
             "counters": {name: _plain(value) for name, value in _numeric(self.counters).items()},
             "worker": self.worker,
         }
-
-
-@dataclass
-class FrameImages:
-    """A whole frame's arrays, stitched from window results (or one whole-frame result)."""
-
-    rgba: np.ndarray  # (h, w, 4) float32, linear premultiplied
-    z: np.ndarray  # (h, w) float32, +inf where nothing was hit
-    prim_id: np.ndarray  # (h, w) uint32, 0xFFFFFFFF where nothing was hit
-    instance_id: np.ndarray
-    work: dict[str, np.ndarray]  # (h, w) float32 per-pixel counts
-
-    @classmethod
-    def empty(cls, width: int, height: int, work_names: Iterable[str] = WORK_IMAGES) -> FrameImages:
-        return cls(
-            rgba=np.zeros((height, width, 4), dtype=np.float32),
-            z=np.full((height, width), np.inf, dtype=np.float32),
-            prim_id=np.full((height, width), images.NO_HIT, dtype=np.uint32),
-            instance_id=np.full((height, width), images.NO_HIT, dtype=np.uint32),
-            work={name: np.zeros((height, width), dtype=np.float32) for name in work_names},
-        )
-
-    @classmethod
-    def of(cls, result) -> FrameImages:
-        """A whole-frame render result (anything with rgba, z, prim_id, instance_id, work)."""
-        return cls(result.rgba, result.z, result.prim_id, result.instance_id, dict(result.work))
-
-    @property
-    def size(self) -> tuple[int, int]:
-        return self.rgba.shape[1], self.rgba.shape[0]
-
-    def paste(self, rect: Rect, result) -> None:
-        """Copy a window's result into its rectangle of the frame."""
-        x, y, w, h = rect
-        rows, cols = slice(y, y + h), slice(x, x + w)
-        if np.shape(result.rgba) != (h, w, 4):
-            raise ValueError(f"window {rect} result has shape {np.shape(result.rgba)}")
-        self.rgba[rows, cols] = result.rgba
-        self.z[rows, cols] = result.z
-        self.prim_id[rows, cols] = result.prim_id
-        self.instance_id[rows, cols] = result.instance_id
-        for name, values in result.work.items():
-            if name not in self.work:
-                width, height = self.size
-                self.work[name] = np.zeros((height, width), dtype=np.float32)
-            self.work[name][rows, cols] = values
-
-    def total_work(self) -> np.ndarray:
-        width, height = self.size
-        total = np.zeros((height, width), dtype=np.float64)
-        for values in self.work.values():
-            total += values
-        return total.astype(np.float32)
 
 
 def _plain(value) -> int | float:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -19,6 +20,7 @@ from renderer.camera import Camera
 Algorithm = Literal["zbuffer", "hzb", "tiling"]
 NO_HIT = np.uint32(0xFFFFFFFF)
 WORK_IMAGES = ("pyramid", "polygon", "cube")
+Rect = tuple[int, int, int, int]  # x0, y0, width, height in full-frame pixels (top-left origin)
 
 
 @dataclass(frozen=True)
@@ -107,48 +109,83 @@ def window_grid(width: int, height: int, size: int) -> list[tuple[int, int, int,
             for y in range(0, height, size) for x in range(0, width, size)]
 
 
-class FrameCanvas:
-    """A frame-sized result that window results are pasted into, from any thread: windows do not
-    overlap, and numpy copies without the GIL, so pasting runs beside the other windows' rendering
-    instead of after the last of them (a 512 x 512 frame of 16 windows: 6 ms)."""
+@dataclass
+class FrameImages:
+    """A whole frame's arrays, stitched from window results (or one whole-frame result). Windows
+    may be pasted from any thread: they do not overlap, and numpy copies without the GIL, so
+    pasting runs beside the other windows' rendering (a 512 x 512 frame of 16 windows: 6 ms)."""
 
-    def __init__(self, width: int, height: int, covered: bool = False):
-        # `covered`: the windows pasted will cover the frame, so nothing needs clearing first.
+    rgba: np.ndarray  # (h, w, 4) float32, linear premultiplied
+    z: np.ndarray  # (h, w) float32, +inf where nothing was hit
+    prim_id: np.ndarray  # (h, w) uint32, 0xFFFFFFFF where nothing was hit
+    instance_id: np.ndarray
+    work: dict[str, np.ndarray]  # (h, w) float32 per-pixel counts
+
+    @classmethod
+    def empty(cls, width: int, height: int, work_names: Iterable[str] = WORK_IMAGES,
+              covered: bool = False) -> FrameImages:
+        """`covered`: the windows pasted will cover the frame, so nothing needs clearing first."""
         def full(shape, value, dtype):
             return np.empty(shape, dtype) if covered else np.full(shape, value, dtype)
 
-        self.width, self.height = width, height
-        self.rgba = full((height, width, 4), 0, np.float32)
-        self.z = full((height, width), np.inf, np.float32)
-        self.prim = full((height, width), NO_HIT, np.uint32)
-        self.inst = full((height, width), NO_HIT, np.uint32)
-        self.work = {k: full((height, width), 0, np.float32) for k in WORK_IMAGES}
+        return cls(rgba=full((height, width, 4), 0, np.float32), z=full((height, width), np.inf, np.float32),
+                   prim_id=full((height, width), NO_HIT, np.uint32),
+                   instance_id=full((height, width), NO_HIT, np.uint32),
+                   work={name: full((height, width), 0, np.float32) for name in work_names})
 
-    def paste(self, p: WindowResult) -> None:
-        x, y, w, h = p.window
-        self.rgba[y:y + h, x:x + w] = p.rgba
-        self.z[y:y + h, x:x + w] = p.z
-        self.prim[y:y + h, x:x + w] = p.prim_id
-        self.inst[y:y + h, x:x + w] = p.instance_id
-        for k in WORK_IMAGES:
-            self.work[k][y:y + h, x:x + w] = p.work[k]
+    @classmethod
+    def of(cls, result) -> FrameImages:
+        """A whole-frame render result (anything with rgba, z, prim_id, instance_id, work)."""
+        return cls(result.rgba, result.z, result.prim_id, result.instance_id, dict(result.work))
 
-    def result(self, stats_of: list[dict[str, float]]) -> WindowResult:
-        """The frame, its stats the sums of the windows'."""
-        stats: dict[str, float] = {}
-        for part in stats_of:
-            for k, v in part.items():
-                stats[k] = stats.get(k, 0) + v
-        return WindowResult((0, 0, self.width, self.height), self.rgba, self.z, self.prim, self.inst,
-                            self.work, stats, None)
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.rgba.shape[1], self.rgba.shape[0]
+
+    def paste(self, rect: Rect, result) -> None:
+        """Copy a window's result into its rectangle of the frame."""
+        x, y, w, h = rect
+        rows, cols = slice(y, y + h), slice(x, x + w)
+        if np.shape(result.rgba) != (h, w, 4):
+            raise ValueError(f"window {rect} result has shape {np.shape(result.rgba)}")
+        self.rgba[rows, cols] = result.rgba
+        self.z[rows, cols] = result.z
+        self.prim_id[rows, cols] = result.prim_id
+        self.instance_id[rows, cols] = result.instance_id
+        for name, values in result.work.items():
+            if name not in self.work:
+                width, height = self.size
+                self.work[name] = np.zeros((height, width), dtype=np.float32)
+            self.work[name][rows, cols] = values
+
+    def total_work(self) -> np.ndarray:
+        width, height = self.size
+        total = np.zeros((height, width), dtype=np.float64)
+        for values in self.work.values():
+            total += values
+        return total.astype(np.float32)
+
+
+def _summed(stats_of: Iterable[dict[str, float]]) -> dict[str, float]:
+    stats: dict[str, float] = {}
+    for part in stats_of:
+        for k, v in part.items():
+            stats[k] = stats.get(k, 0) + v
+    return stats
+
+
+def _as_result(frame: FrameImages, stats: dict[str, float]) -> WindowResult:
+    width, height = frame.size
+    return WindowResult((0, 0, width, height), frame.rgba, frame.z, frame.prim_id, frame.instance_id,
+                        frame.work, stats, None)
 
 
 def stitch(width: int, height: int, parts: list[WindowResult]) -> WindowResult:
     """Copy window results into one frame-sized result; stats are summed."""
-    canvas = FrameCanvas(width, height)
+    frame = FrameImages.empty(width, height)
     for p in parts:
-        canvas.paste(p)
-    return canvas.result([p.stats for p in parts])
+        frame.paste(p.window, p)
+    return _as_result(frame, _summed(p.stats for p in parts))
 
 
 _POOLS: dict[tuple[int, int], ThreadPoolExecutor] = {}
@@ -182,17 +219,17 @@ def render_frame(core_scene, camera: Camera, options: RenderOptions, window: int
         result = render_window(core_scene, camera, windows[0], options, previous.get(windows[0]))
         result.visible = {windows[0]: result.visible}
         return result
-    canvas = FrameCanvas(camera.width, camera.height, covered=True)  # the grid covers the frame
+    frame = FrameImages.empty(camera.width, camera.height, covered=True)  # the grid covers it
 
     def one(rect):
         part = render_window(core_scene, camera, rect, options, previous.get(rect))
-        canvas.paste(part)
+        frame.paste(rect, part)
         return part.stats, part.visible
 
     if threads > 1:
         done = list(_thread_pool(threads).map(one, windows))
     else:
         done = [one(r) for r in windows]
-    result = canvas.result([stats for stats, _ in done])
+    result = _as_result(frame, _summed(stats for stats, _ in done))
     result.visible = {rect: visible for rect, (_, visible) in zip(windows, done)}
     return result

@@ -80,13 +80,11 @@ class Plan:
 
 def window_grid(width: int, height: int, size: int) -> tuple[Window, ...]:
     """Row-major grid of `size` windows; the last column and row are partial when needed."""
+    from renderer.render import window_grid as rects
+
     if size < MIN_WINDOW:
         raise ValueError(f"window size {size} is under {MIN_WINDOW}")
-    windows = []
-    for y in range(0, height, size):
-        for x in range(0, width, size):
-            windows.append(Window(len(windows), x, y, min(size, width - x), min(size, height - y)))
-    return tuple(windows)
+    return tuple(Window(i, *rect) for i, rect in enumerate(rects(width, height, size)))
 
 
 def frame_chunks(frames: list[int], chunk: int) -> list[tuple[int, ...]]:
