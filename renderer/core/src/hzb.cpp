@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "algorithms.h"
+#include "util/clock.h"
 
 namespace hiviz {
 
@@ -153,11 +154,11 @@ void render_hzb(Pipeline& pipe, const VisibleSet* previous, VisibleSet& visible)
     if (previous) {
         auto t0 = std::chrono::steady_clock::now();
         traversal.render_previous();
-        pipe.stats.time_pass1_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+        pipe.stats.time_pass1_ms = ms_since(t0);
     }
     auto t1 = std::chrono::steady_clock::now();
     traversal.traverse();
-    pipe.stats.time_traverse_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t1).count();
+    pipe.stats.time_traverse_ms = ms_since(t1);
     std::sort(visible.keys.begin(), visible.keys.end());
 }
 

@@ -9,15 +9,14 @@
 #include <vector>
 
 #include "geometry.h"
+#include "pipeline.h"
 #include "util/check.h"
+#include "util/clock.h"
 
 namespace hiviz {
 
 namespace {
 
-double ms_since(std::chrono::steady_clock::time_point t) {
-    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
-}
 
 // A primitive ready to paint: its screen polygon (a clipped triangle has up to 3 + 5 vertices),
 // its color (flat shaded once, when it is collected) and its depth range for the sort.
@@ -120,15 +119,8 @@ void collect(PainterState& st, const SampleRect& window_samples) {
 
 RenderResult render_painter(const Scene& scene, Camera camera, const Window& window, const RenderOptions& options) {
     const auto t_start = std::chrono::steady_clock::now();
-    // Checks (as render() makes them).
-    camera.prepare();
-    HIVIZ_CHECK(window.w > 0 && window.h > 0 && window.x0 >= 0 && window.y0 >= 0 &&
-                    window.x0 + window.w <= camera.width && window.y0 + window.h <= camera.height,
-                "window (" + std::to_string(window.x0) + ", " + std::to_string(window.y0) + ", " +
-                    std::to_string(window.w) + ", " + std::to_string(window.h) + ") is not inside the " +
-                    std::to_string(camera.width) + "x" + std::to_string(camera.height) + " frame");
+    check_render_args(camera, window, options);
     const int s = options.samples_per_side;
-    HIVIZ_CHECK(s == 1 || s == 2 || s == 4 || s == 8, "samples per pixel must be 1, 4, 16 or 64");
 
     PainterState st{scene, camera, options, window, {}, {}, {}, {}};
     camera.frustum(window.x0 - 1.0, window.y0 - 1.0, window.x0 + window.w + 1.0, window.y0 + window.h + 1.0,
@@ -181,37 +173,14 @@ RenderResult render_painter(const Scene& scene, Camera camera, const Window& win
     std::fill(out.work_cube.get(), out.work_cube.get() + pixels, 0.f);
     std::fill(out.work_pyramid.get(), out.work_pyramid.get() + pixels, 0.f);
     const float* bg = options.background;
-    const int n = s * s;
-    for (int py = 0; py < window.h; ++py) {
-        for (int px = 0; px < window.w; ++px) {
-            double r = 0, g = 0, b = 0;
-            int hits = 0;
-            float best_w = -1;
-            uint64_t best_key = ~uint64_t(0);
-            for (int j = 0; j < s; ++j) {
-                for (int i = 0; i < s; ++i) {
-                    const size_t si = size_t(py * s + j) * sw + (px * s + i);
-                    if (painted[si] == kNone) continue;
-                    const Painted& d = st.prims[painted[si]];
-                    r += d.rgb.x; g += d.rgb.y; b += d.rgb.z;
-                    ++hits;
-                    if (sample_w[si] > best_w || (sample_w[si] == best_w && d.key < best_key)) {
-                        best_w = sample_w[si];
-                        best_key = d.key;
-                    }
-                }
-            }
-            const size_t o = size_t(py) * window.w + px;
-            const double miss = double(n - hits) * bg[3];
-            out.rgba[4 * o + 0] = float((r + miss * bg[0]) / n);
-            out.rgba[4 * o + 1] = float((g + miss * bg[1]) / n);
-            out.rgba[4 * o + 2] = float((b + miss * bg[2]) / n);
-            out.rgba[4 * o + 3] = float((hits + miss) / n);
-            out.z[o] = hits ? float(1.0 / double(best_w)) : INFINITY;
-            out.instance_id[o] = hits ? uint32_t(best_key >> 32) : kNone;
-            out.prim_id[o] = hits ? uint32_t(best_key) : kNone;
-        }
-    }
+    resolve_box(window.w, window.h, s, sw, bg, out, [&](size_t si, Vec3& rgb, uint64_t& key, float& w) {
+        if (painted[si] == kNone) return false;
+        const Painted& d = st.prims[painted[si]];
+        rgb = d.rgb;
+        key = d.key;
+        w = sample_w[si];
+        return true;
+    });
     st.stats.time_resolve_ms = ms_since(t);
     st.stats.samples = uint64_t(sw) * sh;
     st.stats.time_total_ms = ms_since(t_start);

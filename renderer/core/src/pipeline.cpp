@@ -276,7 +276,7 @@ Vec3 Pipeline::shade(uint32_t instance, uint32_t prim) {
 }
 
 void Pipeline::resolve(RenderResult& out) {
-    const int W = m_window.w, H = m_window.h, s = m_s, n = s * s;
+    const int W = m_window.w, H = m_window.h, s = m_s;
     const size_t pixels = size_t(W) * H;
     out.allocate(W, H);
     std::copy(m_work_polygon.begin(), m_work_polygon.end(), out.work_polygon.get());
@@ -288,41 +288,15 @@ void Pipeline::resolve(RenderResult& out) {
     std::vector<Vec3> cache_rgb(kCache);
     const float* zb = m_pyramid.zbuffer();
     const float* bg = options.background;
-    for (int py = 0; py < H; ++py) {
-        for (int px = 0; px < W; ++px) {
-            double r = 0, g = 0, b = 0;
-            int hits = 0;
-            float best_w = -1;
-            uint64_t best_key = ~uint64_t(0);
-            for (int j = 0; j < s; ++j) {
-                for (int i = 0; i < s; ++i) {
-                    const size_t si = size_t(py * s + j) * m_sw + (px * s + i);
-                    if (m_inst[si] == kNone) continue;
-                    const uint64_t key = (uint64_t(m_inst[si]) << 32) | m_prim[si];
-                    const int slot = int(splitmix64(key) & (kCache - 1));
-                    if (cache_key[slot] != key) { cache_key[slot] = key; cache_rgb[slot] = shade(m_inst[si], m_prim[si]); }
-                    r += cache_rgb[slot].x; g += cache_rgb[slot].y; b += cache_rgb[slot].z;
-                    ++hits;
-                    // The pixel's depth and ids: its nearest sample (smaller ids on ties).
-                    if (zb[si] > best_w || (zb[si] == best_w && key < best_key)) { best_w = zb[si]; best_key = key; }
-                }
-            }
-            const size_t o = size_t(py) * W + px;
-            const double miss = double(n - hits) * bg[3];
-            out.rgba[4 * o + 0] = float((r + miss * bg[0]) / n);
-            out.rgba[4 * o + 1] = float((g + miss * bg[1]) / n);
-            out.rgba[4 * o + 2] = float((b + miss * bg[2]) / n);
-            out.rgba[4 * o + 3] = float((hits + miss) / n);
-            if (hits) {
-                out.z[o] = float(1.0 / double(best_w));
-                out.instance_id[o] = uint32_t(best_key >> 32);
-                out.prim_id[o] = uint32_t(best_key);
-            } else {
-                out.z[o] = INFINITY;
-                out.instance_id[o] = out.prim_id[o] = kNone;
-            }
-        }
-    }
+    resolve_box(W, H, s, m_sw, bg, out, [&](size_t si, Vec3& rgb, uint64_t& key, float& w) {
+        if (m_inst[si] == kNone) return false;
+        key = (uint64_t(m_inst[si]) << 32) | m_prim[si];
+        const int slot = int(splitmix64(key) & (kCache - 1));
+        if (cache_key[slot] != key) { cache_key[slot] = key; cache_rgb[slot] = shade(m_inst[si], m_prim[si]); }
+        rgb = cache_rgb[slot];
+        w = zb[si];
+        return true;
+    });
     // Pyramid work: each cell consulted adds 1 / (its area in samples) to every sample it
     // covers (seed 4.3); cells on the right and bottom edges cover fewer samples. Pushed down
     // level by level: total(cell) = own share + total(parent), so the cost is the pyramid's size.

@@ -4,6 +4,7 @@
 // the resolve of samples into pixels.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 #include <vector>
 
@@ -34,6 +35,45 @@ struct InstanceView {
     float plane_n[6][3];
     float plane_d[6];
 };
+
+// The box-filtered resolve of an s x s supersampled window (sample rows `sw` apart) into
+// out's color, depth and ids: a pixel's color is the mean of its samples, the background where
+// nothing covers one, and its depth and ids those of its nearest covered sample (the smaller
+// key, instance << 32 | primitive, on ties). `sample(si, rgb, key, w)` gives a sample's color,
+// key and 1 / depth, and whether anything covers it. The z-buffers and the painter share it, so
+// equal samples give equal pixels.
+template <class Sample>
+void resolve_box(int W, int H, int s, size_t sw, const float* bg, RenderResult& out, Sample&& sample) {
+    const int n = s * s;
+    Vec3 rgb;
+    uint64_t key;
+    float w;
+    for (int py = 0; py < H; ++py) {
+        for (int px = 0; px < W; ++px) {
+            double r = 0, g = 0, b = 0;
+            int hits = 0;
+            float best_w = -1;
+            uint64_t best_key = ~uint64_t(0);
+            for (int j = 0; j < s; ++j) {
+                for (int i = 0; i < s; ++i) {
+                    if (!sample(size_t(py * s + j) * sw + (px * s + i), rgb, key, w)) continue;
+                    r += rgb.x; g += rgb.y; b += rgb.z;
+                    ++hits;
+                    if (w > best_w || (w == best_w && key < best_key)) { best_w = w; best_key = key; }
+                }
+            }
+            const size_t o = size_t(py) * W + px;
+            const double miss = double(n - hits) * bg[3];
+            out.rgba[4 * o + 0] = float((r + miss * bg[0]) / n);
+            out.rgba[4 * o + 1] = float((g + miss * bg[1]) / n);
+            out.rgba[4 * o + 2] = float((b + miss * bg[2]) / n);
+            out.rgba[4 * o + 3] = float((hits + miss) / n);
+            out.z[o] = hits ? float(1.0 / double(best_w)) : INFINITY;
+            out.instance_id[o] = hits ? uint32_t(best_key >> 32) : kNone;
+            out.prim_id[o] = hits ? uint32_t(best_key) : kNone;
+        }
+    }
+}
 
 // The view's eye in local space, handedness and singularity, from camera-from-local `m` (hzb's
 // and tiling's views alike).

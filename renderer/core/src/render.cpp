@@ -7,19 +7,11 @@
 #include "algorithms.h"
 #include "tiling.h"
 #include "util/check.h"
+#include "util/clock.h"
 
 namespace hiviz {
 
-namespace {
-double ms_since(std::chrono::steady_clock::time_point t) {
-    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
-}
-}  // namespace
-
-RenderResult render(const Scene& scene, Camera camera, const Window& window, const RenderOptions& options,
-                    const VisibleSet* previous) {
-    const auto t_start = std::chrono::steady_clock::now();
-    // Checks.
+void check_render_args(Camera& camera, const Window& window, const RenderOptions& options) {
     camera.prepare();
     HIVIZ_CHECK(window.w > 0 && window.h > 0, "window is empty (" + std::to_string(window.w) + "x" +
                                                   std::to_string(window.h) + ")");
@@ -30,6 +22,12 @@ RenderResult render(const Scene& scene, Camera camera, const Window& window, con
                     std::to_string(camera.width) + "x" + std::to_string(camera.height) + " frame");
     const int s = options.samples_per_side;
     HIVIZ_CHECK(s == 1 || s == 2 || s == 4 || s == 8, "samples per pixel must be 1, 4, 16 or 64");
+}
+
+RenderResult render(const Scene& scene, Camera camera, const Window& window, const RenderOptions& options,
+                    const VisibleSet* previous) {
+    const auto t_start = std::chrono::steady_clock::now();
+    check_render_args(camera, window, options);
     if (previous) HIVIZ_CHECK(previous->scene_id == scene.scene_id, "the previous visible set belongs to another scene");
 
     RenderResult out;

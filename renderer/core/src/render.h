@@ -93,6 +93,10 @@ struct RenderResult {
     }
 };
 
+// The checks of every render's arguments (window inside the frame, 1, 4, 16 or 64 samples);
+// prepares the camera. Throws std::invalid_argument.
+void check_render_args(Camera& camera, const Window& window, const RenderOptions& options);
+
 // Throws std::invalid_argument on bad input. Thread-safe for concurrent calls on one scene.
 RenderResult render(const Scene& scene, Camera camera, const Window& window, const RenderOptions& options,
                     const VisibleSet* previous);

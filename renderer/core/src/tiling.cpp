@@ -29,6 +29,7 @@
 #include "raster.h"
 #include "sampling.h"
 #include "util/check.h"
+#include "util/clock.h"
 
 namespace hiviz {
 
@@ -40,10 +41,6 @@ constexpr double kLevelScale[] = {1.0, 1.0 / 8, 1.0 / 64, 1.0 / 512, 1.0 / 4096,
 // Relative widening of a cube before its silhouette is tiled: fragments clipped to the cube sit
 // on its faces up to float rounding.
 constexpr float kCubeSlack = 1e-4f;
-
-double ms_since(std::chrono::steady_clock::time_point t) {
-    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
-}
 
 // E(X, Y) = dx (Y - py) - dy (X - px) + off; a sample is inside when E >= 0 (raster.h).
 struct TileEdge {
