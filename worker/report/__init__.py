@@ -1,8 +1,10 @@
 """A finished job's report.html: the dashboard's job page as one standalone file.
 
-The figures (`worker.report.figures`) and templates (`templates/`, `static/`) are the dashboard's
-own: the API imports them from here, so the local `hiviz render`, the farm and the browser show
-the same page. A report links the job's files relative to its folder (`frames/NNNN.png`, ...).
+The figures (`worker.report.figures`) and the job page's templates (`templates/`, `static/`)
+are the dashboard's own: the API imports them from here, so the local `hiviz render`, the farm
+and the browser show the same page (the dashboard's other pages are in api/app/templates; the
+base template carries the dashboard's navigation for the live page, and leaves it out of the
+standalone report). A report links the job's files relative to its folder (`frames/NNNN.png`, ...).
 """
 
 from __future__ import annotations

@@ -238,11 +238,13 @@ def totals(records: Sequence[dict]) -> dict[str, Any]:
                         for w, v in sorted(per_worker.items())}}
 
 
-def environment():
+def environment(*more_templates: Path):
+    """The job page's templates (base, job, figures, report), and `more_templates` folders
+    searched first (the dashboard's own pages, in api/app/templates)."""
     import jinja2
     import markupsafe
 
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES),
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader([*more_templates, TEMPLATES]),
                              autoescape=jinja2.select_autoescape(["html", "j2"]),
                              trim_blocks=True, lstrip_blocks=True)
     # Our own static files, inlined verbatim into a standalone page (never user data).

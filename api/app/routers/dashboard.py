@@ -6,6 +6,7 @@ from __future__ import annotations
 import datetime as dt
 from dataclasses import asdict
 from functools import lru_cache
+from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Form, Query, Request
@@ -23,13 +24,15 @@ from worker.report.figures import environment, job_view
 from worker.storage import JobStore, frame_name
 
 router = APIRouter(tags=["dashboard"], include_in_schema=False)
+# The dashboard's own pages; the job page and its base are the report's (worker/report).
+TEMPLATES = Path(__file__).resolve().parents[1] / "templates"
 MAX_FRAMES_READ = 240  # frames whose timing and stats a live page reads up front
 COOKIE_DAYS = 30
 
 
 @lru_cache(maxsize=1)
 def _env():
-    env = environment()
+    env = environment(TEMPLATES)
     env.filters["timestamp"] = lambda t: dt.datetime.fromtimestamp(float(t)).strftime(
         "%Y-%m-%d %H:%M:%S")
     return env
