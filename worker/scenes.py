@@ -96,19 +96,12 @@ def builtin_pack(ref: str, cache_dir: str | os.PathLike) -> Path | None:
     digest = hashlib.sha256(f"{ref}|{PACK_FORMAT_VERSION}|{_core.TILING_STRUCTURES_VERSION}".encode())
     for path in sources:
         digest.update(path.read_bytes())
-    cache = Path(cache_dir) / "packs"
-    cache.mkdir(parents=True, exist_ok=True)
-    target = cache / f"builtin-{digest.hexdigest()[:32]}.hvpack"
-    if target.exists():
-        return target
-    with open(cache / f"{target.stem}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        if not target.exists():
-            scene = load_scene_spec(ref)
-            tmp = cache / f".{target.stem}.{uuid.uuid4().hex}.hvpack"
-            write_pack(scene, tmp, core_structures(scene.to_core()))
-            os.replace(tmp, target)
-    return target
+
+    def build(tmp: Path) -> None:
+        scene = load_scene_spec(ref)
+        write_pack(scene, tmp, core_structures(scene.to_core()))
+
+    return _cached_pack(cache_dir, f"builtin-{digest.hexdigest()[:32]}", build)
 
 
 def fetch_pack(ref: str, storage: Storage | None, cache_dir: str | os.PathLike) -> Path:
@@ -126,15 +119,24 @@ def fetch_pack(ref: str, storage: Storage | None, cache_dir: str | os.PathLike) 
     else:
         source, rel = Storage(ref.rsplit("/", 1)[0], None), ref.rsplit("/", 1)[1]
     digest = hashlib.sha256(f"{source.url}|{source.path(rel)}".encode()).hexdigest()[:32]
+    return _cached_pack(cache_dir, digest, lambda tmp: source.get_file(rel, tmp))
+
+
+def _cached_pack(cache_dir: str | os.PathLike, name: str, make) -> Path:
+    """`cache_dir/packs/NAME.hvpack`, made by `make(tmp)` once per host however many workers ask
+    (a file lock), and published whole by a rename."""
     cache = Path(cache_dir) / "packs"
     cache.mkdir(parents=True, exist_ok=True)
-    target = cache / f"{digest}.hvpack"
+    target = cache / f"{name}.hvpack"
     if target.exists():
         return target
-    with open(cache / f"{digest}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # one download per host, however many workers ask
+    with open(cache / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
         if not target.exists():
-            tmp = cache / f".{digest}.{uuid.uuid4().hex}"
-            source.get_file(rel, tmp)
-            os.replace(tmp, target)
+            tmp = cache / f".{name}.{uuid.uuid4().hex}.hvpack"
+            try:
+                make(tmp)
+                os.replace(tmp, target)
+            finally:
+                tmp.unlink(missing_ok=True)
     return target

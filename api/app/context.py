@@ -132,10 +132,7 @@ class Context:
 
     def window_times(self, job_id: str) -> WindowTimes:
         """The job's measured window times so far (reads only events not seen before)."""
-        wt = self._window_times.get(job_id)
-        if wt is None:
-            wt = WindowTimes()
-            self._window_times.put(job_id, wt)
+        wt = self.window_times_entry(job_id)
         with wt.lock:
             while True:
                 got = self.state.events(job_id, after=wt.cursor, count=5000)
@@ -151,6 +148,7 @@ class Context:
         return wt
 
     def window_times_entry(self, job_id: str) -> WindowTimes:
+        """The job's running sums, made empty on first use (not read up to date)."""
         wt = self._window_times.get(job_id)
         if wt is None:
             wt = WindowTimes()
