@@ -13,13 +13,13 @@ import secrets
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import httpx
 import pytest
 import redis
 
+from tests.waiting import wait_for
 from worker.redis_server import RedisServer, free_port
 
 UPLOAD_LIMIT = 256 << 10
@@ -30,16 +30,6 @@ FAST = {"HIVIZ_HEARTBEAT_INTERVAL": "0.5", "HIVIZ_HEARTBEAT_TTL": "4",
         "HIVIZ_RETRY_BACKOFF": "[1, 1]"}
 SMALL_JOB = {"scene": "office:1", "width": 64, "height": 64, "window": 32, "frames": [0, 3],
              "chunk": 2}
-
-
-def wait_for(predicate, timeout: float, what: str, interval: float = 0.1, logs=lambda: ""):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}\n{logs()}")
 
 
 class ApiServer:

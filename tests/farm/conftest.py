@@ -20,6 +20,7 @@ import psutil
 import pytest
 import redis
 
+from tests import waiting
 from worker.redis_server import RedisServer
 from worker.settings import FarmSettings
 
@@ -141,14 +142,9 @@ def _parse(text: str):
 
 def wait_for(predicate, timeout: float, what: str, harness: FarmHarness | None = None,
              interval: float = 0.1):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    logs = harness.logs() if harness else ""
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}\n{logs}")
+    """tests.waiting.wait_for, with the harness's worker logs in the failure."""
+    return waiting.wait_for(predicate, timeout, what, interval,
+                            logs=harness.logs if harness else lambda: "")
 
 
 @pytest.fixture
