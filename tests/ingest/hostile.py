@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import json
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -54,12 +53,9 @@ def write_gltf(path: Path, buffer_uri: str = "cube.bin", **kwargs) -> Path:
 
 
 def write_glb(path: Path, doc: dict, blob: bytes) -> Path:
-    text = json.dumps(doc).encode()
-    text += b" " * (-len(text) % 4)
-    blob += b"\x00" * (-len(blob) % 4)
-    body = (struct.pack("<II", len(text), 0x4E4F534A) + text
-            + struct.pack("<II", len(blob), 0x004E4942) + blob)
-    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+    from tests.api.bundles import glb
+
+    path.write_bytes(glb(doc, blob))
     return path
 
 
