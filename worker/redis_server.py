@@ -33,6 +33,18 @@ def free_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
+def port_is_free(host: str, port: int) -> bool:
+    """Whether nothing listens on (host, port): a bind with SO_REUSEADDR, as redis-server's own,
+    succeeds unless a socket listens there (a just-stopped server's TIME_WAIT does not count)."""
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
 class RedisServer:
     """A redis-server process bound to loopback, with its data in `data_dir`."""
 
@@ -47,6 +59,11 @@ class RedisServer:
         return f"redis://{self.host}:{self.port}/0"
 
     def start(self, timeout: float = 10.0) -> RedisServer:
+        """Start it and wait until it answers; RuntimeError if it cannot, or if the port is
+        another server's (which must never be taken for ours: its data is not in data_dir)."""
+        if not port_is_free(self.host, self.port):
+            raise RuntimeError(f"port {self.port} on {self.host} is in use (another redis-server or "
+                               "`hiviz up`?): stop it, or choose another port")
         self.data_dir.mkdir(parents=True, exist_ok=True)
         args = [
             redis_server_binary(), "--port", str(self.port), "--bind", self.host,
@@ -58,8 +75,14 @@ class RedisServer:
         deadline = time.monotonic() + timeout
         client = redis.Redis(host=self.host, port=self.port)
         while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"redis-server exited with {self.proc.returncode}; see "
+                                   f"{self.data_dir / 'redis.log'}")
             try:
                 client.ping()
+                if client.info("server").get("process_id") != self.proc.pid:
+                    self.stop()  # the port was taken meanwhile: that server is not ours
+                    raise RuntimeError(f"port {self.port} on {self.host} is another server's")
                 # After a restart, Redis answers LOADING until the append-only file is read.
                 if client.info("persistence").get("loading", 0) == 0:
                     break
@@ -67,9 +90,6 @@ class RedisServer:
                 pass
             except redis.exceptions.BusyLoadingError:
                 pass
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"redis-server exited with {self.proc.returncode}; see "
-                                   f"{self.data_dir / 'redis.log'}")
             if time.monotonic() > deadline:
                 self.stop()
                 raise RuntimeError(f"redis-server did not answer on port {self.port}")

@@ -103,10 +103,19 @@ def up(
                     stopping["now"] = True
             time.sleep(0.3)
     finally:
-        typer.echo("hiviz up: stopping workers (running tasks are handed back)...")
+        # Stop everything even when stdout is gone (`hiviz up | head`): a failed echo must not
+        # leave the workers and redis-server running on their own.
+        _say("hiviz up: stopping workers (running tasks are handed back)...")
         _stop_all(children)
         server.stop()
-        typer.echo("hiviz up: stopped")
+        _say("hiviz up: stopped")
+
+
+def _say(message: str) -> None:
+    try:
+        typer.echo(message)
+    except OSError:  # BrokenPipeError: nobody reads our output any more
+        pass
 
 
 def _stop_all(children: list[tuple[str, subprocess.Popen]]) -> None:

@@ -41,3 +41,25 @@ def test_hiviz_up_runs_a_farm_and_ctrl_c_stops_all_of_it(tmp_path):
     assert all(not c.is_running() or c.status() == psutil.STATUS_ZOMBIE for c in children)
     assert "stopped" in (tmp_path / "up.log").read_text()
     assert (tmp_path / "farm" / "redis" / "appendonlydir").exists()  # AOF on
+
+
+def test_hiviz_up_refuses_a_redis_port_another_server_holds(tmp_path):
+    """With its port taken, `hiviz up` said it had started its own Redis, then joined the other
+    farm and re-pointed that farm's storage at its own folder (found by the docs helper)."""
+    import redis
+
+    from worker.redis_server import RedisServer
+
+    other = RedisServer(tmp_path / "other").start()
+    try:
+        r = redis.Redis.from_url(other.url, decode_responses=True)
+        r.set("hiviz:config:storage_url", "file:///the/other/farm")
+        env = {k: v for k, v in os.environ.items() if not k.startswith("HIVIZ_")}
+        run = subprocess.run([sys.executable, "-c", "from api.cli import main; main()", "up", "--workers", "1",
+                              "--redis-port", str(other.port), "--data", str(tmp_path / "second")],
+                             env=env, capture_output=True, text=True, timeout=60)
+        assert run.returncode == 1 and f"port {other.port}" in run.stderr and "in use" in run.stderr, run
+        assert r.get("hiviz:config:storage_url") == "file:///the/other/farm"
+        assert not r.keys("hiviz:worker:*")  # no worker of the second farm joined
+    finally:
+        other.stop()
