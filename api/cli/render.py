@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from redis.exceptions import RedisError
 from rich.console import Console
 
 from api.cli.scene_files import ROOT_OPTION, root_hint
@@ -195,6 +196,9 @@ def render(
                          scene=None if is_procedural(scene) else loaded)
     except (ValueError, RuntimeError, OSError) as exc:
         console.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(1) from None
+    except RedisError as exc:
+        console.print(f"[red]error:[/] the farm's Redis at {redis_url}: {exc}")
         raise typer.Exit(1) from None
     elapsed = time.perf_counter() - started
     n = len(frame_numbers)

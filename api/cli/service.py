@@ -10,6 +10,8 @@ from __future__ import annotations
 import json
 import re
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
@@ -41,6 +43,21 @@ def register(app: typer.Typer) -> None:
 def _fail(message: str, code: int = 1) -> None:
     typer.echo(f"hiviz: {message}", err=True)
     raise typer.Exit(code)
+
+
+@contextmanager
+def _api() -> Iterator[HivizClient]:
+    """A client of the API at HIVIZ_API_URL; an API that cannot be reached is one line, not a
+    traceback."""
+    import httpx
+
+    client = HivizClient()
+    try:
+        with client:
+            yield client
+    except httpx.TransportError as exc:
+        _fail(f"cannot reach the API at {client.url} ({exc or type(exc).__name__}): is `hiviz serve` "
+              "or `hiviz up` running there? (HIVIZ_API_URL)")
 
 
 def _problem(exc: ApiProblem) -> None:
@@ -206,7 +223,7 @@ def submit(
             spec["camera"] = json.loads(camera.read_text())
         except (OSError, ValueError) as exc:
             raise typer.BadParameter(f"cannot read {camera}: {exc}", param_hint="--camera")
-    with HivizClient() as client:
+    with _api() as client:
         try:
             spec["scene"] = _resolve_scene(client, scene)
             job = client.submit(spec, idempotency_key=idempotency_key)
@@ -256,7 +273,7 @@ def status(
     as_json: Annotated[bool, typer.Option("--json", help="print the job record as JSON")] = False,
 ) -> None:
     """A job's state, progress and ETA."""
-    with HivizClient() as client:
+    with _api() as client:
         try:
             job = client.job(job_id)
         except ApiProblem as exc:
@@ -276,7 +293,7 @@ def status(
 def jobs(state: Annotated[str | None, typer.Option(help="only jobs in this state")] = None,
          limit: Annotated[int, typer.Option(help="at most this many")] = 50) -> None:
     """Your jobs, newest first."""
-    with HivizClient() as client:
+    with _api() as client:
         try:
             rows = client.jobs(state=state, limit=limit)
         except ApiProblem as exc:
@@ -289,7 +306,7 @@ def jobs(state: Annotated[str | None, typer.Option(help="only jobs in this state
 def download(job_id: Annotated[str, typer.Argument(metavar="JOB")],
              out: Annotated[Path, typer.Argument(metavar="OUT/", file_okay=False)]) -> None:
     """Download a finished job's results into OUT/ (resumes a partial download)."""
-    with HivizClient() as client:
+    with _api() as client:
         try:
             names = client.download(job_id, out)
         except ApiProblem as exc:
@@ -299,7 +316,7 @@ def download(job_id: Annotated[str, typer.Argument(metavar="JOB")],
 
 def cancel(job_id: Annotated[str, typer.Argument(metavar="JOB")]) -> None:
     """Cancel a job: queued work is dropped, running windows stop at their next frame."""
-    with HivizClient() as client:
+    with _api() as client:
         try:
             out = client.cancel(job_id)
         except ApiProblem as exc:

@@ -3,6 +3,7 @@ jobs, cancel, download) against the live API; the single-user mode; import bound
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -142,3 +143,16 @@ def test_api_imports_without_the_compiled_core():
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=False, cwd=Path(__file__).resolve().parents[2])
     assert run.returncode == 0 and run.stdout.strip() == "ok", run.stderr
+
+
+def test_client_commands_say_in_one_line_that_the_api_is_down(tmp_path):
+    """They printed a 250-line traceback (found by the docs helper)."""
+    from worker.redis_server import free_port
+
+    env = {**os.environ, "HIVIZ_API_URL": f"http://127.0.0.1:{free_port()}", "HIVIZ_TOKEN": "hvz_x"}
+    for args in (["jobs"], ["status", "j1"], ["cancel", "j1"], ["download", "j1", str(tmp_path / "o")],
+                 ["submit", "office:1", "--frames", "0", "--size", "64x64"]):
+        run = subprocess.run([sys.executable, "-c", "from api.cli import main; main()", *args], env=env,
+                             check=False, capture_output=True, text=True, timeout=60)
+        assert run.returncode == 1, (args, run.stderr)
+        assert "cannot reach the API" in run.stderr and "Traceback" not in run.stderr, (args, run.stderr)

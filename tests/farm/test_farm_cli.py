@@ -57,7 +57,7 @@ def test_hiviz_up_refuses_a_redis_port_another_server_holds(tmp_path):
         env = {k: v for k, v in os.environ.items() if not k.startswith("HIVIZ_")}
         run = subprocess.run([sys.executable, "-c", "from api.cli import main; main()", "up", "--workers", "1",
                               "--redis-port", str(other.port), "--data", str(tmp_path / "second")],
-                             env=env, capture_output=True, text=True, timeout=60)
+                             env=env, check=False, capture_output=True, text=True, timeout=60)
         assert run.returncode == 1 and f"port {other.port}" in run.stderr and "in use" in run.stderr, run
         assert r.get("hiviz:config:storage_url") == "file:///the/other/farm"
         assert not r.keys("hiviz:worker:*")  # no worker of the second farm joined

@@ -366,3 +366,11 @@ def test_naming_a_skipped_scene_camera_says_why(hiviz, tmp_path):
     result = hiviz("render", cameras, "--camera", named, "--frames", "0", "-o", tmp_path / "out", check=False)
     assert result.returncode == 2
     assert "orthographic cameras are not supported" in " ".join(result.stderr.replace("│", " ").split())
+
+
+def test_an_unreachable_farm_is_one_line(hiviz, tmp_path):
+    from worker.redis_server import free_port
+
+    run = hiviz("render", "office:1", "--frames", "0", "--size", "48x32", "--farm",
+                f"redis://127.0.0.1:{free_port()}", "-o", tmp_path / "out", check=False)
+    assert run.returncode == 1 and "the farm's Redis" in run.stderr and "Traceback" not in run.stderr
