@@ -127,6 +127,13 @@ class Farm:
         self.drop_parts(job_id)
         return True
 
+    def job_failed(self, job_id: str) -> None:
+        """A task failed for good: job.json says so and the job leaves the active set. It writes
+        the farm's state, so a task failing under a job already cancelled (its parts deleted
+        under an assembly) leaves the job cancelled, in job.json too."""
+        self._write_state(job_id, self.state.job_state(job_id) or "failed")
+        self.mark_inactive(job_id)
+
     def drop_parts(self, job_id: str) -> None:
         """Delete the job's unstitched windows (`parts/`). A task still rendering when its job
         was cancelled calls this again after its last window is stored."""

@@ -56,7 +56,7 @@ def run_task(job_id: str, task_id: str, token: str) -> str:
     if core:  # no live worker runs the job's build: its frames cannot be made of one build
         state.record_failure(job_id, task_id, token, worker, core, permanent=True,
                              max_attempts=farm.settings.max_attempts)
-        _job_failed(farm, job_id)
+        farm.job_failed(job_id)
         return f"failed: {core}"
     try:
         limit_memory(farm.settings.task_memory_mb)
@@ -74,7 +74,7 @@ def run_task(job_id: str, task_id: str, token: str) -> str:
         if outcome == "retry":
             raise  # RQ retries it, with backoff
         if outcome == "failed":
-            _job_failed(farm, job_id)
+            farm.job_failed(job_id)
         return f"failed: {reason}"
 
 
@@ -96,12 +96,8 @@ def limit_memory(cap_mb: int) -> None:
 def describe_failure(exc: BaseException, farm: Farm) -> tuple[str, bool]:
     from rq.timeouts import JobTimeoutException
 
-    if isinstance(exc, JobTimeoutException):
-        from rq import get_current_job
-
-        job = get_current_job()
-        limit = job.timeout if job is not None and job.timeout else farm.settings.task_timeout
-        return f"wall-clock limit of {limit} s exceeded", True
+    if isinstance(exc, JobTimeoutException):  # this worker's limit (FarmWorker.execute_job)
+        return f"wall-clock limit of {farm.settings.task_timeout} s exceeded", True
     if isinstance(exc, MemoryError):
         return f"memory limit of {farm.settings.task_memory_mb} MiB exceeded", True
     if isinstance(exc, ResourceLimitExceeded):
@@ -240,7 +236,7 @@ def _assemble_here(farm: Farm, context, job_id: str, frame: int, worker: str) ->
         if outcome == "requeued":
             farm.push(job_id, task_id, fresh, at_front=True)
         elif outcome == "failed":
-            _job_failed(farm, job_id)
+            farm.job_failed(job_id)
 
 
 def _assemble(farm: Farm, context, job_id: str, task_id: str, token: str) -> str:
@@ -297,9 +293,3 @@ def _finish(farm: Farm, context, job_id: str, token: str) -> str:
     farm.mark_inactive(job_id)
     return "finished"
 
-
-def _job_failed(farm: Farm, job_id: str) -> None:
-    # The job's state as the farm records it: a task failing for good under a job already
-    # cancelled (its parts deleted under an assembly) leaves the job cancelled, in job.json too.
-    farm._write_state(job_id, farm.state.job_state(job_id) or "failed")
-    farm.mark_inactive(job_id)

@@ -151,6 +151,9 @@ class FarmWorker(Worker):
         job_id, task_id = (job.args + ("", ""))[:2] if job.args else ("", "")
         self._current = {"job": job_id, "task": task_id, "since": time.time()}
         self._warm_scene(job_id)
+        # The wall-clock limit is this worker's (HIVIZ_TASK_TIMEOUT where it runs), not the one
+        # of whichever process queued the task (the API, a client, another worker).
+        job.timeout = self.settings.task_timeout
         try:
             super().execute_job(job, queue)
         except redis.exceptions.ConnectionError as exc:  # BusyLoadingError too: Redis restarting
@@ -217,7 +220,7 @@ class FarmWorker(Worker):
         if not self.horse_pid:
             return
         elapsed = time.monotonic() - self._horse_started
-        timeout = job.timeout if job.timeout and job.timeout > 0 else self.settings.task_timeout
+        timeout = self.settings.task_timeout  # (also job.timeout: execute_job set it)
         if elapsed > timeout + HARD_LIMIT_GRACE_S:
             self._kill_reason = f"wall-clock limit of {timeout} s exceeded"
         else:
@@ -260,9 +263,7 @@ class FarmWorker(Worker):
             if outcome == "failed":
                 from worker.dispatch import Farm
 
-                farm = Farm(self.settings.redis_url, self.settings)
-                farm._write_state(job_id, "failed")
-                farm.mark_inactive(job_id)
+                Farm(self.settings.redis_url, self.settings).job_failed(job_id)
         super().handle_work_horse_killed(job, retpid, ret_val, rusage)
 
 

@@ -251,9 +251,11 @@ def test_memory_cap_fails_the_task_with_the_reason_and_the_worker_keeps_serving(
 
 
 def test_wall_clock_cap_fails_the_task_with_the_reason(harness):
-    harness.start_worker()
+    """The limit is the worker's own HIVIZ_TASK_TIMEOUT; it was the submitter's (found by the
+    docs helper): a worker's setting did nothing."""
+    harness.start_worker(HIVIZ_TASK_TIMEOUT="1")
     harness.wait_workers_alive()
-    farm = harness.farm(task_timeout=1)  # tasks are enqueued with a 1 s limit
+    farm = harness.farm(task_timeout=3600)  # the submitter's setting does not apply
     job_id = farm.submit(JobSpec(**SLOW, frames=(0, 47), chunk=48))
     assert wait_job(farm.state, job_id, 60, harness) == "failed"
     assert "wall-clock limit of 1 s exceeded" in farm.state.job(job_id)["reason"]
