@@ -105,21 +105,26 @@ class Records:
                                       "created_at": time.time(), "code": "", "reason": ""})
         return bool(created)
 
-    def retry_failed_blob(self, sha: str, codes: tuple[str, ...]) -> bool:
-        """True if the blob had failed with one of `codes` and this call set it ingesting again
-        (so it must queue the ingest); atomic, so two uploads queue one ingest."""
+    def retry_failed_blob(self, sha: str, codes: tuple[str, ...], filename: str = "") -> bool:
+        """True if the blob had failed with one of `codes`, or under another file name than
+        `filename` (an archive's name picks its scene file), and this call set it ingesting
+        again (so it must queue the ingest); atomic, so two uploads queue one ingest."""
         script = """
         local state = redis.call('HGET', KEYS[1], 'state')
         local code = redis.call('HGET', KEYS[1], 'code')
+        local named = redis.call('HGET', KEYS[1], 'filename') or ''
         if state ~= 'failed' then return 0 end
-        for _, c in ipairs(ARGV) do
-          if c == code then
-            redis.call('HSET', KEYS[1], 'state', 'ingesting', 'code', '', 'reason', '', 'attempts', 1)
-            return 1
-          end
+        local again = ARGV[1] ~= '' and ARGV[1] ~= named
+        for i = 2, #ARGV do
+          if ARGV[i] == code then again = true end
         end
-        return 0"""
-        return bool(self.r.eval(script, 1, f"{P}:blob:{sha}", *codes))
+        if not again then return 0 end
+        redis.call('HSET', KEYS[1], 'state', 'ingesting', 'code', '', 'reason', '', 'attempts', 1)
+        return 1"""
+        return bool(self.r.eval(script, 1, f"{P}:blob:{sha}", filename, *codes))
+
+    def rename_scene(self, scene_id: str, filename: str) -> None:
+        self.r.hset(f"{P}:scene:{scene_id}", "filename", filename)
 
     def set_blob(self, sha: str, **fields: Any) -> None:
         self.r.hset(f"{P}:blob:{sha}", mapping={

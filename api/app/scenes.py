@@ -98,11 +98,15 @@ def add_upload(ctx: Context, tenant: str, upload: Upload) -> tuple[dict[str, str
         except Exception:
             ctx.records.drop_blob(upload.sha256)  # let the next upload try again
             raise
-    elif ctx.records.retry_failed_blob(upload.sha256, RETRIED_ON_UPLOAD):
+    elif ctx.records.retry_failed_blob(upload.sha256, RETRIED_ON_UPLOAD, upload.filename or ""):
         # The same bytes again after an ingest that failed for a reason not theirs (a crash, a
-        # storage error): ingest them again rather than answer the old failure forever. The bytes
-        # were stored by the first upload, before its ingest was queued.
+        # storage error), or under another name (the one a refusal told the user to give: an
+        # archive's name picks its scene file): ingest them again rather than answer the old
+        # failure forever. The bytes were stored by the first upload, before its ingest was queued.
         enqueue_ingest(ctx, upload.sha256, upload.suffix, upload.filename)
+        if scene and upload.filename and scene.get("filename") != upload.filename:
+            ctx.records.rename_scene(scene["id"], upload.filename)
+            scene = {**scene, "filename": upload.filename}
     if scene:
         return scene, False
     scene_id, created = ctx.records.add_scene(tenant, upload.sha256, upload.filename)

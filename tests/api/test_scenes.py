@@ -251,6 +251,20 @@ def test_the_same_bytes_again_retry_an_ingest_that_failed_for_a_reason_not_their
     assert last.json().get("state") == "failed" or last.json().get("code") == "malformed", last.text
 
 
+def test_a_refused_archive_renamed_as_its_refusal_says_is_ingested(tenant, workers):
+    """Two scene files at the top of a zip are refused with 'keep one there (or name it like the
+    archive)'; uploading the same bytes under the name of one of them was answered with the old
+    refusal, since bundles are stored by content (found by the docs helper)."""
+    data = bundles.zip_of({"a.glb": bundles.cube_glb(size=1.3), "b.glb": bundles.cube_glb(size=2.6)})
+    refused = _raw(tenant, data, "both.zip", wait=60)
+    assert refused.status_code == 422 and "several scene files" in refused.json()["detail"], refused.text
+    renamed = _raw(tenant, data, "b.zip", wait=60).json()
+    assert renamed["id"] == refused.json()["scene"] and renamed["state"] == "ready", renamed
+    assert renamed["filename"] == "b.zip"
+    lo, hi = renamed["summary"]["bounds"]
+    assert abs((hi[0] - lo[0]) - 2.6) < 1e-3  # b.glb, the larger cube
+
+
 def test_an_ingest_whose_worker_died_is_queued_again_at_once(redis_server, tmp_path):
     """A worker killed mid-ingest left the scene "ingesting" until RQ's own maintenance noticed,
     one to four minutes later. Now the first look at the scene after the worker's heartbeat ran
