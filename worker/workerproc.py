@@ -300,8 +300,21 @@ def _die_with_parent() -> None:
         pass
 
 
+def farm_queues(given: list[str] | None) -> list[str]:
+    """The queues to serve, in priority order: the names given (repeated or comma-separated), all
+    of the farm's queues by default. WorkerStartError for a name no job is queued on: a worker
+    listening there would wait for ever."""
+    names = [n.strip() for item in given or [] for n in item.split(",") if n.strip()]
+    unknown = [n for n in names if n not in ALL_QUEUES]
+    if unknown:
+        raise WorkerStartError(f"no such queue {unknown[0]!r}; the farm's queues are "
+                               f"{', '.join(ALL_QUEUES)} (repeat --queues or separate them by commas)")
+    return names or list(ALL_QUEUES)
+
+
 def run_worker(queues: list[str] | None = None, redis_url: str | None = None, name: str | None = None,
                burst: bool = False, log_level: str = "INFO") -> bool:
+    queues = farm_queues(queues)
     settings = get_settings()
     url = redis_url or settings.redis_url or "redis://127.0.0.1:6379/0"
     # Horses and helper connections read the URL from the settings.
@@ -321,7 +334,7 @@ def run_worker(queues: list[str] | None = None, redis_url: str | None = None, na
     preload()
     name = name or f"{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:4]}"
     while True:
-        worker = FarmWorker(queues or ALL_QUEUES, connection=conn, settings=settings, name=name)
+        worker = FarmWorker(queues, connection=conn, settings=settings, name=name)
         worked = worker.work(burst=burst, logging_level=log_level, with_scheduler=False)
         if burst or worker._stop_requested:
             return worked

@@ -63,3 +63,21 @@ def test_hiviz_up_refuses_a_redis_port_another_server_holds(tmp_path):
         assert not r.keys("hiviz:worker:*")  # no worker of the second farm joined
     finally:
         other.stop()
+
+
+def test_hiviz_worker_takes_comma_separated_queues_and_refuses_unknown_ones():
+    """`--queues hiviz-high,hiviz-low` was one queue of that literal name, and `--queues bogus`
+    a worker waiting for ever on a queue no job uses (found by the docs helper)."""
+    import pytest
+
+    from worker.workerproc import WorkerStartError, farm_queues
+
+    assert farm_queues(["hiviz-high,hiviz-low"]) == ["hiviz-high", "hiviz-low"]
+    assert farm_queues(["hiviz-low", "hiviz-high"]) == ["hiviz-low", "hiviz-high"]
+    assert farm_queues(None) == ["hiviz-high", "hiviz-normal", "hiviz-low"]
+    run = subprocess.run([sys.executable, "-c", "from api.cli import main; main()", "worker", "--queues",
+                          "hiviz-high,bogus", "--url", "redis://127.0.0.1:1"], check=False,
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and "no such queue 'bogus'" in run.stderr
+    with pytest.raises(WorkerStartError):
+        farm_queues(["high"])
