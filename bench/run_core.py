@@ -1,6 +1,7 @@
 """Core benchmark (issue 2): the seed's office at N = 33, 512 x 512, point sampled.
 
-Prints the figures and writes them into docs/benchmarks.md (between the core markers), with the
+Prints the figures and writes them into docs/benchmarks.md (between the core markers; not with
+--quick, which only prints), with the
 command that made them. Every ratio compares runs made side by side in this one process.
 
     .venv/bin/python bench/run_core.py [--n 33] [--frames 48] [--zbuffer-frames 2] [--quick]
@@ -107,7 +108,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=48)
     ap.add_argument("--zbuffer-frames", type=int, default=2)
     ap.add_argument("--flat-n", type=int, default=7)
-    ap.add_argument("--quick", action="store_true", help="small run for a smoke test")
+    ap.add_argument("--quick", action="store_true",
+                    help="small run for a smoke test: prints only (docs/ keeps the real figures)")
     args = ap.parse_args()
     if args.quick:
         args.n, args.frames, args.zbuffer_frames, args.flat_n = 4, 4, 1, 2
@@ -117,7 +119,7 @@ def main() -> None:
     print(f"office:{args.n}", flush=True)
     scene, ms = timed(lambda: office_scene(args.n))
     core, build_ms = timed(lambda: scene.to_core())
-    res["scene"] = {"triangles": scene.triangle_count, "instances": scene.instance_count,
+    res["scene"] = {"n": args.n, "triangles": scene.triangle_count, "instances": scene.instance_count,
                     "module_triangles": scene.prototypes[0].triangle_count, "generate_ms": ms,
                     "build": core.build_info, "build_wall_ms": build_ms}
     path = parse_camera_path(walkthrough_path(args.n, frames=args.frames))
@@ -174,6 +176,9 @@ def main() -> None:
           f" mitsuba {res['mitsuba']['ms'] if res['mitsuba'] else 'n/a'}", flush=True)
     res["peak_rss_mib"] = peak_rss_mib()
 
+    if args.quick:
+        print(json.dumps(res, indent=1, default=float))
+        return
     (ROOT / "docs").mkdir(exist_ok=True)
     (ROOT / "docs" / "bench-core.json").write_text(json.dumps(res, indent=1, default=float))
     write_markdown(res)
@@ -193,7 +198,7 @@ def write_markdown(res: dict) -> None:
         f"{s['instances']:,} instances. Octree build {s['build']['build_seconds'] * 1000:.1f} ms, "
         f"{s['build']['nodes']} nodes, {s['build']['bytes'] / 1024:.0f} KiB, {s['build']['items_per_leaf']:.1f} primitives per leaf, "
         f"{s['build']['refs_per_primitive']:.2f} nodes per primitive (seed: 31.3 and 1.9)."),
-        (f"- Peak RSS after office:33 and all its frames: {res['peak_rss_mib_after_office']:.0f} MiB (target < 2 GiB). The whole process"
+        (f"- Peak RSS after office:{res['scene']['n']} and all its frames: {res['peak_rss_mib_after_office']:.0f} MiB (target < 2 GiB). The whole process"
         f" peaked at {res['peak_rss_mib']:.0f} MiB later, building office-flat:7 (5.2M triangles in one mesh); tiling's BSP trees are not built for hzb (they are built on a first tiling render)."),
         (f"- hzb per frame over the {len(res['hzb_ms'])}-frame walk-through: median {med(res['hzb_ms']):.1f} ms, max {max(res['hzb_ms']):.1f} ms"
         f" (target < 150 ms). Temporal coherence (frames 1..): median {med(res['temporal_ms'][1:]):.1f} ms."),
