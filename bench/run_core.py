@@ -1,8 +1,7 @@
 """Core benchmark (issue 2): the seed's office at N = 33, 512 x 512, point sampled.
 
-Prints the figures and writes them into docs/benchmarks.md (between the core markers; not with
---quick, which only prints), with the
-command that made them. Every ratio compares runs made side by side in this one process.
+Prints the figures and writes them, with the command that made them, into docs/benchmarks.md
+(between the core markers); --quick only prints. Every ratio compares runs made side by side in this one process.
 
     .venv/bin/python bench/run_core.py [--n 33] [--frames 48] [--zbuffer-frames 2] [--quick]
 """
