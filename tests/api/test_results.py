@@ -93,8 +93,9 @@ def test_frames_are_the_farm_render(finished_job, tmp_path):
 def test_missing_and_hostile_names(finished_job):
     client, job = finished_job
     base = f"/v1/jobs/{job['id']}"
-    missing = client.get(f"{base}/frames/7.png")
-    assert missing.status_code == 404 and missing.json()["type"] == "/problems/result-not-ready"
+    missing = client.get(f"{base}/frames/7.png")  # the job has frames 0-3
+    assert missing.status_code == 404 and missing.json()["type"] == "/problems/not-found"
+    assert "frame 7 is not one of" in missing.json()["detail"] and "(0-3)" in missing.json()["detail"]
     for path in ("/frames/..%2F..%2Fjob.json.png", "/frames/-1.png", "/frames/0.txt",
                  "/frames/%2e%2e/plan.png", "/../../etc/passwd", "/frames/1e3.png",
                  "/stats/0.json/../../plan.json"):

@@ -10,6 +10,7 @@ from fastapi import APIRouter, Path, Request
 from fastapi.responses import Response
 
 from api.app.deps import CtxDep, TenantDep
+from api.app.errors import NotFound
 from api.app.files import file_response, require_listed
 from api.app.jobs import owned_job
 from api.app.schemas import Problem
@@ -27,8 +28,13 @@ _FILE = {200: {"content": {"application/octet-stream": {}},
 
 
 def _serve(request: Request, ctx, tenant: str, job_id: str, rel: str, media: str,
-           when: str, download: str | None = None) -> Response:
+           when: str, download: str | None = None, frame: int | None = None) -> Response:
     job = owned_job(ctx, tenant, job_id)
+    if frame is not None:
+        frames = ctx.plan(job_id).frames
+        if frame not in frames:
+            span = f"{frames[0]}-{frames[-1]}" if frames else "none"
+            raise NotFound(f"frame {frame} is not one of job {job_id}'s frames ({span})")
     store = JobStore.for_job(job.get("storage_url") or ctx.storage_url, job_id,
                              ctx.farm.settings.storage_options)
     require_listed(store.storage, rel, f"{rel} of job {job_id} is not there: {when} "
@@ -39,7 +45,8 @@ def _serve(request: Request, ctx, tenant: str, job_id: str, rel: str, media: str
 def _frame_route(path: str, rel: str, media: str, when: str, summary: str) -> None:
     def endpoint(request: Request, job_id: str, frame: Frame, ctx: CtxDep,
                  tenant: TenantDep) -> Response:
-        return _serve(request, ctx, tenant, job_id, rel.format(n=frame_name(frame)), media, when)
+        return _serve(request, ctx, tenant, job_id, rel.format(n=frame_name(frame)), media, when,
+                      frame=frame)
 
     endpoint.__name__ = "get_" + path.strip("/").replace("/", "_").replace("{frame}", "n") \
         .replace(".", "_")
