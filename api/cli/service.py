@@ -132,6 +132,7 @@ def serve(
     import os
 
     import uvicorn
+    from pydantic import ValidationError
 
     from api.app.settings import ApiSettings
 
@@ -140,8 +141,8 @@ def serve(
         overrides["no_auth"] = True
     try:
         settings = ApiSettings(**overrides)
-    except ValueError as exc:
-        _fail(str(exc))
+    except ValidationError as exc:  # the reasons alone: the input may hold a URL with a password
+        _fail("; ".join(e["msg"].removeprefix("Value error, ") for e in exc.errors()), 2)
     # The app is built from the environment in each uvicorn process.
     os.environ.update({"HIVIZ_HOST": settings.host, "HIVIZ_PORT": str(settings.port),
                        "HIVIZ_NO_AUTH": "true" if settings.no_auth else "false"})

@@ -123,6 +123,13 @@ def test_no_auth_mode(tmp_path, redis_server):
 
     with pytest.raises(ValueError, match="127.0.0.1 only"):
         ApiSettings(no_auth=True, host="0.0.0.0")
+    # From the command line: the reason in one line, not pydantic's dump of every setting's input
+    # (a Redis URL's password among them).
+    env = {**os.environ, "HIVIZ_REDIS_URL": "redis://:s3cret@127.0.0.1:1/0"}
+    run = subprocess.run([sys.executable, "-c", "from api.cli import main; main()", "serve", "--no-auth",
+                          "--host", "0.0.0.0"], env=env, check=False, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and "127.0.0.1 only" in run.stderr
+    assert "s3cret" not in run.stderr and "input_value" not in run.stderr
     app = create_app(ApiSettings(no_auth=True, redis_url=redis_server.url,
                                  storage_url=(tmp_path / "s").as_uri()))
 
