@@ -71,6 +71,16 @@ class JobSpec(BaseModel):
         # `hiviz render --filter cosine` and the issue call it so: one filter, two names.
         return "cosine-hump" if value == "cosine" else value
 
+    @field_validator("filter")
+    @classmethod
+    def _filter_fits_algorithm(cls, value: str, info: ValidationInfo) -> str:
+        # Accepted elsewhere, it filtered nothing yet widened every window by its apron and was
+        # recorded in job.json as if it had.
+        if value == "cosine-hump" and (info.data.get("algorithm"), info.data.get("samples")) != ("tiling", 64):
+            raise ValueError("the cosine-hump filter is tiling's at 64 samples; hzb and zbuffer "
+                             "box-filter their samples (filter box)")
+        return value
+
     @field_validator("frames")
     @classmethod
     def _frames_in_order(cls, value: tuple[int, int] | None) -> tuple[int, int] | None:

@@ -17,7 +17,7 @@ from worker.windows import camera_path_of, render_options
 def test_cosine_hump_windows_with_apron_stitch_into_the_whole_frame(tmp_path):
     # Partial edge windows (96 x 80 in windows of 32) and a filter that reaches past each window.
     spec = JobSpec(scene="office:2", frames=(0, 1), width=96, height=80, window=32,
-                   algorithm="tiling", filter="cosine-hump")
+                   algorithm="tiling", samples=64, filter="cosine-hump")
     job = render_local(spec, tmp_path / "out", progress=False, processes=2)
     loaded = load_scene(spec.scene, None, tmp_path / "cache")
     path = camera_path_of(spec, loaded.scene)

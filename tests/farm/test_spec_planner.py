@@ -67,8 +67,17 @@ def test_apron_grows_render_rect_inside_the_frame():
     windows = window_grid(64, 64, 32)
     assert windows[0].render_rect(64, 64, 1) == (0, 0, 33, 33)
     assert windows[3].render_rect(64, 64, 1) == (31, 31, 33, 33)
-    spec = JobSpec(scene="office:1", frames=(0, 0), filter="cosine-hump", width=64, height=64, window=32)
+    spec = JobSpec(scene="office:1", frames=(0, 0), algorithm="tiling", samples=64, filter="cosine-hump",
+                   width=64, height=64, window=32)
     assert plan_job(spec).apron == 1
+
+
+def test_the_cosine_hump_filter_is_refused_where_it_filters_nothing():
+    """hzb at 4 samples with the cosine hump was accepted, recorded as filtered, and rendered every
+    window with an apron for nothing (found by the docs helper)."""
+    for algorithm, samples in (("hzb", 4), ("zbuffer", 64), ("tiling", 1)):
+        with pytest.raises(ValueError, match="tiling's at 64 samples"):
+            JobSpec(scene="office:1", frames=(0, 0), algorithm=algorithm, samples=samples, filter="cosine")
 
 
 def test_auto_window_keeps_every_worker_busy_and_never_goes_under_32():
