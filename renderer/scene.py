@@ -96,12 +96,13 @@ class Scene:
 
 def _ids32(values, what: str, count: int | None = None, of: str = "") -> np.ndarray:
     """Integer ids as uint32, refusing what the cast would wrap (2^32 to 0, -1 to 4294967295)
-    or truncate. (Ids that fit but name nothing are the core's to refuse, Scene.validate.)
-    `count` and `of` say in the message what the ids index."""
+    or truncate, and, given `count` (what they index, named by `of`), ids past it: `hiviz
+    inspect` then refuses what a render would (the core's Scene.validate checks again)."""
     values = np.asarray(values)
     if values.size and not np.issubdtype(values.dtype, np.integer):
         raise ValueError(f"{what} must be integers, got {values.dtype}")
-    if values.size and (int(values.min()) < 0 or int(values.max()) >= 2**32):
+    top = 2**32 if count is None else min(count, 2**32)
+    if values.size and (int(values.min()) < 0 or int(values.max()) >= top):
         bad = int(values.min()) if int(values.min()) < 0 else int(values.max())
         shown = f"lie in 0..{count - 1} ({of})" if count is not None else "be 0 or more"
         raise ValueError(f"{what} must {shown}, got {bad}")
@@ -117,12 +118,12 @@ def single_mesh_scene(positions, indices, material_ids=None, colors=None, double
         raise ValueError(f"positions must be real numbers, got {positions.dtype}")
     positions = np.ascontiguousarray(positions, dtype=np.float32).reshape(-1, 3)
     indices = _ids32(indices, "indices", len(positions), "the vertices").reshape(-1, 3)
-    if material_ids is None:
-        material_ids = np.zeros(len(indices), dtype=np.uint32)
-    material_ids = _ids32(material_ids, "material_ids")
     if colors is None:
         colors = np.array([[0.8, 0.8, 0.8]], dtype=np.float32)
     colors = np.ascontiguousarray(colors, dtype=np.float32).reshape(-1, 3)
+    if material_ids is None:
+        material_ids = np.zeros(len(indices), dtype=np.uint32)
+    material_ids = _ids32(material_ids, "material_ids", len(colors), "the colors")
     return Scene(
         prototypes=[Prototype(positions, indices, material_ids, name=name)],
         instance_prototypes=np.zeros(1, dtype=np.uint32),

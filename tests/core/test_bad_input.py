@@ -21,13 +21,21 @@ def test_non_finite_vertices():
 
 
 def test_indices_out_of_range():
+    with pytest.raises(ValueError, match=r"indices must lie in 0..2 \(the vertices\), got 7"):
+        single_mesh_scene(TRI, [[0, 1, 7]])  # refused as the arrays are read (hiviz inspect)
+    s = single_mesh_scene(TRI, [[0, 1, 2]])
+    s.prototypes[0].indices[0, 2] = 7  # past Python's check: the core's own
     with pytest.raises(ValueError, match="vertex index 7 out of range"):
-        single_mesh_scene(TRI, [[0, 1, 7]]).to_core()
+        s.to_core()
 
 
 def test_material_and_prototype_out_of_range():
+    with pytest.raises(ValueError, match=r"material_ids must lie in 0..0 \(the colors\), got 3"):
+        single_mesh_scene(TRI, [[0, 1, 2]], material_ids=[3])
+    m = single_mesh_scene(TRI, [[0, 1, 2]])
+    m.prototypes[0].material_ids[0] = 3
     with pytest.raises(ValueError, match="material 3 out of range"):
-        single_mesh_scene(TRI, [[0, 1, 2]], material_ids=[3]).to_core()
+        m.to_core()
     s = single_mesh_scene(TRI, [[0, 1, 2]])
     s.instance_prototypes = np.array([4], np.uint32)
     with pytest.raises(ValueError, match="prototype 4 out of range"):

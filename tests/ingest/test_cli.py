@@ -63,3 +63,13 @@ def test_root_lets_a_local_scene_reach_its_library_and_no_further(tmp_path):
     elsewhere.mkdir()
     outside = runner.invoke(app, ["inspect", str(scene), "--root", str(elsewhere)])
     assert outside.exit_code == 2 and "not inside the bundle root" in outside.output
+
+
+def test_inspect_refuses_an_npz_a_render_would_refuse(tmp_path):
+    """An index past the vertices passed `hiviz inspect`, then failed the render (found by the
+    docs helper)."""
+    import numpy as np
+
+    np.savez(tmp_path / "bad.npz", positions=np.zeros((3, 3), np.float32), indices=np.array([[0, 1, 9]]))
+    result = runner.invoke(app, ["inspect", str(tmp_path / "bad.npz")])
+    assert result.exit_code == 2 and "indices must lie in 0..2" in result.output
