@@ -5,7 +5,8 @@
 #   docker compose --profile minio up -d         # plus a MinIO server for s3:// results
 #
 # Configuration is only through HIVIZ_* variables (pydantic-settings in the containers), taken
-# from the shell or an .env file next to this one; deploy/README-farm.md says what each does.
+# from the shell or an .env file next to this one; README.md ("Running a farm", "Settings") says
+# what each does.
 # A variable listed without a value is passed through when set and otherwise left to the farm's
 # default. No secret has a default: S3 credentials come only from HIVIZ_STORAGE_OPTIONS, and
 # MinIO's root login only from MINIO_ROOT_USER / MINIO_ROOT_PASSWORD (MinIO refuses to start

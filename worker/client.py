@@ -7,6 +7,7 @@ stats, windows.json, report.html, job.json, archive.zip).
 from __future__ import annotations
 
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from worker.spec import JobSpec
 from worker.state import TERMINAL
 from worker.storage import JobStore
 
-SKIP_TOP = ("parts", ".staging", "plan.json")
+SKIP_TOP = ("parts", ".staging")  # (plan.json comes too, as a local render writes it)
 
 
 class FarmJobError(RuntimeError):
@@ -38,6 +39,9 @@ def follow(farm: Farm, job_id: str, progress: bool = True, timeout: float | None
     total = len(farm.plan(job_id).frames)
     deadline = None if timeout is None else time.monotonic() + timeout
     bar = None
+    if progress and not farm.state.live_workers():
+        print(f"no worker of this farm is alive: job {job_id} waits for one (start one with "
+              f"`hiviz worker --url {farm.redis_url}`)", file=sys.stderr, flush=True)
     if progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 

@@ -33,6 +33,7 @@ def test_hiviz_up_runs_a_farm_and_ctrl_c_stops_all_of_it(tmp_path):
         spec = JobSpec(scene="office:1", frames=(0, 1), width=64, height=64, window=32)
         job = submit_and_follow(spec, url, tmp_path / "out", progress=False, timeout=60)
         assert job["state"] == "finished" and (tmp_path / "out" / "frames" / "0001.exr").exists()
+        assert (tmp_path / "out" / "plan.json").exists()  # as a local render writes it
     finally:
         os.killpg(up.pid, signal.SIGINT)  # Ctrl-C
         code = up.wait(60)

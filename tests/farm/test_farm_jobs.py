@@ -250,6 +250,18 @@ def test_memory_cap_fails_the_task_with_the_reason_and_the_worker_keeps_serving(
     assert worker.proc.poll() is None
 
 
+def test_following_a_job_on_a_farm_without_workers_says_so(harness, capsys):
+    """`hiviz render --farm` with no worker alive printed nothing and waited (found by the docs
+    helper)."""
+    from worker.client import follow
+
+    farm = harness.farm()
+    job_id = farm.submit(JobSpec(scene="office:1", frames=(0, 0), width=64, height=64, window=32))
+    with pytest.raises(TimeoutError):
+        follow(farm, job_id, progress=True, timeout=1)
+    assert f"no worker of this farm is alive: job {job_id} waits" in capsys.readouterr().err
+
+
 def test_wall_clock_cap_fails_the_task_with_the_reason(harness):
     """The limit is the worker's own HIVIZ_TASK_TIMEOUT; it was the submitter's (found by the
     docs helper): a worker's setting did nothing."""

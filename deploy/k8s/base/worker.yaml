@@ -62,7 +62,7 @@ spec:
               exec:
                 command: ["/bin/sh", "-c", "kill -TERM 1; while kill -0 1 2>/dev/null; do sleep 1; done"]
           resources:
-            # Sized in deploy/README-farm.md: one worker process plus one work horse, a 512x512
+            # Sized in README.md ("Sizing workers"): one worker process plus one work horse, a 512x512
             # frame in 64-pixel windows of a ~10 MB scene pack, with room for larger scenes.
             requests:
               cpu: "1"
