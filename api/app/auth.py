@@ -58,3 +58,19 @@ async def tenant_for_async(request: Request, ctx: Context,
     if tenant is None:
         raise _unknown()
     return tenant
+
+
+async def still_allowed(request: Request, ctx: Context) -> bool:
+    """Whether the token (or cookie) that opened a long request still names a tenant: a stream
+    opened before `hiviz token revoke` must end with the token."""
+    if ctx.settings.no_auth:
+        return True
+    header = request.headers.get("authorization", "")
+    scheme, _, value = header.partition(" ")
+    credentials = (HTTPAuthorizationCredentials(scheme=scheme, credentials=value.strip())
+                   if scheme.lower() == "bearer" and value.strip() else None)
+    try:
+        token = _token(request, credentials)
+    except Unauthorized:
+        return False
+    return await ctx.aio.hget(f"{P}:token:{token_hash(token)}", "tenant") is not None

@@ -71,7 +71,10 @@ class Context:
         self.r = self.state.r  # str responses
         self._farm: Farm | None = None
         self.records = Records(self.r)
-        self.aio = aioredis.Redis.from_url(settings.redis, decode_responses=True)
+        # The event stream blocks on XREAD for up to sse_poll_ms: the socket must wait longer
+        # (redis-py's default read timeout is 5 s, which broke every idle stream at 5 s).
+        self.aio = aioredis.Redis.from_url(settings.redis, decode_responses=True,
+                                           socket_timeout=settings.sse_poll_ms / 1000 + 10)
         self._plans = _Lru(512)
         self._window_times = _Lru(512)
         self._workers: tuple[float, dict] = (0.0, {})

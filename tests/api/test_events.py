@@ -72,3 +72,43 @@ def test_client_wait_follows_to_the_end(api, tenant, workers):
         final = client.wait(job["id"], on_event=seen.append, timeout=120)
     assert final["state"] == "finished"
     assert sum(1 for e in seen if e.type == "window") == 8
+
+
+def test_an_idle_stream_stays_open_and_ends_when_its_token_is_revoked(farm_env, tmp_path):
+    """With the default 5 s wait on the event stream, every idle stream (a paused or queued job)
+    died at 5 s with a Redis read timeout in the API (found by the dashboard helper); and a
+    stream opened before `hiviz token revoke` went on streaming. An API of its own, on the
+    default wait, and no workers: the job stays queued, so its stream is idle."""
+    import time
+
+    import httpx
+    import redis
+
+    from api.app.records import Records
+    from tests.api.conftest import ApiServer
+
+    env = {k: v for k, v in farm_env.items() if k != "HIVIZ_SSE_POLL_MS"}
+    server = ApiServer(env, tmp_path / "api.log")
+    records = Records(redis.Redis.from_url(farm_env["HIVIZ_REDIS_URL"], decode_responses=True))
+    token = records.create_token("idle-stream")
+    try:
+        with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {token}"}, timeout=60) as c:
+            job = c.post("/v1/jobs", json={**SMALL_JOB, "priority": "low"}).json()
+            assert c.post(f"/v1/jobs/{job['id']}/pause").status_code == 200
+            opened = time.monotonic()
+            revoked_at = None
+            with c.stream("GET", f"/v1/jobs/{job['id']}/events", timeout=30) as response:
+                assert response.status_code == 200
+                for _ in response.iter_raw():
+                    if revoked_at is None and time.monotonic() - opened > 7:
+                        records.revoke_token(token)
+                        revoked_at = time.monotonic()
+                    if time.monotonic() - opened > 25:
+                        break
+            ended = time.monotonic()
+        assert revoked_at is not None, "the stream ended before 7 s:\n" + server.logs()
+        assert ended - revoked_at < 12  # within one wait after the revoke
+        assert "TimeoutError" not in server.logs()
+    finally:
+        records.revoke_tokens("idle-stream")
+        server.stop()

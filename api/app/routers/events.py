@@ -4,7 +4,7 @@ Events are the farm's own (worker.state `job:<id>:events`): `window` (a window o
 stored: frame, window, worker, ms), `frame` (a frame is assembled), `task` (a task failed or was
 retried) and `job` (state changes). Each SSE id is the Redis stream id, so a client that
 reconnects with `Last-Event-ID` continues where it was; a new one gets the job's history first.
-The stream ends after the job's terminal state.
+The stream ends after the job's terminal state, or when the token that opened it is revoked.
 """
 
 from __future__ import annotations
@@ -13,11 +13,12 @@ import json
 from collections.abc import AsyncIterator
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Header, Query
+from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import AfterValidator
 from starlette.concurrency import run_in_threadpool
 
+from api.app.auth import still_allowed
 from api.app.deps import CtxDep, TenantDep
 from api.app.jobs import owned_job
 from api.app.schemas import Problem
@@ -45,7 +46,7 @@ async def _owned(job_id: str, ctx: CtxDep, tenant: TenantDep) -> dict[str, Any]:
             responses={404: {"model": Problem}},
             summary="Live events of a job (server-sent events)")
 async def job_events(
-    job_id: str, ctx: CtxDep, job: Annotated[dict, Depends(_owned)],
+    job_id: str, request: Request, ctx: CtxDep, job: Annotated[dict, Depends(_owned)],
     last_event_id: Annotated[StreamId, Header(pattern=STREAM_ID)] = None,
     after: Annotated[StreamId, Query(
         pattern=STREAM_ID, description="start after this event id (as Last-Event-ID does)")] = None,
@@ -64,6 +65,8 @@ async def job_events(
                 ended = True
         if entries:
             continue
+        if not await still_allowed(request, ctx):
+            return  # the token was revoked while the stream was open
         state = await ctx.aio.hget(FarmState.job_key(job_id), "state")
         if state is None or (ended and state in TERMINAL):
             return
