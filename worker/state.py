@@ -33,6 +33,10 @@ from worker.planner import Plan
 
 PREFIX = "hiviz"
 TERMINAL = frozenset({"finished", "failed", "cancelled"})
+_WINDOW_STORED = """
+if redis.call('SADD', KEYS[1], ARGV[1]) == 1 then redis.call('HINCRBY', KEYS[2], 'windows_stored', 1) end
+return redis.call('SCARD', KEYS[1])
+"""
 EVENTS_MAXLEN = 20_000
 
 # Task states: waiting (assembly whose inputs are not all there), pending (ready, not queued:
@@ -374,13 +378,14 @@ class FarmState:
         fkey = self._k(job_id, f"frame:{frame}")
         jkey = self.job_key(job_id)
         p = self.r.pipeline(transaction=True)
-        p.sadd(fkey, window_key)
-        p.scard(fkey)
+        # The job counts its distinct windows stored (`windows_stored`), so a list of jobs shows
+        # the same progress as a job's page without counting every frame's set.
+        p.eval(_WINDOW_STORED, 2, fkey, jkey, window_key)
         p.hmget(jkey, ["windows_per_frame", "state"])
         p.xadd(self._k(job_id, "events"), {"type": "window", "data": json.dumps({
             "frame": frame, "window": window_key, "worker": record.get("worker", ""),
             "ms": record.get("render_ms", 0.0)})}, maxlen=EVENTS_MAXLEN, approximate=True)
-        _added, count, (total, job_state), _ = p.execute()
+        count, (total, job_state), _ = p.execute()
         # Several callers may see the frame full; moving the assembly task from waiting to
         # pending is a CAS, so exactly one of them gets to enqueue it.
         due = total is not None and int(count) == int(total) and \

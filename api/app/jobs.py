@@ -336,19 +336,24 @@ def list_jobs(ctx: Context, tenant: str, state: str | None, limit: int, offset: 
     p = ctx.r.pipeline(transaction=False)
     for job_id in ids:
         key = FarmState.job_key(job_id)
-        p.hmget(key, "state", "reason", "created_at", "frames", "tenant")
+        p.hmget(key, "state", "reason", "created_at", "frames", "tenant", "windows_stored",
+                "windows_per_frame")
         p.scard(f"{key}:assembled")
         p.hget(f"hiviz:api:job:{job_id}", "scene")
     values = p.execute()
     rows = []
     for i, job_id in enumerate(ids):
-        (st, reason, created, frames, owner), assembled, scene = values[3 * i:3 * i + 3]
+        (st, reason, created, frames, owner, stored, per_frame), assembled, scene = values[3 * i:3 * i + 3]
         if st is None or owner != tenant or (state is not None and st != state):
             continue
         n = int(frames or 0)
+        total = n * int(per_frame or 0)
+        # Windows stored of all windows, as a job's own progress says (jobs older than the
+        # counter: frames assembled of all frames).
+        fraction = (int(stored or 0) / total if total and stored is not None
+                    else int(assembled) / n if n else 1.0)
         rows.append(JobSummary(id=job_id, state=st, reason=reason or "", scene=scene or "",
-                               created_at=float(created), frames=n,
-                               fraction=min(1.0, int(assembled) / n) if n else 1.0))
+                               created_at=float(created), frames=n, fraction=min(1.0, fraction)))
     return JobList(jobs=rows[offset:offset + limit], total=len(rows))
 
 

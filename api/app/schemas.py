@@ -98,7 +98,7 @@ class JobSummary(BaseModel):
     scene: str
     created_at: float
     frames: int
-    fraction: float = Field(ge=0, le=1)
+    fraction: float = Field(ge=0, le=1, description="windows stored of all windows: the job's own progress.fraction")
 
 
 class JobList(BaseModel):

@@ -222,6 +222,9 @@ def test_cancel_stops_the_job(tenant, workers):
     time.sleep(2.0)
     assert tenant.get(url).json()["progress"]["windows_done"] == done < 96
     assert tenant.get(url).json()["state"] == "cancelled"
+    # The list's progress is the job's own (it was frames assembled, the page's windows done).
+    listed = next(j for j in tenant.get("/v1/jobs").json()["jobs"] if j["id"] == job["id"])
+    assert listed["fraction"] == tenant.get(url).json()["progress"]["fraction"] == done / 96
     assert tenant.post(f"{url}/cancel").json()["changed"] is False
     assert tenant.post(f"{url}/retry").status_code == 409
     assert tenant.delete(url).status_code == 204
