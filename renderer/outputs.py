@@ -7,7 +7,10 @@ Layout under an output folder (DESIGN.md "Storage"), NNNN the frame number in 4 
 
 Depth complexity follows the seed (section 4.3, Figure 8): the mean over the frame's pixels of
 each work image ("pyramid": z-pyramid tests, "polygon": samples traversed tiling primitives, the
-naive depth complexity in zbuffer mode, "cube": tiling cube faces), and "total", their sum.
+naive depth complexity in zbuffer mode, "cube": tiling cube faces), and "total", their sum. For
+the tiling algorithm (second paper, Figure 3) "polygon" and "cube" are the coverage pyramid's
+cells visited tiling polygons and cube silhouettes, "pyramid" is zero, and "total" is the cells
+visited per pixel.
 """
 
 from __future__ import annotations

@@ -113,13 +113,16 @@ def render_window_frames(loaded: LoadedScene, spec: JobSpec, plan: Plan, window:
                             previous=previous if spec.temporal else None)
         render_ms = (time.perf_counter() - t0) * 1000.0
         previous = res.visible if spec.temporal else None
+        work = {name: np.ascontiguousarray(v[rows, cols]) for name, v in res.work.items()}
+        # The window's share of its frame's total depth complexity (the work images' sum), so a
+        # window's figure is the frame's, per pixel, whatever the algorithm counts.
+        stats = {**res.stats, "work_total": float(sum(v.sum(dtype=np.float64) for v in work.values()))}
         yield WindowPart(
             frame, window.index, (window.x, window.y, window.w, window.h),
             np.ascontiguousarray(res.rgba[rows, cols]), np.ascontiguousarray(res.z[rows, cols]),
             np.ascontiguousarray(res.prim_id[rows, cols]),
             np.ascontiguousarray(res.instance_id[rows, cols]),
-            {name: np.ascontiguousarray(v[rows, cols]) for name, v in res.work.items()},
-            dict(res.stats), start, time.time(), render_ms, worker)
+            work, stats, start, time.time(), render_ms, worker)
 
 
 def _json_safe(stats: dict[str, Any]) -> dict[str, Any]:

@@ -374,3 +374,22 @@ def test_an_unreachable_farm_is_one_line(hiviz, tmp_path):
     run = hiviz("render", "office:1", "--frames", "0", "--size", "48x32", "--farm",
                 f"redis://127.0.0.1:{free_port()}", "-o", tmp_path / "out", check=False)
     assert run.returncode == 1 and "the farm's Redis" in run.stderr and "Traceback" not in run.stderr
+
+
+def test_a_windows_depth_complexity_is_its_share_of_the_frames_total(hiviz, scene_npz, camera_json, tmp_path):
+    """The frame's total depth complexity is the mean of its work images' sum; each window's
+    record carries its sum (work_total), for every algorithm. Tiling's showed 0.00 per window and
+    twice the cells visited per frame (found by the dashboard helper)."""
+    for algorithm, samples in (("tiling", 64), ("hzb", 1)):
+        out = tmp_path / algorithm
+        hiviz("render", scene_npz, "--camera", camera_json, "--frames", "0", "--size", "80x60",
+              "--window", "32", "--algorithm", algorithm, "--samples", samples, "-o", out)
+        stats = json.loads((out / "stats" / "0000.json").read_text())
+        dc = stats["depth_complexity"]
+        windows = json.loads((out / "windows.json").read_text())["windows"]
+        total = sum(w["counters"]["work_total"] for w in windows) / (80 * 60)
+        assert abs(total - dc["total"]) < 1e-6 * max(1.0, dc["total"]) and total > 0
+        if algorithm == "tiling":
+            cells = sum(w["counters"]["cells_visited_cube"] + w["counters"]["cells_visited_polygon"]
+                        for w in windows) / (80 * 60)
+            assert dc["pyramid"] == 0 and abs(dc["total"] - cells) < 1e-2 * cells

@@ -167,7 +167,8 @@ def test_work_images_and_stats(crossing_scene, camera):
     # Amortized visits (seed 9): each visit spreads 1 over its cell's pixels in the window.
     assert abs(w["polygon"].sum() - s["cells_visited_polygon"]) < 1e-2 * s["cells_visited_polygon"]
     assert abs(w["cube"].sum() - s["cells_visited_cube"]) < 1e-2 * max(1, s["cells_visited_cube"])
-    assert np.allclose(w["pyramid"], w["polygon"] + w["cube"])
+    # No z-pyramid in tiling: the images add up to the cells visited (they added up to twice that).
+    assert not w["pyramid"].any()
     # A little over one bit per sample (4.1).
     bits = 8 * s["coverage_pyramid_bytes"] / s["samples"]
     assert 1.0 <= bits < 1.1

@@ -51,8 +51,10 @@ def cell_details(record: dict) -> dict[str, Any]:
     c = record.get("counters", {}) or {}
     _x, _y, w, h = record["rect"]
     culled = int(c.get("nodes_culled_frustum", 0)) + int(c.get("nodes_culled_occlusion", 0))
-    # Depth complexity of the window: samples that touched a primitive per pixel (seed 4.3).
-    depth = float(c.get("samples_traversed", c.get("samples_polygon", 0))) / max(1, w * h)
+    # Depth complexity of the window, as its frame's total (seed 4.3; tiling: cells visited per
+    # pixel). Records from before `work_total`: samples that touched a primitive.
+    work = c.get("work_total", c.get("samples_traversed", c.get("samples_polygon", 0)))
+    depth = float(work) / max(1, w * h)
     return {"ms": float(record["render_ms"]), "worker": record.get("worker", ""),
             "tiled": int(c.get("prims_tiled", 0)), "culled": culled, "depth": round(depth, 3),
             "visited": int(c.get("nodes_visited", 0))}

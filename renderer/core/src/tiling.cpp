@@ -255,7 +255,9 @@ public:
         for (size_t i = 0; i < pixels; ++i) m_z[i] = float(1.0 / double(m_z[i]));
         amortize(m_visits_cube, out.work_cube.get());
         amortize(m_visits_poly, out.work_polygon.get());
-        for (size_t i = 0; i < pixels; ++i) out.work_pyramid[i] = out.work_cube[i] + out.work_polygon[i];
+        // No z-pyramid here: the coverage pyramid's cells are the cube and polygon images, whose
+        // sum is the total of seed 9, Figure 3 (work images add up, as for the z-buffers).
+        std::fill(out.work_pyramid.get(), out.work_pyramid.get() + pixels, 0.f);
         stats.pyramid_cells_visited = stats.cells_visited_cube + stats.cells_visited_polygon;
     }
 

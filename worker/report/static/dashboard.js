@@ -142,7 +142,7 @@
           var c = r.counters || {}, area = Math.max(1, r.rect[2] * r.rect[3]);
           out[r.window] = { ms: r.render_ms, worker: r.worker || "",
             tiled: c.prims_tiled || 0, culled: (c.nodes_culled_frustum || 0) + (c.nodes_culled_occlusion || 0),
-            depth: Math.round(1000 * (c.samples_traversed || 0) / area) / 1000 };
+            depth: Math.round(1000 * (c.work_total ?? c.samples_traversed ?? 0) / area) / 1000 };
           vmax = Math.max(vmax, r.render_ms);
         });
         records[String(f)] = out;
