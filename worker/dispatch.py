@@ -195,8 +195,10 @@ class Farm:
     def enqueue_pending(self, job_id: str) -> int:
         tasks = self.state.tasks(job_id)
         ready = [tid for tid, t in tasks.items() if t.get("state") == "pending"]
-        # Assemblies first: they free storage and show results sooner.
-        ready.sort(key=lambda tid: (tid.startswith("r"), tid))
+        # Assemblies first: they free storage and show results sooner. Render tasks then in the
+        # plan's order, chunk by chunk, so frames complete one chunk after another (sorted by
+        # id, window by window, no frame completed until the last window's turn).
+        ready.sort(key=lambda tid: tid.startswith("r"))  # stable: the plan's order stays
         return self.enqueue_many(job_id, ready)
 
     def delete(self, job_id: str) -> None:

@@ -140,6 +140,27 @@ def test_pause_holds_the_job_and_resume_finishes_it_identically(harness, tmp_pat
     assert_same_frames(out, reference(spec, tmp_path), range(12))
 
 
+def test_resumed_tasks_are_queued_chunk_by_chunk(harness):
+    """After a pause, resume queued the render tasks sorted by id, window by window, so no frame
+    was completed before the last window's turn (found by the dashboard helper). They go back in
+    the plan's order: every window of the first frames first. No worker runs here."""
+    farm = harness.farm()
+    job_id = farm.submit(JobSpec(scene="office:1", frames=(0, 5), width=64, height=64, window=32, chunk=2))
+    state = farm.state
+    rq = redis.Redis.from_url(harness.redis_url)
+    for q in ALL_QUEUES:
+        rq.delete(f"rq:queue:{q}")
+    for tid, task in state.tasks(job_id).items():  # as a pause files them when claimed
+        if tid.startswith("r"):
+            assert state.release(job_id, tid, task["token"], "pending")
+    assert farm.pause(job_id) and farm.resume(job_id) == 12
+    from rq import Queue
+
+    order = [j.args[1] for q in ALL_QUEUES for j in Queue(q, connection=rq).get_jobs()]
+    assert order == [t.id for t in farm.plan(job_id).tasks]
+    assert order[:4] == ["r0000-0000", "r0001-0000", "r0002-0000", "r0003-0000"]
+
+
 def test_retry_runs_only_what_a_failed_job_left_undone(harness, tmp_path):
     for _ in range(2):
         harness.start_worker()
