@@ -123,6 +123,9 @@ class WorkerOut(BaseModel):
     task_since: float | None = None
     last_heartbeat: float
     heartbeat_age_s: float
+    silent: bool = Field(default=False, description=(
+        "no heartbeat for over three intervals: likely gone (killed, its host lost); its task "
+        "goes back to the queue when its lease runs out"))
     started_at: float | None = None
     load: float | None = Field(
         default=None, description="share of its life the worker spent running tasks (0-1)")

@@ -114,3 +114,23 @@ def test_live_job_followed_through_sse(browser, api, tenant, workers):
     expect(page.locator("#windows-done")).to_have_text(str(24 * 12))
     page.screenshot(path=str(ARTIFACTS / "dashboard-live-finished-1280.png"), full_page=True)
     page.close()
+
+
+def test_open_lists_follow_new_jobs_and_a_revoked_token(browser, api, make_tenant, farm_env, workers):
+    """An open jobs list never showed a job submitted after it loaded, and after `hiviz token
+    revoke` open pages went on polling into 401s showing stale data (found by the dashboard
+    helper). The list now takes in new jobs, and a page whose token is gone goes to /login."""
+    import redis
+
+    from api.app.records import Records
+
+    _, client = make_tenant("lists")
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.context.add_cookies([{"name": "hiviz_token", "value": client.token, "url": api.url}])
+    page.goto(api.url + "/")
+    expect(page.locator("tr[data-job]")).to_have_count(0)
+    job = client.post("/v1/jobs", json={**GRID_JOB, "frames": [0, 0]}).json()
+    expect(page.locator(f"tr[data-job='{job['id']}']")).to_have_count(1, timeout=15_000)
+    Records(redis.Redis.from_url(farm_env["HIVIZ_REDIS_URL"], decode_responses=True)).revoke_token(client.token)
+    expect(page).to_have_url(api.url + "/login?next=%2F", timeout=15_000)
+    page.close()

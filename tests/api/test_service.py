@@ -163,3 +163,24 @@ def test_client_commands_say_in_one_line_that_the_api_is_down(tmp_path):
                              check=False, capture_output=True, text=True, timeout=60)
         assert run.returncode == 1, (args, run.stderr)
         assert "cannot reach the API" in run.stderr and "Traceback" not in run.stderr, (args, run.stderr)
+
+
+def test_a_silent_worker_is_shown_as_such(tenant, workers, farm_env):
+    """A worker killed with -9 stayed 'busy' on the workers page until its lease ran out."""
+    import json
+    import time
+
+    import redis
+
+    from worker.state import FarmState
+
+    state = FarmState(redis.Redis.from_url(farm_env["HIVIZ_REDIS_URL"]))
+    # Its last heartbeat 30 s ago, its lease (the key's lifetime) not yet run out.
+    state.r.set("hiviz:worker:ghost", json.dumps({"host": "h", "pid": 1, "at": time.time() - 30}), ex=20)
+    state.r.zadd("hiviz:workers", {"ghost": time.time() - 30})
+    try:
+        listed = {w["name"]: w for w in tenant.get("/v1/workers").json()["workers"]}
+        assert listed["ghost"]["silent"] is True
+        assert listed["apitest-w1"]["silent"] is False
+    finally:
+        state.worker_gone("ghost")

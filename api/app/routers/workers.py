@@ -43,6 +43,7 @@ def worker_list(ctx: Context, tenant: str) -> WorkerList:
             job=job_id if mine else None, task=info.get("task") if mine else None,
             task_since=float(info["since"]) if mine and info.get("since") else None,
             last_heartbeat=at, heartbeat_age_s=round(max(0.0, now - at), 3),
+            silent=now - at > 3 * ctx.farm.settings.heartbeat_interval,
             started_at=info.get("started"), load=load, tasks_done=done, tasks_failed=failed))
     return WorkerList(workers=out)
 

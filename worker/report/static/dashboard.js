@@ -173,7 +173,12 @@
       fetch(job.api + "/" + b.dataset.verb, { method: "POST", credentials: "same-origin",
         headers: { "X-Hiviz-Dashboard": "1" } })
         .then(function (r) { return r.json(); })
-        .then(function (body) { if (body.state) setState(body.state, body.detail || ""); else alert(body.detail); })
+        .then(function (body) {
+          if (!body.state) { alert(body.detail); return; }
+          setState(body.state, body.detail || "");
+          // Retried or resumed from a page without a live stream: load it live.
+          if (!TERMINAL[body.state] && !es) setTimeout(function () { location.reload(); }, 300);
+        })
         .finally(function () { b.disabled = false; });
     });
   });
@@ -210,8 +215,9 @@
     }
   }
 
+  var es = null;
   if (job.api && !TERMINAL[job.state] && window.EventSource) {
-    var es = new EventSource(job.api + "/events");
+    es = new EventSource(job.api + "/events");
     document.body.dataset.sse = "open";
     es.addEventListener("window", function (e) {
       var d = JSON.parse(e.data), slot = liveOf(d.frame), wi = windowIndex(d.window);
@@ -248,7 +254,13 @@
         setTimeout(function () { location.reload(); }, 600);
       }
     });
-    es.onerror = function () { document.body.dataset.sse = "retrying"; };
+    es.onerror = function () {
+      document.body.dataset.sse = "retrying";
+      // EventSource hides the status: ask the job itself whether we are still let in.
+      fetch(job.api, { credentials: "same-origin" }).then(function (r) {
+        if (r.status === 401) location.href = "/login?next=" + encodeURIComponent(location.pathname);
+      });
+    };
   }
   paint();
 
@@ -259,10 +271,22 @@
 (function () {
   "use strict";
   var page = document.body.dataset.page;
+  function toLogin(r) {  // a revoked token or an expired cookie: log in again, here
+    if (r.status === 401) location.href = "/login?next=" + encodeURIComponent(location.pathname + location.search);
+    return r.ok ? r.json() : null;
+  }
+  var filter = new URLSearchParams(location.search).get("state");
   function refreshJobs() {
-    fetch("/v1/jobs?limit=200", { credentials: "same-origin" }).then(function (r) { return r.ok ? r.json() : null; })
+    // The same query as the page's own list (api/app/routers/dashboard.py: 200 newest).
+    fetch("/v1/jobs?limit=200" + (filter ? "&state=" + encodeURIComponent(filter) : ""),
+          { credentials: "same-origin" }).then(toLogin)
       .then(function (body) {
         if (!body) return;
+        // A new job, or one that left the page's state filter: the server renders the list.
+        var want = body.jobs.map(function (j) { return j.id; }).sort().join(",");
+        var have = Array.prototype.map.call(document.querySelectorAll("tr[data-job]"),
+          function (row) { return row.dataset.job; }).sort().join(",");
+        if (want !== have) { location.reload(); return; }
         body.jobs.forEach(function (j) {
           var row = document.querySelector('tr[data-job="' + j.id + '"]');
           if (!row) return;
@@ -274,7 +298,7 @@
       });
   }
   function refreshWorkers() {
-    fetch("/v1/workers", { credentials: "same-origin" }).then(function (r) { return r.ok ? r.json() : null; })
+    fetch("/v1/workers", { credentials: "same-origin" }).then(toLogin)
       .then(function (body) {
         if (!body) return;
         var tbody = document.querySelector("#workers tbody");
@@ -283,7 +307,9 @@
         body.workers.forEach(function (w) {
           var tr = document.createElement("tr");
           var job = w.job ? '<a class="mono" href="/jobs/' + w.job + '">' + w.job.slice(0, 12) + "</a> " + (w.task || "") : (w.busy ? "another tenant's job" : "");
-          tr.innerHTML = "<td class=mono></td><td class=wide></td><td>" + (w.busy ? '<span class="state state-running">busy</span>' : '<span class="state">idle</span>') +
+          var st = w.silent ? '<span class="state state-failed" title="no heartbeat: likely gone">silent</span>'
+            : w.busy ? '<span class="state state-running">busy</span>' : '<span class="state">idle</span>';
+          tr.innerHTML = "<td class=mono></td><td class=wide></td><td>" + st +
             "</td><td>" + job + '</td><td><div class="bar"><i style="width:' + (100 * (w.load || 0)).toFixed(0) + '%"></i></div></td><td>' +
             w.heartbeat_age_s.toFixed(1) + " s ago</td>";
           tr.children[0].textContent = w.name; tr.children[1].textContent = w.host;
