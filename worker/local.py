@@ -1,9 +1,10 @@
 """`hiviz render` without a farm: the farm's planner and assembler over a local process pool.
 
-The tasks are the farm's tasks (one window over a chunk of frames, temporal coherence carried
-inside), rendered by a pool of forked processes that inherit the compiled scene; frames are
-stitched and written by the same `worker.assemble` functions as on the farm, as soon as all their
-windows are back, so the files equal the farm's bit for bit.
+The farm's plan (windows x chunks of frames, temporal coherence carried through a chunk inside
+each window), rendered by a pool of forked processes that inherit the compiled scene. A pool
+task renders every window of one chunk of frames and stitches and writes each frame itself, with
+the same `worker.assemble` functions as the farm, so the files equal the farm's bit for bit; with
+fewer chunks than processes, a pool task is one window and the parent writes the frames.
 """
 
 from __future__ import annotations
@@ -28,8 +29,10 @@ from worker.windows import WindowPart, render_window_frames
 RESULT_NAMES = ("frames", "work", "stats", "timing", "parts", ".staging", "windows.json", "job.json",
                 "plan.json", "report.html", "archive.zip")
 
-# Set in the parent before the pool forks: the children inherit the scene instead of loading it.
+# Set in the parent before the pool forks: the children inherit the scene instead of loading it,
+# and the queue on which chunk tasks say each frame they wrote (for the progress bar).
 _POOL_SCENE: LoadedScene | None = None
+_FRAMES_WRITTEN = None
 
 
 def _render_task(spec_json: str, plan_json: dict, task: TaskPlan) -> list[WindowPart]:
@@ -38,6 +41,27 @@ def _render_task(spec_json: str, plan_json: dict, task: TaskPlan) -> list[Window
     assert _POOL_SCENE is not None
     return list(render_window_frames(_POOL_SCENE, spec, plan, plan.windows[task.window], task.frames,
                                      worker=f"local.{os.getpid()}"))
+
+
+def _render_chunk(spec_json: str, plan_json: dict, tasks: list[TaskPlan], out: str,
+                  t0: float) -> list[dict]:
+    """All windows of one chunk of frames, each frame stitched and written here as soon as its
+    windows are rendered: frame writing runs in every process of the pool, and no window result
+    crosses a pipe (the parent writing every frame itself was 3/4 of a local render's time).
+    Each window keeps its own chain of visible sets through the chunk, as a farm task does, so
+    the files equal the farm's. Returns the frames' assembly timings."""
+    spec = JobSpec.model_validate_json(spec_json)
+    plan = Plan.from_json(plan_json)
+    assert _POOL_SCENE is not None
+    store = JobStore.at(out)
+    worker = f"local.{os.getpid()}"
+    windows = [render_window_frames(_POOL_SCENE, spec, plan, plan.windows[t.window], t.frames,
+                                    worker=worker) for t in tasks]
+    timings = []
+    for frame in tasks[0].frames:
+        timings.append(write_frame(store, spec, plan, frame, [next(w) for w in windows], t0))
+        _FRAMES_WRITTEN.put(frame)
+    return timings
 
 
 # The files a render writes in its folders (frames/0042.exr, stats/0042.json, work/0042.png...).
@@ -70,7 +94,7 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
     already (a scene file is then not parsed twice). Returns the job record written to
     `out_dir/job.json`.
     """
-    global _POOL_SCENE
+    global _POOL_SCENE, _FRAMES_WRITTEN
     settings = get_settings()
     processes = processes or os.cpu_count() or 1
     out = Path(out_dir)
@@ -96,23 +120,42 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
     bar = _progress(len(plan.frames), progress)
     spec_json = spec.model_dump_json()
     plan_json = plan.to_json()
+    chunks: dict[tuple[int, ...], list[TaskPlan]] = defaultdict(list)
+    for t in plan.tasks:
+        chunks[tuple(t.frames)].append(t)
+    fork = multiprocessing.get_context("fork")
+    _FRAMES_WRITTEN = fork.SimpleQueue()
     try:
-        with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("fork"),
-                                 initializer=keep_freed_blocks) as pool:
-            pending = {pool.submit(_render_task, spec_json, plan_json, t) for t in plan.tasks}
+        with ProcessPoolExecutor(processes, mp_context=fork, initializer=keep_freed_blocks) as pool:
+            if len(chunks) >= processes:  # a chunk of frames per pool task, written there
+                pending = {pool.submit(_render_chunk, spec_json, plan_json, tasks, str(out), t0)
+                           for tasks in chunks.values()}
+            else:  # too few chunks to keep the pool busy: a window per pool task
+                pending = {pool.submit(_render_task, spec_json, plan_json, t) for t in plan.tasks}
             while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                while not _FRAMES_WRITTEN.empty():  # frames the chunk tasks wrote so far
+                    _FRAMES_WRITTEN.get()
+                    written += 1
+                    bar.advance(written)
                 for future in done:
-                    for part in future.result():
-                        parts[part.frame].append(part)
-                        if len(parts[part.frame]) == len(plan.windows):
-                            assembly.append(write_frame(store, spec, plan, part.frame,
-                                                        parts.pop(part.frame), t0))
+                    for item in future.result():
+                        if isinstance(item, dict):  # a chunk task's frame timings
+                            assembly.append(item)
+                            continue
+                        parts[item.frame].append(item)
+                        if len(parts[item.frame]) == len(plan.windows):
+                            assembly.append(write_frame(store, spec, plan, item.frame,
+                                                        parts.pop(item.frame), t0))
                             written += 1
                             bar.advance(written)
+            while not _FRAMES_WRITTEN.empty():
+                _FRAMES_WRITTEN.get()
+                written += 1
+                bar.advance(written)
     finally:
         bar.close()
-        _POOL_SCENE = None
+        _POOL_SCENE = _FRAMES_WRITTEN = None
     record = {"id": out.name, "created_at": t0, "started_at": t0, "finished_at": time.time(),
               "mode": "local", "processes": processes}
     return finish_job(store, spec, plan, record, t0, report=report, assembly=assembly)

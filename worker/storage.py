@@ -193,8 +193,13 @@ class Storage:
         """A local scratch folder; on a local store it is on the same disk, so renames stay cheap."""
         if self.local:
             scratch = Path(self.root) / ".staging"
-            scratch.mkdir(parents=True, exist_ok=True)
-            tmp = Path(tempfile.mkdtemp(dir=scratch))
+            while True:
+                try:
+                    scratch.mkdir(parents=True, exist_ok=True)
+                    tmp = Path(tempfile.mkdtemp(dir=scratch))
+                    break
+                except (FileNotFoundError, FileExistsError):
+                    continue  # another process's staging just ended and removed the empty folder
         else:
             tmp = Path(tempfile.mkdtemp(prefix="hiviz-"))
         try:

@@ -48,3 +48,29 @@ def test_a_failed_write_leaves_no_temporary_file(tmp_path):
         with pytest.raises(OSError):
             write()
         assert not [p.name for p in (tmp_path / "jobs" / "j").iterdir() if p.name.startswith(".tmp-")]
+
+
+def test_concurrent_stagings_on_one_local_store(tmp_path):
+    """One staging's end removed the empty .staging folder between another's mkdir and its
+    mkdtemp (FileNotFoundError): two render processes writing frames into one OUT/ hit it."""
+    import threading
+
+    from worker.storage import Storage
+
+    storage = Storage(tmp_path.as_uri())
+    errors = []
+
+    def stage(n: int) -> None:
+        try:
+            for _ in range(n):
+                with storage.staging_dir() as tmp:
+                    (tmp / "x").write_bytes(b"1")
+        except Exception as exc:  # noqa: BLE001 (collected for the assertion)
+            errors.append(exc)
+
+    threads = [threading.Thread(target=stage, args=(400,)) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors[:1]
