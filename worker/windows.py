@@ -7,10 +7,12 @@ to its interior, so the stitched frame equals a whole-frame render.
 
 from __future__ import annotations
 
+import json
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -66,6 +68,40 @@ def camera_path_of(spec: JobSpec, scene) -> Any:
     return choose_camera(None if spec.camera is None else parse_camera_path(spec.camera), scene)[0]
 
 
+class JobCameras:
+    """A job's camera path and its frames' cameras, each worked out once per process: every
+    window of a frame looks through the same camera (0.5 ms of numpy per camera; it was paid
+    per window and frame, and the path parsed again per task)."""
+
+    _cache: ClassVar[OrderedDict[tuple, JobCameras]] = OrderedDict()
+
+    def __init__(self, spec: JobSpec, scene):
+        self.path = camera_path_of(spec, scene)
+        self.size = (spec.width, spec.height)
+        self._frames: dict[int, Any] = {}
+
+    @classmethod
+    def of(cls, spec: JobSpec, scene) -> JobCameras:
+        """The job's cameras (a few jobs' kept: a worker serves one job after another)."""
+        # The scene by its reference, as the scene cache keys it (an upload's is its content).
+        key = (spec.scene, json.dumps(spec.camera, sort_keys=True), spec.width, spec.height)
+        cams = cls._cache.get(key)
+        if cams is None:
+            cams = cls._cache[key] = cls(spec, scene)
+            while len(cls._cache) > 4:
+                cls._cache.popitem(last=False)
+        cls._cache.move_to_end(key)
+        return cams
+
+    def at(self, frame: int):
+        cam = self._frames.get(frame)
+        if cam is None:
+            from renderer.camera_path import camera_of
+
+            cam = self._frames[frame] = camera_of(self.path, frame, *self.size)
+        return cam
+
+
 def render_options(spec: JobSpec):
     from renderer.render import RenderOptions
 
@@ -79,10 +115,9 @@ def render_window_frames(loaded: LoadedScene, spec: JobSpec, plan: Plan, window:
                          should_stop: Callable[[int], bool] = lambda f: False) -> Iterator[WindowPart]:
     """Yield the window's part for each frame in order; `skip` frames already stored, stop
     before a frame when `should_stop` says so (cancel, pause, shutdown)."""
-    from renderer.camera_path import camera_of
     from renderer.render import render_window
 
-    path = camera_path_of(spec, loaded.scene)
+    cameras = JobCameras.of(spec, loaded.scene)
     opts = render_options(spec)
     rect = window.render_rect(plan.width, plan.height, plan.apron)
     ox, oy = window.x - rect[0], window.y - rect[1]
@@ -102,11 +137,11 @@ def render_window_frames(loaded: LoadedScene, spec: JobSpec, plan: Plan, window:
             # The image itself would be the same without it (seed 2.3 changes no pixel).
             previous = None
             for earlier in frames[:i]:
-                warm = render_window(loaded.core, camera_of(path, earlier, plan.width, plan.height),
+                warm = render_window(loaded.core, cameras.at(earlier),
                                      rect, opts, previous=previous)
                 previous = warm.visible
         broken = False
-        camera = camera_of(path, frame, plan.width, plan.height)
+        camera = cameras.at(frame)
         start = time.time()
         t0 = time.perf_counter()
         res = render_window(loaded.core, camera, rect, opts,

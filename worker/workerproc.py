@@ -150,7 +150,7 @@ class FarmWorker(Worker):
         self._kill_reason = None
         job_id, task_id = (job.args + ("", ""))[:2] if job.args else ("", "")
         self._current = {"job": job_id, "task": task_id, "since": time.time()}
-        self._warm_scene(job_id)
+        self._warm_scene(job_id, task_id)
         # The wall-clock limit is this worker's (HIVIZ_TASK_TIMEOUT where it runs), not the one
         # of whichever process queued the task (the API, a client, another worker).
         job.timeout = self.settings.task_timeout
@@ -170,8 +170,9 @@ class FarmWorker(Worker):
         finally:
             self._current = None
 
-    def _warm_scene(self, job_id: str) -> None:
-        """Load the job's scene here, before the fork, so horses inherit it."""
+    def _warm_scene(self, job_id: str, task_id: str = "") -> None:
+        """Load the job's scene here, before the fork, so horses inherit it, and the cameras of
+        the task's frames (kept for the job's next tasks on this worker)."""
         if not job_id:
             return
         try:
@@ -190,6 +191,12 @@ class FarmWorker(Worker):
                 from renderer.render import prepare_process
 
                 prepare_process(loaded.core, spec.algorithm)  # horses inherit it
+                if task_id.startswith("r"):
+                    from worker.windows import JobCameras
+
+                    cameras = JobCameras.of(spec, loaded.scene)
+                    for frame in state.plan(job_id).task(task_id).frames:
+                        cameras.at(frame)
         except Exception as exc:  # noqa: BLE001 (the horse loads it again and fails with the reason)
             log.warning("could not preload the scene of job %s: %s", job_id, exc)
 
