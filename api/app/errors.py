@@ -174,6 +174,10 @@ def register_error_handlers(app: FastAPI) -> None:
     async def _validation(request: Request, exc: RequestValidationError):
         errors = validation_errors(list(exc.errors()))
         detail = "; ".join(f"{e['path']}: {e['message']}" for e in errors) or "invalid request"
+        if _is_page(request):  # a dashboard URL typed or linked wrong: a page, not JSON
+            from api.app.routers.dashboard import error_page
+
+            return error_page(request, 422, InvalidRequest.title, detail)
         return problem_response(422, InvalidRequest.slug, InvalidRequest.title, detail,
                                 request.url.path, errors=_json_safe(errors))
 
@@ -195,6 +199,13 @@ def register_error_handlers(app: FastAPI) -> None:
                                     f"Redis unreachable: {exc}", request.url.path)
         return problem_response(500, ApiError.slug, ApiError.title,
                                 f"{type(exc).__name__} (see the server log)", request.url.path)
+
+
+def _is_page(request: Request) -> bool:
+    """A browser asking for a dashboard page (not the JSON API, its docs or static files)."""
+    path = request.url.path
+    return (not path.startswith(("/v1/", "/static/", "/docs", "/openapi", "/healthz", "/readyz", "/metrics"))
+            and "text/html" in request.headers.get("accept", ""))
 
 
 def _is_redis_down(exc: Exception) -> bool:

@@ -354,7 +354,12 @@ def list_jobs(ctx: Context, tenant: str, state: str | None, limit: int, offset: 
                     else int(assembled) / n if n else 1.0)
         rows.append(JobSummary(id=job_id, state=st, reason=reason or "", scene=scene or "",
                                created_at=float(created), frames=n, fraction=min(1.0, fraction)))
-    return JobList(jobs=rows[offset:offset + limit], total=len(rows))
+    page = rows[offset:offset + limit]
+    uploaded = [j for j in page if SCENE_ID.match(j.scene)]
+    # Their file names, for people (the id stays the scene's name in the API).
+    for j, name in zip(uploaded, ctx.records.scene_filenames([j.scene for j in uploaded])):
+        j.scene_file = name or ""
+    return JobList(jobs=page, total=len(rows))
 
 
 # -- control ---------------------------------------------------------------------------------

@@ -151,6 +151,12 @@ class Records:
         p.execute()
         return scene_id, True
 
+    def scene_filenames(self, scene_ids: list[str]) -> list[str | None]:
+        p = self.r.pipeline(transaction=False)
+        for scene_id in scene_ids:
+            p.hget(f"{P}:scene:{scene_id}", "filename")
+        return p.execute() if scene_ids else []
+
     def scene(self, tenant: str, scene_id: str) -> dict[str, str] | None:
         data = self.r.hgetall(f"{P}:scene:{scene_id}")
         return data if data and data.get("tenant") == tenant else None

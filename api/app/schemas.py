@@ -99,6 +99,7 @@ class JobSummary(BaseModel):
     created_at: float
     frames: int
     fraction: float = Field(ge=0, le=1, description="windows stored of all windows: the job's own progress.fraction")
+    scene_file: str = Field(default="", description="an uploaded scene's file name (`scene` is its id)")
 
 
 class JobList(BaseModel):

@@ -41,7 +41,8 @@ def _env():
 def page(ctx: Context, name: str, status: int = 200, **values) -> HTMLResponse:
     html = _env().get_template(name).render(standalone=False, live=True,
                                             no_auth=ctx.settings.no_auth, **values)
-    return HTMLResponse(html, status_code=status)
+    # A tenant's pages are not kept: Back after logging out must not show them again.
+    return HTMLResponse(html, status_code=status, headers={"Cache-Control": "no-store"})
 
 
 def _tenant_or_login(request: Request, ctx: Context) -> str | Response:
@@ -50,6 +51,11 @@ def _tenant_or_login(request: Request, ctx: Context) -> str | Response:
     except Unauthorized:
         target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
         return RedirectResponse(f"/login?next={target}", status_code=303)
+
+
+def error_page(request: Request, status: int, title: str, detail: str) -> HTMLResponse:
+    """The error page for a request that never reached its route (bad query parameters)."""
+    return page(request.app.state.ctx, "error.html.j2", status, title=title, detail=detail, tenant=None)
 
 
 def _error_page(ctx: Context, tenant: str, exc: ApiError) -> HTMLResponse:

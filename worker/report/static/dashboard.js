@@ -169,6 +169,7 @@
   }
   $all("#controls button[data-verb]").forEach(function (b) {
     b.addEventListener("click", function () {
+      if (b.dataset.confirm && !window.confirm(b.dataset.confirm)) return;
       b.disabled = true;
       fetch(job.api + "/" + b.dataset.verb, { method: "POST", credentials: "same-origin",
         headers: { "X-Hiviz-Dashboard": "1" } })

@@ -1,0 +1,41 @@
+"""The dashboard's pages over plain HTTP (the browser tests drive them in Chromium): what they
+say and what they let a browser keep."""
+
+from __future__ import annotations
+
+from tests.api import bundles
+from tests.api.conftest import SMALL_JOB, wait_job
+
+HTML = {"Accept": "text/html"}
+
+
+def _page_headers(tenant) -> dict[str, str]:
+    """A browser's: the dashboard reads the login cookie, not the bearer header."""
+    return {**HTML, "Cookie": f"hiviz_token={tenant.token}"}
+
+
+def test_a_bad_dashboard_url_is_a_page_and_tenant_pages_are_not_cached(tenant, workers):
+    """/jobs/ID?frame=-1 and /?state=bogus answered raw problem+json; pages had no
+    Cache-Control, so Back after logout showed the tenant's jobs again (found by the dashboard
+    helper). The JSON API still answers JSON."""
+    job = tenant.post("/v1/jobs", json=SMALL_JOB).json()
+    wait_job(tenant, job["id"])
+    for url in (f"/jobs/{job['id']}?frame=-1", "/?state=bogus"):
+        page = tenant.get(url, headers=_page_headers(tenant))
+        assert page.status_code == 422 and page.headers["content-type"].startswith("text/html"), url
+        assert ("frame" if "frame" in url else "state") in page.text and "<html" in page.text
+    api = tenant.get("/v1/jobs?state=bogus", headers=HTML)
+    assert api.status_code == 422 and api.headers["content-type"].startswith("application/problem+json")
+    for url in ("/", f"/jobs/{job['id']}", "/scenes", "/workers"):
+        page = tenant.get(url, headers=_page_headers(tenant))
+        assert page.status_code == 200 and page.headers.get("cache-control") == "no-store", url
+
+
+def test_the_jobs_list_names_an_uploaded_scene_by_its_file(tenant, workers):
+    scene = tenant.post("/v1/scenes", content=bundles.cube_glb(size=1.9), params={"filename": "lobby.glb", "wait": 60},
+                        headers={"Content-Type": "application/octet-stream"}).json()
+    job = tenant.post("/v1/jobs", json={**SMALL_JOB, "scene": scene["id"]}).json()
+    listed = next(j for j in tenant.get("/v1/jobs").json()["jobs"] if j["id"] == job["id"])
+    assert listed["scene"] == scene["id"] and listed["scene_file"] == "lobby.glb"
+    assert "lobby.glb" in tenant.get("/", headers=_page_headers(tenant)).text
+    wait_job(tenant, job["id"])
