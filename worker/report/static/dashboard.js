@@ -255,6 +255,18 @@
         setTimeout(function () { location.reload(); }, 600);
       }
     });
+    // The ETA and the window count from the job itself, every few seconds (the stream has no ETA).
+    var poll = setInterval(function () {
+      fetch(job.api, { credentials: "same-origin" }).then(function (r) { return r.ok ? r.json() : null; })
+        .then(function (body) {
+          if (!body) return;
+          if (TERMINAL[body.state]) { clearInterval(poll); return; }
+          doneCount = Math.max(doneCount, body.progress.windows_done);
+          progress();
+          var eta = $("#eta");
+          if (eta) eta.textContent = body.eta_seconds == null ? "" : "ETA " + fmt(body.eta_seconds, 1) + " s";
+        });
+    }, 3000);
     es.onerror = function () {
       document.body.dataset.sse = "retrying";
       // EventSource hides the status: ask the job itself whether we are still let in.
