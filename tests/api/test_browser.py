@@ -134,3 +134,26 @@ def test_open_lists_follow_new_jobs_and_a_revoked_token(browser, api, make_tenan
     Records(redis.Redis.from_url(farm_env["HIVIZ_REDIS_URL"], decode_responses=True)).revoke_token(client.token)
     expect(page).to_have_url(api.url + "/login?next=%2F", timeout=15_000)
     page.close()
+
+
+def test_a_cancelled_jobs_page_shows_the_windows_of_frames_never_assembled(browser, api, tenant, workers):
+    """A failed or cancelled job's page showed only its assembled frames' windows, under a
+    window count that said more were done (found by the dashboard helper): it now replays the
+    job's events once for the others."""
+    from tests.api.conftest import wait_for
+
+    job = tenant.post("/v1/jobs", json={**GRID_JOB, "frames": [0, 47], "chunk": 48}).json()
+    url = f"/v1/jobs/{job['id']}"
+    wait_for(lambda: 0 < tenant.get(url).json()["progress"]["windows_done"], 60, "a window")
+    tenant.post(f"{url}/cancel")
+    progress = wait_job(tenant, job["id"])["progress"]
+    partial = [f["frame"] for f in progress["frames"] if f["windows_done"] and not f["assembled"]]
+    if not partial:
+        pytest.skip("every rendered frame was assembled before the cancel")
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.context.add_cookies([{"name": "hiviz_token", "value": tenant.token, "url": api.url}])
+    page.goto(f"{api.url}/jobs/{job['id']}")
+    page.wait_for_function("() => document.body.dataset.sse === 'closed'", timeout=30_000)
+    width = page.eval_on_selector(f"#strip .frame[data-frame='{partial[0]}'] .bar i", "i => i.style.width")
+    assert width not in ("", "0%", "0.0%"), width
+    page.close()

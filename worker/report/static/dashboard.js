@@ -178,7 +178,7 @@
           if (!body.state) { alert(body.detail); return; }
           setState(body.state, body.detail || "");
           // Retried or resumed from a page without a live stream: load it live.
-          if (!TERMINAL[body.state] && !es) setTimeout(function () { location.reload(); }, 300);
+          if (!TERMINAL[body.state] && (!es || replay)) setTimeout(function () { location.reload(); }, 300);
         })
         .finally(function () { b.disabled = false; });
     });
@@ -217,7 +217,10 @@
   }
 
   var es = null;
-  if (job.api && !TERMINAL[job.state] && window.EventSource) {
+  // A failed or cancelled job's stream is replayed once: its windows rendered in frames never
+  // assembled are in no timing file, only in its events.
+  var replay = Boolean(job.api) && (job.state === "failed" || job.state === "cancelled");
+  if (job.api && (!TERMINAL[job.state] || replay) && window.EventSource) {
     es = new EventSource(job.api + "/events");
     document.body.dataset.sse = "open";
     es.addEventListener("window", function (e) {
@@ -247,6 +250,7 @@
       var d = JSON.parse(e.data);
       received++;
       document.body.dataset.eventsReceived = received;
+      if (replay) return;  // history: the page already shows the job's last state
       setState(d.state, d.reason);
       if (TERMINAL[d.state]) {
         es.close();
@@ -256,7 +260,7 @@
       }
     });
     // The ETA and the window count from the job itself, every few seconds (the stream has no ETA).
-    var poll = setInterval(function () {
+    var poll = replay ? null : setInterval(function () {
       fetch(job.api, { credentials: "same-origin" }).then(function (r) { return r.ok ? r.json() : null; })
         .then(function (body) {
           if (!body) return;
@@ -268,6 +272,11 @@
         });
     }, 3000);
     es.onerror = function () {
+      if (replay) {  // the server ends a finished job's stream once its history is sent
+        es.close();
+        document.body.dataset.sse = "closed";
+        return;
+      }
       document.body.dataset.sse = "retrying";
       // EventSource hides the status: ask the job itself whether we are still let in.
       fetch(job.api, { credentials: "same-origin" }).then(function (r) {
