@@ -172,9 +172,20 @@ def _frames(text: str) -> list[int]:
 
 def _resolve_scene(client: HivizClient, scene: str) -> str:
     path = Path(scene)
+    if path.suffix.lower() in (".pack", ".hvpack", ".npz") and path.is_file():
+        _fail(f"{path.name}: the API takes scene files and bundles ({', '.join(BUNDLE_SUFFIXES)}); "
+              "render a .pack or .npz on a farm with `hiviz render SCENE --farm redis://HOST:PORT`", 2)
     if path.suffix.lower() in BUNDLE_SUFFIXES and path.is_file():
-        typer.echo(f"uploading {path.name} ({path.stat().st_size:,} bytes) ...", err=True)
-        out = client.upload_scene(path, wait=120)
+        from api.cli.bundling import BundleError, temporary_folder, upload_file
+
+        with temporary_folder() as work:
+            try:
+                upload, referenced = upload_file(path, Path(work))
+            except BundleError as exc:
+                _fail(str(exc), 2)
+            packed = f" and the {referenced} file(s) it references, as {upload.name}," if referenced else ""
+            typer.echo(f"uploading {path.name}{packed} ({upload.stat().st_size:,} bytes) ...", err=True)
+            out = client.upload_scene(upload, wait=120)
         if out["state"] != "ready":
             _fail(f"scene {out['id']} is still {out['state']}; submit again with it later")
         summary = out.get("summary") or {}

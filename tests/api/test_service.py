@@ -115,6 +115,30 @@ def test_cli_uploads_a_bundle(api, tenant, workers, farm_env, tmp_path):
     assert [s["filename"] for s in scenes] == ["shot.glb"]
 
 
+def test_cli_uploads_a_scene_file_with_the_files_it_references(api, tenant, workers, farm_env, tmp_path):
+    """`hiviz submit Cameras.gltf` uploaded the .gltf alone, which the server refused for its
+    missing simpleSquare.bin; and a .pack was sent as a scene id (found by the docs helper)."""
+    import shutil
+
+    source = Path(__file__).parents[1] / "data" / "ingest" / "gltf-khronos" / "Cameras"
+    shutil.copytree(source, tmp_path / "Cameras")
+    env = {**farm_env, "HIVIZ_API_URL": api.url, "HIVIZ_TOKEN": tenant.token}
+    run = _hiviz(env, "submit", str(tmp_path / "Cameras" / "Cameras.gltf"), "--size", "64x64",
+                 "--window", "32", "--frames", "0", "--wait")
+    assert run.returncode == 0, run.stderr
+    assert "the 1 file(s) it references, as Cameras.zip" in run.stderr and "2 triangles" in run.stderr
+    outside = tmp_path / "lib"
+    outside.mkdir()
+    (tmp_path / "Cameras" / "simpleSquare.bin").rename(outside / "simpleSquare.bin")
+    gltf = tmp_path / "Cameras" / "Cameras.gltf"
+    gltf.write_text(gltf.read_text().replace('"simpleSquare.bin"', '"../lib/simpleSquare.bin"'))
+    refused = _hiviz(env, "submit", str(gltf), "--frames", "0")
+    assert refused.returncode == 2 and "outside its folder" in refused.stderr
+    (tmp_path / "s.pack").write_bytes(b"HIVIZPK\x00")
+    pack = _hiviz(env, "submit", str(tmp_path / "s.pack"), "--frames", "0")
+    assert pack.returncode == 2 and "hiviz render SCENE --farm" in " ".join(pack.stderr.split())
+
+
 def test_no_auth_mode(tmp_path, redis_server):
     import asyncio
 
