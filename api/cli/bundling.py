@@ -9,7 +9,6 @@ Dependencies outside the scene's folder are refused here, as the server would re
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 import urllib.parse
 import zipfile
@@ -74,4 +73,4 @@ def upload_file(scene: Path, workdir: Path) -> tuple[Path, int]:
 
 
 def temporary_folder() -> tempfile.TemporaryDirectory:
-    return tempfile.TemporaryDirectory(prefix="hiviz-upload-", dir=os.environ.get("TMPDIR"))
+    return tempfile.TemporaryDirectory(prefix="hiviz-upload-")
