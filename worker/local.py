@@ -36,7 +36,7 @@ _FRAMES_WRITTEN = None
 
 
 def _render_task(spec_json: str, plan_json: dict, task: TaskPlan) -> list[WindowPart]:
-    spec = JobSpec.model_validate_json(spec_json)
+    spec = JobSpec.load(spec_json)
     plan = Plan.from_json(plan_json)
     assert _POOL_SCENE is not None
     return list(render_window_frames(_POOL_SCENE, spec, plan, plan.windows[task.window], task.frames,
@@ -50,7 +50,7 @@ def _render_chunk(spec_json: str, plan_json: dict, tasks: list[TaskPlan], out: s
     crosses a pipe (the parent writing every frame itself was 3/4 of a local render's time).
     Each window keeps its own chain of visible sets through the chunk, as a farm task does, so
     the files equal the farm's. Returns the frames' assembly timings."""
-    spec = JobSpec.model_validate_json(spec_json)
+    spec = JobSpec.load(spec_json)
     plan = Plan.from_json(plan_json)
     assert _POOL_SCENE is not None
     store = JobStore.at(out)

@@ -125,7 +125,7 @@ def rebuild_job(farm: Farm, job_id: str) -> bool:
     if manifest.get("state") in TERMINAL:
         farm.mark_inactive(job_id)
         return False
-    spec = JobSpec.model_validate(manifest["spec"])
+    spec = JobSpec.load(manifest["spec"])
     all_keys = {w.key for w in plan.windows}
     assembled = {f for f in plan.frames if store.frame_assembled(f)}
     stored = {f: (all_keys if f in assembled else store.parts_done(f)) for f in plan.frames}

@@ -75,7 +75,9 @@ class JobSpec(BaseModel):
     @classmethod
     def _filter_fits_algorithm(cls, value: str, info: ValidationInfo) -> str:
         # Accepted elsewhere, it filtered nothing yet widened every window by its apron and was
-        # recorded in job.json as if it had.
+        # recorded in job.json as if it had. A job stored before this rule still runs (load).
+        if (info.context or {}).get("stored"):
+            return value
         if value == "cosine-hump" and (info.data.get("algorithm"), info.data.get("samples")) != ("tiling", 64):
             raise ValueError("the cosine-hump filter is tiling's at 64 samples; hzb and zbuffer "
                              "box-filter their samples (filter box)")
@@ -130,6 +132,15 @@ class JobSpec(BaseModel):
             raise ValueError(f"tiling renders 1 (point sampled) or 64 (8 x 8 oversampled) samples per "
                              f"pixel, not {value}")
         return value
+
+    @classmethod
+    def load(cls, data: str | bytes | dict[str, Any]) -> JobSpec:
+        """A spec the farm stored (or handed to its pool): checked as when it was accepted, not
+        refused by a rule for new jobs added since (a farm upgraded under running jobs)."""
+        context = {"stored": True}
+        if isinstance(data, (str, bytes)):
+            return cls.model_validate_json(data, context=context)
+        return cls.model_validate(data, context=context)
 
     def scene_camera_name(self) -> str | None | bool:
         """The scene camera the job looks through: its name, None for the scene's first camera,

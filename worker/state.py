@@ -33,8 +33,12 @@ from worker.planner import Plan
 
 PREFIX = "hiviz"
 TERMINAL = frozenset({"finished", "failed", "cancelled"})
+# Only a counter the job was created with is counted on: a job from before the counter (the
+# list then counts its frames assembled) or deleted meanwhile (no hash to recreate) has none.
 _WINDOW_STORED = """
-if redis.call('SADD', KEYS[1], ARGV[1]) == 1 then redis.call('HINCRBY', KEYS[2], 'windows_stored', 1) end
+if redis.call('SADD', KEYS[1], ARGV[1]) == 1 and redis.call('HEXISTS', KEYS[2], 'windows_stored') == 1 then
+  redis.call('HINCRBY', KEYS[2], 'windows_stored', 1)
+end
 return redis.call('SCARD', KEYS[1])
 """
 EVENTS_MAXLEN = 20_000
@@ -93,7 +97,9 @@ class FarmState:
             "state": state, "reason": "", "storage_url": storage_url, "queue": queue,
             "tenant": tenant, "created_at": now, "started_at": "", "finished_at": "",
             "frames": len(plan.frames), "windows_per_frame": len(plan.windows),
-            "tasks": len(plan.tasks)})
+            "tasks": len(plan.tasks),
+            # Distinct windows stored, as the frames' sets hold them (a rebuilt job has some).
+            "windows_stored": sum(len(stored.get(f, ())) for f in plan.frames)})
         for t in plan.tasks:
             p.hset(self.task_key(job_id, t.id), mapping=_task_fields(
                 "render", "done" if t.id in done else "pending"))

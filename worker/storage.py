@@ -193,13 +193,16 @@ class Storage:
         """A local scratch folder; on a local store it is on the same disk, so renames stay cheap."""
         if self.local:
             scratch = Path(self.root) / ".staging"
-            while True:
+            for attempt in range(100):
                 try:
                     scratch.mkdir(parents=True, exist_ok=True)
                     tmp = Path(tempfile.mkdtemp(dir=scratch))
                     break
                 except (FileNotFoundError, FileExistsError):
-                    continue  # another process's staging just ended and removed the empty folder
+                    # Another process's staging just ended and removed the empty folder: again,
+                    # unless the name is taken by something not a folder (that stays an error).
+                    if attempt == 99 or (scratch.exists() and not scratch.is_dir()) or scratch.is_symlink():
+                        raise
         else:
             tmp = Path(tempfile.mkdtemp(prefix="hiviz-"))
         try:

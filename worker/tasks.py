@@ -152,7 +152,7 @@ def _context(farm: Farm, job_id: str, task_id: str):
     kind, job = p.execute()
     if not job:
         raise LookupError(f"job {job_id} is not in the farm state")
-    spec = JobSpec.model_validate_json(job["spec"])
+    spec = JobSpec.load(job["spec"])
     plan = Plan.from_json(json.loads(job["plan"]))
     return kind, (job, spec, plan, farm.store(job_id, job["storage_url"]))
 
@@ -193,6 +193,10 @@ def _render(farm: Farm, context, job_id: str, task_id: str, token: str, worker: 
         if due:
             _assemble_here(farm, context, job_id, part.frame, worker)
     why = stop["why"]
+    if not why and stop["job"] == "cancelled":
+        # The job was cancelled while the last frame rendered: that frame's window was stored
+        # after the cancel deleted the unstitched windows, so it goes too.
+        farm.drop_parts(job_id)
     if why == "shutdown":
         fresh = new_token(job_id, task_id)
         if state.release(job_id, task_id, token, "queued", new_token=fresh):

@@ -185,7 +185,7 @@ class FarmWorker(Worker):
             raw = state.r.hget(state.job_key(job_id), "spec")
             storage_url = state.r.hget(state.job_key(job_id), "storage_url")
             if raw:
-                spec = JobSpec.model_validate_json(raw)
+                spec = JobSpec.load(raw)
                 loaded = SCENES.get(spec.scene, Storage(storage_url, self.settings.storage_options),
                                     self.settings.cache_dir)
                 from renderer.render import prepare_process

@@ -112,3 +112,33 @@ def test_an_idle_stream_stays_open_and_ends_when_its_token_is_revoked(farm_env, 
     finally:
         records.revoke_tokens("idle-stream")
         server.stop()
+
+
+def test_a_busy_stream_ends_soon_after_its_token_is_revoked(make_tenant, workers, farm_env):
+    """The revocation check ran only when the stream was idle: a rendering job's stream went on
+    to the job's end (found by the reviewing helper)."""
+    import time
+
+    import redis
+
+    from api.app.records import Records
+    from api.client import parse_sse
+
+    _, client = make_tenant("busy")
+    job = client.post("/v1/jobs", json={"scene": "office:2", "width": 128, "height": 128, "window": 32,
+                                        "frames": [0, 47], "chunk": 1, "algorithm": "tiling",
+                                        "samples": 64}).json()
+    records = Records(redis.Redis.from_url(farm_env["HIVIZ_REDIS_URL"], decode_responses=True))
+    revoked_at = None
+    with client.stream("GET", f"/v1/jobs/{job['id']}/events", timeout=60) as response:
+        for event in parse_sse(response.iter_lines()):
+            if revoked_at is None and event.type == "window":
+                records.revoke_token(client.token)
+                revoked_at = time.monotonic()
+    assert revoked_at is not None and time.monotonic() - revoked_at < 8
+    state = redis.Redis.from_url(farm_env["HIVIZ_REDIS_URL"], decode_responses=True).hget(
+        f"hiviz:job:{job['id']}", "state")
+    assert state in ("queued", "running"), "the job ended before the stream: the test proves nothing"
+    from worker.dispatch import Farm
+
+    Farm(farm_env["HIVIZ_REDIS_URL"]).cancel(job["id"])  # its token is gone: the farm's own cancel

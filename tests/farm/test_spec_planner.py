@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -78,6 +80,10 @@ def test_the_cosine_hump_filter_is_refused_where_it_filters_nothing():
     for algorithm, samples in (("hzb", 4), ("zbuffer", 64), ("tiling", 1)):
         with pytest.raises(ValueError, match="tiling's at 64 samples"):
             JobSpec(scene="office:1", frames=(0, 0), algorithm=algorithm, samples=samples, filter="cosine")
+    # A job the farm stored before the rule still loads, or an upgrade would fail it in every worker.
+    stored = {"scene": "office:1", "frames": [0, 0], "algorithm": "hzb", "samples": 4, "filter": "cosine-hump"}
+    assert JobSpec.load(stored).filter == "cosine-hump"
+    assert JobSpec.load(json.dumps(stored)).samples == 4
 
 
 def test_auto_window_keeps_every_worker_busy_and_never_goes_under_32():

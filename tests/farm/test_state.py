@@ -43,6 +43,28 @@ def test_frame_assembly_is_due_exactly_once(redis_url):
     assert not state.frame_assembled("j1", 0)
     assert state.frame_assembled("j1", 1)
     assert state.task("j1", FINISH_TASK)["state"] == "pending"
+    assert state.job("j1")["windows_stored"] == "2"  # distinct windows, the duplicates not counted
+
+
+def test_the_windows_stored_counter_of_a_rebuilt_job_and_of_one_without_it(redis_url):
+    """A job rebuilt from storage starts its counter at the windows it has; a job created before
+    the counter keeps none (the list then counts frames), and no note recreates a deleted job."""
+    state = FarmState(redis.Redis.from_url(redis_url))
+    spec = JobSpec(scene="office:1", frames=(0, 1), width=64, height=32, window=32, chunk=2)
+    plan = plan_job(spec)
+    keys = [w.key for w in plan.windows]
+    state.create_job("rebuilt", spec.to_json(), plan, "file:///x", "hiviz-normal",
+                     frames_stored={0: set(keys), 1: {keys[0]}})
+    assert state.job("rebuilt")["windows_stored"] == "3"
+    state.window_stored("rebuilt", 1, keys[1], {})
+    assert state.job("rebuilt")["windows_stored"] == "4"
+    state.create_job("older", spec.to_json(), plan, "file:///x", "hiviz-normal")
+    state.r.hdel(state.job_key("older"), "windows_stored")  # as a job from before the counter
+    state.window_stored("older", 0, keys[0], {})
+    assert "windows_stored" not in state.job("older")
+    state.r.delete(state.job_key("gone"))
+    state.window_stored("gone", 0, keys[0], {})
+    assert state.job("gone") is None
 
 
 def test_same_failure_on_two_workers_fails_the_job(redis_url):

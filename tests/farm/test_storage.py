@@ -74,3 +74,13 @@ def test_concurrent_stagings_on_one_local_store(tmp_path):
     for t in threads:
         t.join()
     assert not errors, errors[:1]
+
+
+def test_a_staging_folder_name_taken_by_a_file_is_an_error_not_a_hang(tmp_path):
+    import pytest
+
+    from worker.storage import Storage
+
+    (tmp_path / ".staging").write_text("not a folder")
+    with pytest.raises(FileExistsError), Storage(tmp_path.as_uri()).staging_dir():
+        pass

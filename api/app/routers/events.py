@@ -10,6 +10,7 @@ The stream ends after the job's terminal state, or when the token that opened it
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import AsyncIterator
 from typing import Annotated, Any
 
@@ -26,6 +27,7 @@ from worker.state import TERMINAL, FarmState
 
 router = APIRouter(prefix="/v1/jobs/{job_id}", tags=["events"])
 STREAM_ID = r"^[0-9]{1,20}-[0-9]{1,20}$"
+REVOCATION_CHECK_S = 3.0
 
 
 def _redis_stream_id(value: str | None) -> str | None:
@@ -54,7 +56,13 @@ async def job_events(
     cursor = last_event_id or after or "0-0"
     key = f"{FarmState.job_key(job_id)}:events"
     ended = job["state"] in TERMINAL
+    checked = time.monotonic()
     while True:
+        # The token is asked again every few seconds, busy or idle: a revoked one ends the stream.
+        if time.monotonic() - checked > REVOCATION_CHECK_S:
+            if not await still_allowed(request, ctx):
+                return
+            checked = time.monotonic()
         got = await ctx.aio.xread({key: cursor}, count=500, block=ctx.settings.sse_poll_ms)
         entries = [e for _stream, es in got or [] for e in es]
         for eid, fields in entries:
@@ -67,6 +75,7 @@ async def job_events(
             continue
         if not await still_allowed(request, ctx):
             return  # the token was revoked while the stream was open
+        checked = time.monotonic()
         state = await ctx.aio.hget(FarmState.job_key(job_id), "state")
         if state is None or (ended and state in TERMINAL):
             return

@@ -251,17 +251,25 @@
       received++;
       document.body.dataset.eventsReceived = received;
       if (replay) return;  // history: the page already shows the job's last state
-      setState(d.state, d.reason);
-      if (TERMINAL[d.state]) {
-        es.close();
-        document.body.dataset.sse = "closed";
-        // The finished page has the timeline, charts and totals: load it.
-        setTimeout(function () { location.reload(); }, 600);
-      }
+      if (!TERMINAL[d.state]) { setState(d.state, d.reason); return; }
+      // A terminal state in the replayed history may be an old one (a job failed, then retried):
+      // only the job's current state ends the page's following.
+      fetch(job.api, { credentials: "same-origin" }).then(function (r) { return r.ok ? r.json() : null; })
+        .then(function (body) {
+          if (!body || !TERMINAL[body.state]) return;
+          setState(body.state, body.reason);
+          es.close();
+          document.body.dataset.sse = "closed";
+          // The finished page has the timeline, charts and totals: load it.
+          setTimeout(function () { location.reload(); }, 600);
+        });
     });
     // The ETA and the window count from the job itself, every few seconds (the stream has no ETA).
     var poll = replay ? null : setInterval(function () {
-      fetch(job.api, { credentials: "same-origin" }).then(function (r) { return r.ok ? r.json() : null; })
+      fetch(job.api, { credentials: "same-origin" }).then(function (r) {
+        if (r.status === 401) location.href = "/login?next=" + encodeURIComponent(location.pathname);
+        return r.ok ? r.json() : null;
+      })
         .then(function (body) {
           if (!body) return;
           if (TERMINAL[body.state]) { clearInterval(poll); return; }
