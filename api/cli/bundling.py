@@ -9,6 +9,7 @@ Dependencies outside the scene's folder are refused here, as the server would re
 from __future__ import annotations
 
 import json
+import os
 import tempfile
 import urllib.parse
 import zipfile
@@ -38,8 +39,14 @@ def _gltf_dependencies(scene: Path) -> list[Path]:
         raise BundleError(f"{scene.name}: not a readable glTF file ({exc})") from None
     uris = [item.get("uri") for key in ("buffers", "images") for item in doc.get(key) or []
             if isinstance(item, dict)]
-    return [(scene.parent / urllib.parse.unquote(u)).resolve() for u in uris
+    return [_absolute(scene.parent / urllib.parse.unquote(u)) for u in uris
             if isinstance(u, str) and u and not u.startswith("data:")]
+
+
+def _absolute(path: Path) -> Path:
+    """The path as referenced, made absolute and normalised but not resolved: a reference
+    through a symbolic link keeps its name in the archive."""
+    return Path(os.path.normpath(os.path.abspath(path)))
 
 
 def _usd_dependencies(scene: Path) -> list[Path]:
@@ -47,19 +54,21 @@ def _usd_dependencies(scene: Path) -> list[Path]:
 
     layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(str(scene))
     paths = [Path(layer.realPath) for layer in layers if layer.realPath] + [Path(a) for a in assets]
-    return [p.resolve() for p in paths if p.resolve() != scene.resolve()]
+    return [_absolute(p) for p in paths if p.resolve() != scene.resolve()]
 
 
 def upload_file(scene: Path, workdir: Path) -> tuple[Path, int]:
     """The file to upload for `scene` and how many files it references: itself when none, else a
     zip in `workdir` named like it, with the scene at the top and its dependencies at their
     relative paths. (A reference to a missing file is left for the server to name.)"""
-    scene = scene.resolve()
+    scene = _absolute(scene)
     deps = sorted({p for p in dependencies(scene) if p.is_file()})
     if not deps:
         return scene, 0
     folder = scene.parent
-    outside = [p for p in deps if folder not in p.parents]
+    # Inside the folder by name and by what the name leads to (a link out of it is outside).
+    outside = [p for p in deps if folder not in p.parents
+               or folder.resolve() not in p.resolve().parents]
     if outside:
         raise BundleError(f"{scene.name} references {outside[0]}, outside its folder {folder}: "
                           "an upload holds only what is under the scene's folder; zip the scene "
