@@ -132,27 +132,33 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
                            for tasks in chunks.values()}
             else:  # too few chunks to keep the pool busy: a window per pool task
                 pending = {pool.submit(_render_task, spec_json, plan_json, t) for t in plan.tasks}
-            while pending:
-                done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-                while not _FRAMES_WRITTEN.empty():  # frames the chunk tasks wrote so far
+            try:
+                while pending:
+                    done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                    while not _FRAMES_WRITTEN.empty():  # frames the chunk tasks wrote so far
+                        _FRAMES_WRITTEN.get()
+                        written += 1
+                        bar.advance(written)
+                    for future in done:
+                        for item in future.result():
+                            if isinstance(item, dict):  # a chunk task's frame timings
+                                assembly.append(item)
+                                continue
+                            parts[item.frame].append(item)
+                            if len(parts[item.frame]) == len(plan.windows):
+                                assembly.append(write_frame(store, spec, plan, item.frame,
+                                                            parts.pop(item.frame), t0))
+                                written += 1
+                                bar.advance(written)
+                while not _FRAMES_WRITTEN.empty():
                     _FRAMES_WRITTEN.get()
                     written += 1
                     bar.advance(written)
-                for future in done:
-                    for item in future.result():
-                        if isinstance(item, dict):  # a chunk task's frame timings
-                            assembly.append(item)
-                            continue
-                        parts[item.frame].append(item)
-                        if len(parts[item.frame]) == len(plan.windows):
-                            assembly.append(write_frame(store, spec, plan, item.frame,
-                                                        parts.pop(item.frame), t0))
-                            written += 1
-                            bar.advance(written)
-            while not _FRAMES_WRITTEN.empty():
-                _FRAMES_WRITTEN.get()
-                written += 1
-                bar.advance(written)
+            except BaseException:
+                # A task failed (or Ctrl-C): the tasks not started are dropped, not run while
+                # nobody reads their progress.
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
     finally:
         bar.close()
         _POOL_SCENE = _FRAMES_WRITTEN = None
