@@ -76,6 +76,14 @@ def test_finished_job_heatmap_matches_windows_json(browser, api, tenant, workers
     assert page.locator(".chart svg polyline").count() >= 4
     assert page.locator(".timeline rect").count() == 24 * 6
     page.screenshot(path=str(ARTIFACTS / "dashboard-job-1280.png"), full_page=True)
+    # By keyboard (no cell was reachable): the heatmap is one tab stop, arrows walk its windows.
+    page.focus("#heatmap")
+    page.keyboard.press("Escape")
+    page.keyboard.press("ArrowRight")
+    expect(tip).to_contain_text("window 0")
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press("ArrowDown")
+    expect(tip).to_contain_text("window 7")  # six windows a row
 
     phone = browser.new_page(viewport={"width": 390, "height": 844}, device_scale_factor=2,
                              is_mobile=True, has_touch=True)

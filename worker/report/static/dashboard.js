@@ -61,6 +61,25 @@
     var r = e.target.closest ? e.target.closest(".heatmap rect.cell") : null;
     if (r) showTip(r, e.clientX, e.clientY);
   });
+  // Keyboard: a heatmap is one tab stop; the arrow keys move between its windows (Escape hides).
+  $all("svg.heatmap").forEach(function (svg) {
+    svg.setAttribute("tabindex", "0");
+    svg.setAttribute("aria-label", (svg.getAttribute("aria-label") || "") + "; arrow keys: window details");
+    svg.addEventListener("keydown", function (e) {
+      var cells = $all("rect.cell", svg);
+      if (!cells.length) return;
+      if (e.key === "Escape") { hideTip(); return; }
+      var y0 = cells[0].getAttribute("y"), cols = cells.filter(function (c) { return c.getAttribute("y") === y0; }).length;
+      var step = { ArrowRight: 1, ArrowLeft: -1, ArrowDown: cols, ArrowUp: -cols }[e.key];
+      if (step === undefined) return;
+      e.preventDefault();
+      var cur = cells.indexOf(svg.querySelector("rect.cell.hot"));
+      var next = cur < 0 ? 0 : Math.max(0, Math.min(cells.length - 1, cur + step));
+      var b = cells[next].getBoundingClientRect();
+      showTip(cells[next], b.left + b.width / 2, b.top + b.height / 2);
+    });
+    svg.addEventListener("blur", hideTip);
+  });
   // Native <title> tooltips would double ours.
   $all(".heatmap rect.cell title").forEach(function (t) { t.parentNode.setAttribute("aria-label", t.textContent); t.remove(); });
 
