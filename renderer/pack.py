@@ -30,6 +30,7 @@ import numpy as np
 from renderer.scene import Prototype, Scene
 
 PACK_MAGIC = b"HIVIZPK\x00"
+PACK_SUFFIXES = (".hvpack", ".pack")  # what a scene pack is named (the farm's caches: .hvpack)
 PACK_FORMAT_VERSION = 1
 ALIGN = 64
 _PREFIX = struct.Struct("<8sIIQQ")  # magic, version, reserved, header length, reserved

@@ -132,13 +132,20 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
                            for tasks in chunks.values()}
             else:  # too few chunks to keep the pool busy: a window per pool task
                 pending = {pool.submit(_render_task, spec_json, plan_json, t) for t in plan.tasks}
+            def frame_written() -> None:
+                nonlocal written
+                written += 1
+                bar.advance(written)
+
+            def frames_the_pool_wrote() -> None:
+                while not _FRAMES_WRITTEN.empty():
+                    _FRAMES_WRITTEN.get()
+                    frame_written()
+
             try:
                 while pending:
                     done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-                    while not _FRAMES_WRITTEN.empty():  # frames the chunk tasks wrote so far
-                        _FRAMES_WRITTEN.get()
-                        written += 1
-                        bar.advance(written)
+                    frames_the_pool_wrote()
                     for future in done:
                         for item in future.result():
                             if isinstance(item, dict):  # a chunk task's frame timings
@@ -148,12 +155,8 @@ def render_local(spec: JobSpec, out_dir: str | os.PathLike, progress: bool = Tru
                             if len(parts[item.frame]) == len(plan.windows):
                                 assembly.append(write_frame(store, spec, plan, item.frame,
                                                             parts.pop(item.frame), t0))
-                                written += 1
-                                bar.advance(written)
-                while not _FRAMES_WRITTEN.empty():
-                    _FRAMES_WRITTEN.get()
-                    written += 1
-                    bar.advance(written)
+                                frame_written()
+                frames_the_pool_wrote()
             except BaseException:
                 # A task failed (or Ctrl-C): the tasks not started are dropped, not run while
                 # nobody reads their progress.

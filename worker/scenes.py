@@ -19,10 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from renderer.pack import PACK_SUFFIXES
 from worker.storage import Storage
 
 BUILTIN_SCHEMES = ("file://", "s3://", "memory://", "gs://", "http://", "https://")
-PACK_SUFFIXES = (".hvpack", ".pack")
 
 
 def is_builtin(scene: str) -> bool:

@@ -190,30 +190,25 @@ class Storage:
 
     @contextmanager
     def staging_dir(self) -> Iterator[Path]:
-        """A local scratch folder; on a local store it is on the same disk, so renames stay cheap."""
+        """A local scratch folder; on a local store it is on the same disk, so renames stay cheap.
+        The shared `.staging` folder stays while stagings may run (removing it when empty raced
+        with another process's next staging); the archive, a job's last result, removes it."""
         if self.local:
             scratch = Path(self.root) / ".staging"
-            for attempt in range(100):
-                try:
-                    scratch.mkdir(parents=True, exist_ok=True)
-                    tmp = Path(tempfile.mkdtemp(dir=scratch))
-                    break
-                except (FileNotFoundError, FileExistsError):
-                    # Another process's staging just ended and removed the empty folder: again,
-                    # unless the name is taken by something not a folder (that stays an error).
-                    if attempt == 99 or (scratch.exists() and not scratch.is_dir()) or scratch.is_symlink():
-                        raise
+            scratch.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(dir=scratch))
         else:
             tmp = Path(tempfile.mkdtemp(prefix="hiviz-"))
         try:
             yield tmp
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
-            if self.local:
-                try:
-                    tmp.parent.rmdir()  # only when no other staging is under way
-                except OSError:
-                    pass
+
+    def drop_staging(self) -> None:
+        """Remove the empty `.staging` folder once no staging is left to run (a finished job)."""
+        if self.local:
+            with contextlib.suppress(OSError):
+                (Path(self.root) / ".staging").rmdir()
 
     def publish_tree(self, local_dir: Path, *, once: bool = False) -> list[str]:
         """Publish every file under a local folder at the same relative paths."""
@@ -299,3 +294,4 @@ class JobStore:
                     # Whole reads: ZipFile.write streams in 8 KiB pieces, twice the CPU here.
                     zf.writestr(rel, self.storage.read_bytes(rel), compress_type=packed)
             self.storage.publish_tree(tmp)
+        self.storage.drop_staging()  # the job's last staging: its scratch folder goes with it

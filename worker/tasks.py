@@ -193,9 +193,9 @@ def _render(farm: Farm, context, job_id: str, task_id: str, token: str, worker: 
         if due:
             _assemble_here(farm, context, job_id, part.frame, worker)
     why = stop["why"]
-    if not why and stop["job"] == "cancelled":
-        # The job was cancelled while the last frame rendered: that frame's window was stored
-        # after the cancel deleted the unstitched windows, so it goes too.
+    if "cancelled" in (why, stop["job"]):
+        # This horse's last window may have been stored after the cancel deleted the unstitched
+        # windows (also when it was the task's last frame, and the loop simply ended).
         farm.drop_parts(job_id)
     if why == "shutdown":
         fresh = new_token(job_id, task_id)
@@ -209,8 +209,6 @@ def _render(farm: Farm, context, job_id: str, task_id: str, token: str, worker: 
         return "stale"  # the task is another worker's now
     if why:
         state.release(job_id, task_id, token, "cancelled")
-        if why == "cancelled":
-            farm.drop_parts(job_id)  # this horse's last window may have followed cancel's delete
         return why
     state.complete(job_id, task_id, token)
     return "done"

@@ -110,6 +110,7 @@ class FarmWorker(Worker):
         self._kill_reason: str | None = None
         self._current: dict | None = None
         self._horse_started = 0.0
+        self._plan: tuple[str, object] = ("", None)  # the last job's plan, for its tasks' cameras
         self.maintenance: Maintenance | None = None
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -194,8 +195,10 @@ class FarmWorker(Worker):
                 if task_id.startswith("r"):
                     from worker.windows import JobCameras
 
+                    if self._plan[0] != job_id:  # one plan read per job, not per task
+                        self._plan = (job_id, state.plan(job_id))
                     cameras = JobCameras.of(spec, loaded.scene)
-                    for frame in state.plan(job_id).task(task_id).frames:
+                    for frame in self._plan[1].task(task_id).frames:
                         cameras.at(frame)
         except Exception as exc:  # noqa: BLE001 (the horse loads it again and fails with the reason)
             log.warning("could not preload the scene of job %s: %s", job_id, exc)

@@ -65,12 +65,8 @@ async def still_allowed(request: Request, ctx: Context) -> bool:
     opened before `hiviz token revoke` must end with the token."""
     if ctx.settings.no_auth:
         return True
-    header = request.headers.get("authorization", "")
-    scheme, _, value = header.partition(" ")
-    credentials = (HTTPAuthorizationCredentials(scheme=scheme, credentials=value.strip())
-                   if scheme.lower() == "bearer" and value.strip() else None)
     try:
-        token = _token(request, credentials)
+        token = _token(request, await bearer(request))
     except Unauthorized:
         return False
     return await ctx.aio.hget(f"{P}:token:{token_hash(token)}", "tenant") is not None

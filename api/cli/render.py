@@ -93,8 +93,15 @@ def resolve_camera_path(given: CameraPath | None, scene) -> tuple[CameraPath | C
     return path, "--camera" if source == "the given camera path" else source
 
 
-def _load_scene(spec: str, root: Path | None):
+def _load_scene(spec: str, root: Path | None, local: bool):
+    """The scene, read once: rendered here, a built-in scene comes from the host's pack cache
+    (with its octrees and tiling structures), as the farm's workers read it."""
     try:
+        if local and is_procedural(spec):
+            from worker.scenes import builtin_pack
+            from worker.settings import get_settings
+
+            return load_scene_spec(str(builtin_pack(spec.strip(), get_settings().cache_dir)))
         return load_scene_spec(spec, root=root)
     except (ValueError, OSError, KeyError) as exc:
         raise typer.BadParameter(str(exc) + root_hint(exc), param_hint="SCENE") from None
@@ -164,7 +171,7 @@ def render(
                                  "make a pack with `hiviz ingest SCENE --root DIR -o scene.pack` and "
                                  "render that", param_hint="--root")
     started = time.perf_counter()
-    loaded = _load_scene(scene, root)
+    loaded = _load_scene(scene, root, local=not redis_url)
     load_seconds = time.perf_counter() - started
     path, source = resolve_camera_path(given_path, loaded)
     if frame_numbers is None and given_path is not None and given_path.frames is not None:
@@ -190,10 +197,7 @@ def render(
         else:
             from worker.local import render_local
 
-            # A scene file is not parsed again; a built-in scene comes from the host's pack cache,
-            # which keeps its tiling structures (worker.scenes.builtin_pack).
-            render_local(spec, out, progress=True, processes=threads,
-                         scene=None if is_procedural(scene) else loaded)
+            render_local(spec, out, progress=True, processes=threads, scene=loaded)  # not read again
     except (ValueError, RuntimeError, OSError) as exc:
         console.print(f"[red]error:[/] {exc}")
         raise typer.Exit(1) from None

@@ -66,26 +66,37 @@ def _problem(exc: ApiProblem) -> None:
     _fail("\n".join([str(exc), *lines]), 2 if exc.status in (400, 404, 409, 422) else 1)
 
 
-@token_app.command("create")
-def token_create(
-    tenant: Annotated[str, typer.Option(help="tenant the token acts for")],
-    label: Annotated[str, typer.Option(help="a note to tell tokens apart")] = "",
-    redis_url: Annotated[str | None, typer.Option(
-        "--redis-url", help="the farm's Redis (default: HIVIZ_REDIS_URL)")] = None,
-) -> None:
-    """Create a bearer token for TENANT; the token is the last line printed (shown only once)."""
+RedisUrlOption = Annotated[str | None, typer.Option(
+    "--redis-url", help="the farm's Redis (default: HIVIZ_REDIS_URL)")]
+
+
+@contextmanager
+def _records(redis_url: str | None):
+    """The API's records in the farm's Redis, for the operator's token commands; a Redis that
+    cannot be reached is one line."""
     import redis
 
     from api.app.records import Records
     from api.app.settings import ApiSettings
 
-    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}", tenant):
-        raise typer.BadParameter("letters, digits, '_', '.', '-' (up to 64)", param_hint="--tenant")
     url = redis_url or ApiSettings().redis
     try:
-        token = Records(redis.Redis.from_url(url, decode_responses=True)).create_token(tenant, label)
+        yield Records(redis.Redis.from_url(url, decode_responses=True))
     except redis.exceptions.ConnectionError as exc:
         _fail(f"cannot reach Redis at {url}: {exc}")
+
+
+@token_app.command("create")
+def token_create(
+    tenant: Annotated[str, typer.Option(help="tenant the token acts for")],
+    label: Annotated[str, typer.Option(help="a note to tell tokens apart")] = "",
+    redis_url: RedisUrlOption = None,
+) -> None:
+    """Create a bearer token for TENANT; the token is the last line printed (shown only once)."""
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}", tenant):
+        raise typer.BadParameter("letters, digits, '_', '.', '-' (up to 64)", param_hint="--tenant")
+    with _records(redis_url) as records:
+        token = records.create_token(tenant, label)
     typer.echo(f"token for tenant {tenant!r} (stored hashed; this is the only time it is shown):",
                err=True)
     typer.echo(token)
@@ -95,21 +106,13 @@ def token_create(
 def token_revoke(
     token: Annotated[str | None, typer.Argument(help="the token to revoke")] = None,
     tenant: Annotated[str | None, typer.Option(help="revoke every token of this tenant instead")] = None,
-    redis_url: Annotated[str | None, typer.Option(
-        "--redis-url", help="the farm's Redis (default: HIVIZ_REDIS_URL)")] = None,
+    redis_url: RedisUrlOption = None,
 ) -> None:
     """Revoke a token (a leaked one), or with --tenant all of a tenant's; effective at once.
     The tenant's jobs, scenes and results stay."""
-    import redis
-
-    from api.app.records import Records
-    from api.app.settings import ApiSettings
-
     if (token is None) == (tenant is None):
         raise typer.BadParameter("give a TOKEN or --tenant NAME, not both", param_hint="TOKEN")
-    url = redis_url or ApiSettings().redis
-    try:
-        records = Records(redis.Redis.from_url(url, decode_responses=True))
+    with _records(redis_url) as records:
         if token is not None:
             owner = records.revoke_token(token.strip())
             if owner is None:
@@ -117,8 +120,6 @@ def token_revoke(
             typer.echo(f"revoked a token of tenant {owner!r}")
         else:
             typer.echo(f"revoked {records.revoke_tokens(tenant)} token(s) of tenant {tenant!r}")
-    except redis.exceptions.ConnectionError as exc:
-        _fail(f"cannot reach Redis at {url}: {exc}")
 
 
 def serve(

@@ -18,6 +18,7 @@ from typing import Any
 
 from renderer.ingest.errors import IngestError
 from renderer.ingest.limits import IngestLimits
+from renderer.pack import PACK_SUFFIXES
 from renderer.scene import Scene
 
 __all__ = ["IngestError", "IngestLimits", "ingest_bundle", "load_scene_file", "scene_summary"]
@@ -36,7 +37,7 @@ def _split(kwargs: dict[str, Any]) -> tuple[IngestLimits, dict[str, Any], bool]:
 def load_scene_file(path: str | os.PathLike, **kwargs: Any) -> Scene:
     """The scene in a bundle or pack file; refusals raise a subclass of `IngestError`."""
     path = Path(path)
-    if path.suffix.lower() == ".pack":
+    if path.suffix.lower() in PACK_SUFFIXES:
         from renderer.pack import open_pack
 
         scene, octrees = open_pack(path)

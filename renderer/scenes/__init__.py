@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from renderer.pack import PACK_SUFFIXES
 from renderer.scene import Scene, single_mesh_scene
 
 # office:33 is the seed's 538M-polygon block (35,937 instances); beyond 64 the instance arrays alone
@@ -26,7 +27,7 @@ MAX_OFFICE_N = 64
 MAX_OFFICE_FLAT_N = 10
 TOWER_STORIES = 408  # renderer.scenes.tower.STORIES, kept here so parsing a spec imports nothing
 
-INGEST_SUFFIXES = (".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz", ".zip", ".pack")
+INGEST_SUFFIXES = (".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz", ".zip", *PACK_SUFFIXES)
 # The single files whose references are read from the folders around them (not archives).
 SCENE_FILE_SUFFIXES = (".glb", ".gltf", ".usd", ".usda", ".usdc")
 

@@ -155,9 +155,10 @@ def test_a_cancelled_jobs_page_shows_the_windows_of_frames_never_assembled(brows
     wait_for(lambda: 0 < tenant.get(url).json()["progress"]["windows_done"], 60, "a window")
     tenant.post(f"{url}/cancel")
     progress = wait_job(tenant, job["id"])["progress"]
+    # Cancelled after its first window: a frame needs all 24 windows' tasks (each over every
+    # frame, chunk 48) to be assembled, so the rendered windows are in frames never assembled.
     partial = [f["frame"] for f in progress["frames"] if f["windows_done"] and not f["assembled"]]
-    if not partial:
-        pytest.skip("every rendered frame was assembled before the cancel")
+    assert partial, progress["frames"][:3]
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.context.add_cookies([{"name": "hiviz_token", "value": tenant.token, "url": api.url}])
     page.goto(f"{api.url}/jobs/{job['id']}")

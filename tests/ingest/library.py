@@ -1,4 +1,4 @@
-"""A small asset library on disk: a glTF whose buffer lives in a sibling folder."""
+"""A small asset library on disk: a glTF whose buffer lives in a sibling folder, lib/."""
 
 from __future__ import annotations
 
@@ -9,12 +9,12 @@ import numpy as np
 TRIANGLE = np.array([[-1, -1, 0], [1, -1, 0], [0, 1, 0]], dtype=np.float32)
 
 
-def library_with_shared_buffer(root, buffer_uri: str = "../shared/tri.bin"):
-    """`root/scenes/tri.gltf`, one triangle whose buffer is `root/shared/tri.bin` (and, for a
+def library_scene(root, buffer_uri: str = "../lib/tri.bin"):
+    """`root/scenes/tri.gltf`, one triangle whose buffer is `root/lib/tri.bin` (and, for a
     self-contained copy, `root/scenes/tri.bin` too); `buffer_uri` is the glTF's reference."""
-    (root / "shared").mkdir(parents=True)
+    (root / "lib").mkdir(parents=True)
     (root / "scenes").mkdir()
-    for folder in ("shared", "scenes"):
+    for folder in ("lib", "scenes"):
         (root / folder / "tri.bin").write_bytes(TRIANGLE.tobytes())
     gltf = {
         "asset": {"version": "2.0"},

@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from api.cli import _register_all, app
 from renderer.pack import open_pack
-from tests.ingest.library import library_with_shared_buffer
+from tests.ingest.library import library_scene
 
 _register_all()
 runner = CliRunner()
@@ -43,11 +43,11 @@ def test_ingest_refusal_exits_2_with_the_reason(data, tmp_path):
 
 
 def test_root_lets_a_local_scene_reach_its_library_and_no_further(tmp_path):
-    scene = library_with_shared_buffer(tmp_path / "library")
+    scene = library_scene(tmp_path / "library")
     refused = runner.invoke(app, ["inspect", str(scene)])
     assert refused.exit_code == 2
     assert "outside the bundle" in refused.output and "--root" in refused.output
-    # A root below the shared folder still confines the references.
+    # A root below the library folder still confines the references.
     inner = runner.invoke(app, ["inspect", str(scene), "--root", str(scene.parent)])
     assert inner.exit_code == 2 and "outside the bundle" in inner.output
 

@@ -8,7 +8,7 @@ import OpenImageIO as oiio
 import pytest
 
 from renderer import images
-from tests.ingest.library import library_with_shared_buffer
+from tests.ingest.library import library_scene
 
 W, H = 80, 60
 
@@ -340,21 +340,21 @@ def test_the_window_may_be_auto_as_in_a_job_spec(hiviz, scene_npz, tmp_path):
 
 
 def test_root_lets_a_scene_file_read_its_library(hiviz, tmp_path):
-    """A local glTF whose buffer is in ../shared/ renders with --root as its self-contained copy
+    """A local glTF whose buffer is in ../lib/ renders with --root as its self-contained copy
     does; the frames equal bit for bit. On a farm --root is refused: the workers would read the
     file without it."""
-    shared = library_with_shared_buffer(tmp_path / "library")
-    alone = library_with_shared_buffer(tmp_path / "copy", buffer_uri="tri.bin")
+    library = library_scene(tmp_path / "library")
+    alone = library_scene(tmp_path / "copy", buffer_uri="tri.bin")
     args = ("--frames", "0", "--size", "48x32", "--algorithm", "tiling", "--samples", "64")
-    refused = hiviz("render", shared, *args, "-o", tmp_path / "refused", check=False)
+    refused = hiviz("render", library, *args, "-o", tmp_path / "refused", check=False)
     assert refused.returncode == 2 and "--root" in refused.stderr
-    hiviz("render", shared, *args, "--root", tmp_path / "library", "-o", tmp_path / "shared")
+    hiviz("render", library, *args, "--root", tmp_path / "library", "-o", tmp_path / "with-root")
     hiviz("render", alone, *args, "-o", tmp_path / "alone")
-    got = images.read_exr(tmp_path / "shared" / "frames" / "0000.exr")
+    got = images.read_exr(tmp_path / "with-root" / "frames" / "0000.exr")
     want = images.read_exr(tmp_path / "alone" / "frames" / "0000.exr")
     assert all(np.array_equal(got[k], want[k]) for k in want)
     assert want["A"].max() > 0  # the triangle is in the frame
-    farm = hiviz("render", shared, *args, "--root", tmp_path / "library", "--farm", "redis://127.0.0.1:1",
+    farm = hiviz("render", library, *args, "--root", tmp_path / "library", "--farm", "redis://127.0.0.1:1",
                  "-o", tmp_path / "farm", check=False)
     assert farm.returncode == 2 and "hiviz ingest" in " ".join(farm.stderr.split())
 

@@ -73,9 +73,6 @@ async def job_events(
                 ended = True
         if entries:
             continue
-        if not await still_allowed(request, ctx):
-            return  # the token was revoked while the stream was open
-        checked = time.monotonic()
         state = await ctx.aio.hget(FarmState.job_key(job_id), "state")
         if state is None or (ended and state in TERMINAL):
             return
