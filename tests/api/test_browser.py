@@ -124,6 +124,40 @@ def test_live_job_followed_through_sse(browser, api, tenant, workers):
     page.close()
 
 
+def test_a_live_pages_figures_follow_the_frames_assembled(browser, api, tenant, workers):
+    """The totals, the whole-shot heatmap, the charts and the timeline of a live job's page were
+    those of the page's loading until the job ended. They now follow each assembled frame,
+    without reloading the page: here the job is paused part-way (not an end), and the timeline
+    must then hold exactly the windows of the frames assembled."""
+    from tests.api.conftest import wait_for
+
+    job = tenant.post("/v1/jobs", json={**GRID_JOB, "frames": [0, 23], "chunk": 1}).json()
+    url = f"/v1/jobs/{job['id']}"
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.context.add_cookies([{"name": "hiviz_token", "value": tenant.token, "url": api.url}])
+    page.goto(f"{api.url}/jobs/{job['id']}")
+    page.evaluate("() => { window.hivizLoadedOnce = true; }")
+    loaded_with = page.locator(".timeline rect").count()
+    wait_for(lambda: tenant.get(url).json()["progress"]["frames_assembled"] >= 2, 60, "two frames")
+    assert tenant.post(f"{url}/pause").json()["state"] == "paused"
+
+    def timeline_matches():
+        assembled = tenant.get(url).json()["progress"]["frames_assembled"]
+        return page.locator(".timeline rect").count() == 24 * assembled and assembled
+    assembled = wait_for(timeline_matches, 30, "the page's timeline to hold the assembled frames")
+    assert assembled < 24 and 24 * assembled > loaded_with
+    assert page.evaluate("() => window.hivizLoadedOnce === true")  # swapped in, not reloaded
+    expect(page.locator("#job-state")).to_have_text("paused")
+    assert page.locator(".chart svg polyline").count() >= 4
+    assert page.locator("#shot-heatmap rect.cell[data-ms]").count() == 24
+    # The swapped-in heatmap still answers the keyboard.
+    page.focus("#shot-heatmap")
+    page.keyboard.press("ArrowRight")
+    expect(page.locator("#tip")).to_contain_text("window 0")
+    tenant.post(f"{url}/cancel")
+    page.close()
+
+
 def test_open_lists_follow_new_jobs_and_a_revoked_token(browser, api, make_tenant, farm_env, workers):
     """An open jobs list never showed a job submitted after it loaded, and after `hiviz token
     revoke` open pages went on polling into 401s showing stale data (found by the dashboard

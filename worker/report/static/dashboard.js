@@ -62,26 +62,34 @@
     if (r) showTip(r, e.clientX, e.clientY);
   });
   // Keyboard: a heatmap is one tab stop; the arrow keys move between its windows (Escape hides).
-  $all("svg.heatmap").forEach(function (svg) {
-    svg.setAttribute("tabindex", "0");
-    svg.setAttribute("aria-label", (svg.getAttribute("aria-label") || "") + "; arrow keys: window details");
-    svg.addEventListener("keydown", function (e) {
-      var cells = $all("rect.cell", svg);
-      if (!cells.length) return;
-      if (e.key === "Escape") { hideTip(); return; }
-      var y0 = cells[0].getAttribute("y"), cols = cells.filter(function (c) { return c.getAttribute("y") === y0; }).length;
-      var step = { ArrowRight: 1, ArrowLeft: -1, ArrowDown: cols, ArrowUp: -cols }[e.key];
-      if (step === undefined) return;
-      e.preventDefault();
-      var cur = cells.indexOf(svg.querySelector("rect.cell.hot"));
-      var next = cur < 0 ? 0 : Math.max(0, Math.min(cells.length - 1, cur + step));
-      var b = cells[next].getBoundingClientRect();
-      showTip(cells[next], b.left + b.width / 2, b.top + b.height / 2);
-    });
-    svg.addEventListener("blur", hideTip);
+  // Delegated, like the pointer's: the live job page replaces its figures as frames assemble.
+  document.addEventListener("keydown", function (e) {
+    var svg = e.target.closest ? e.target.closest("svg.heatmap") : null;
+    if (!svg) return;
+    var cells = $all("rect.cell", svg);
+    if (!cells.length) return;
+    if (e.key === "Escape") { hideTip(); return; }
+    var y0 = cells[0].getAttribute("y"), cols = cells.filter(function (c) { return c.getAttribute("y") === y0; }).length;
+    var step = { ArrowRight: 1, ArrowLeft: -1, ArrowDown: cols, ArrowUp: -cols }[e.key];
+    if (step === undefined) return;
+    e.preventDefault();
+    var cur = cells.indexOf(svg.querySelector("rect.cell.hot"));
+    var next = cur < 0 ? 0 : Math.max(0, Math.min(cells.length - 1, cur + step));
+    var b = cells[next].getBoundingClientRect();
+    showTip(cells[next], b.left + b.width / 2, b.top + b.height / 2);
   });
-  // Native <title> tooltips would double ours.
-  $all(".heatmap rect.cell title").forEach(function (t) { t.parentNode.setAttribute("aria-label", t.textContent); t.remove(); });
+  document.addEventListener("focusout", function (e) {
+    if (e.target.matches && e.target.matches("svg.heatmap")) hideTip();
+  });
+  function prepareHeatmaps(root) {
+    $all("svg.heatmap", root).forEach(function (svg) {
+      svg.setAttribute("tabindex", "0");
+      svg.setAttribute("aria-label", (svg.getAttribute("aria-label") || "") + "; arrow keys: window details");
+    });
+    // Native <title> tooltips would double ours.
+    $all(".heatmap rect.cell title", root).forEach(function (t) { t.parentNode.setAttribute("aria-label", t.textContent); t.remove(); });
+  }
+  prepareHeatmaps(document);
 
   // -- the job page ------------------------------------------------------------------------
   var dataEl = $("#hiviz-job");
@@ -235,6 +243,42 @@
     }
   }
 
+  // The totals, the whole-shot heatmap, the charts and the timeline cover the assembled frames:
+  // the server draws them, so after a frame is assembled the page fetches itself and swaps
+  // those parts in (data-live), at most once every few seconds, one fetch at a time.
+  var figuresBusy = false, figuresDue = null, figuresLast = 0, FIGURES_EVERY_MS = 2500;
+  function refreshFiguresSoon() {
+    if (figuresDue) return;
+    var wait = Math.max(0, figuresLast + FIGURES_EVERY_MS - Date.now());
+    figuresDue = setTimeout(refreshFigures, wait);
+  }
+  function refreshFigures() {
+    figuresDue = null;
+    if (figuresBusy || TERMINAL[job.state]) return;
+    figuresBusy = true;
+    figuresLast = Date.now();
+    fetch(location.pathname + "?frame=" + selected, { credentials: "same-origin" })
+      .then(function (r) {
+        if (r.status === 401) location.href = "/login?next=" + encodeURIComponent(location.pathname);
+        return r.ok ? r.text() : null;
+      })
+      .then(function (html) {
+        if (!html) return;
+        var fresh = new DOMParser().parseFromString(html, "text/html");
+        $all("[data-live]").forEach(function (el) {
+          var now = fresh.querySelector('[data-live="' + el.dataset.live + '"]');
+          if (!now) return;
+          el.innerHTML = now.innerHTML;
+          prepareHeatmaps(el);
+        });
+        var data = fresh.getElementById("hiviz-job");
+        if (data) vmax = Math.max(vmax, JSON.parse(data.textContent).vmax || 0);
+        document.body.dataset.figuresRefreshed = Number(document.body.dataset.figuresRefreshed || 0) + 1;
+      })
+      .catch(function () {})
+      .finally(function () { figuresBusy = false; });
+  }
+
   var es = null;
   // A failed or cancelled job's stream is replayed once: its windows rendered in frames never
   // assembled are in no timing file, only in its events.
@@ -264,6 +308,7 @@
       stripBar(d.frame);
       progress();
       if (d.frame === selected) loadFrame(d.frame).then(function () { paint(); showImages(); });
+      if (!replay) refreshFiguresSoon();
     });
     es.addEventListener("job", function (e) {
       var d = JSON.parse(e.data);
