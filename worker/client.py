@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from worker.dispatch import Farm
@@ -26,9 +27,14 @@ class FarmJobError(RuntimeError):
 
 
 def submit_and_follow(spec: JobSpec, redis_url: str | None, out_dir: str | os.PathLike,
-                      progress: bool = True, timeout: float | None = None) -> dict:
+                      progress: bool = True, timeout: float | None = None, tenant: str = "",
+                      submitted: Callable[[Farm, str], None] | None = None) -> dict:
+    """`tenant`: the job's owner on the farm (as the API's jobs have); `submitted(farm, job_id)`
+    runs once the job is queued, before it is followed."""
     farm = Farm(redis_url)
-    job_id = farm.submit(spec)
+    job_id = farm.submit(spec, tenant=tenant)
+    if submitted is not None:
+        submitted(farm, job_id)
     follow(farm, job_id, progress=progress, timeout=timeout)
     download(farm, job_id, out_dir)
     return JobStore.at(out_dir).storage.read_json("job.json")

@@ -67,6 +67,10 @@ class Records:
         p.execute()
         return token
 
+    def tenant_exists(self, tenant: str) -> bool:
+        """Whether `tenant` ever had a token (tenants are made by `hiviz token create`)."""
+        return bool(self.r.sismember(f"{P}:tenants", tenant))
+
     def tenant_of(self, token: str) -> str | None:
         return self.r.hget(f"{P}:token:{token_hash(token)}", "tenant")
 

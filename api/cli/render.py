@@ -146,6 +146,11 @@ def render(
         typer.Option(help="redis://HOST:PORT of a farm to submit to (default $HIVIZ_REDIS_URL)"),
     ] = None,
     root: Annotated[Path | None, ROOT_OPTION] = None,
+    tenant: Annotated[
+        str | None,
+        typer.Option(help="with --farm: list the job on the dashboard and API under this tenant "
+                          "(its tokens see it, can pause or cancel it)"),
+    ] = None,
 ) -> None:
     """Render frames of a camera path to OUT/ (frames, work, stats, windows.json, report.html)."""
     width, height = parse_size(size)
@@ -170,6 +175,10 @@ def render(
         raise typer.BadParameter("the farm's workers read a scene file on their own, without it: "
                                  "make a pack with `hiviz ingest SCENE --root DIR -o scene.pack` and "
                                  "render that", param_hint="--root")
+    if tenant is not None and not redis_url:
+        raise typer.BadParameter("a local render has no dashboard: give --farm too", param_hint="--tenant")
+    if tenant is not None:
+        _check_tenant(redis_url, tenant)
     started = time.perf_counter()
     loaded = _load_scene(scene, root, local=not redis_url)
     load_seconds = time.perf_counter() - started
@@ -193,7 +202,13 @@ def render(
             from worker.client import submit_and_follow
 
             console.print(f"submitting to the farm at {redis_url}")
-            submit_and_follow(spec, redis_url, out, progress=True)
+
+            def listed(farm, job_id: str) -> None:
+                _records(farm.redis_url).add_job(tenant, job_id, time.time(), scene)
+                console.print(f"job {job_id}: on the dashboard of tenant {tenant!r}, /jobs/{job_id}")
+
+            submit_and_follow(spec, redis_url, out, progress=True, tenant=tenant or "",
+                              submitted=listed if tenant else None)
         else:
             from worker.local import render_local
 
@@ -209,6 +224,27 @@ def render(
     report = out / "report.html"
     console.print(f"{n} frames in {elapsed:.2f} s ({1000 * elapsed / n:.1f} ms per frame) -> {out}"
                   + (f"; report: {report}" if report.exists() else ""))
+
+
+def _records(redis_url: str):
+    """The API's records (api/app/records.py) in the farm's Redis."""
+    import redis
+
+    from api.app.records import Records
+
+    return Records(redis.Redis.from_url(redis_url, decode_responses=True))
+
+
+def _check_tenant(redis_url: str, tenant: str) -> None:
+    """A tenant with no token could never open the job: refuse it before anything is queued."""
+    try:
+        known = _records(redis_url).tenant_exists(tenant)
+    except RedisError as exc:
+        console.print(f"[red]error:[/] the farm's Redis at {redis_url}: {exc}")
+        raise typer.Exit(1) from None
+    if not known:
+        raise typer.BadParameter(f"no tenant {tenant!r} on this farm (make one with "
+                                 f"`hiviz token create --tenant {tenant}`)", param_hint="--tenant")
 
 
 def _job_spec(scene: str, camera_path: CameraPath | None, frames: range | None, width: int,

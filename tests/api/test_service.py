@@ -139,6 +139,36 @@ def test_cli_uploads_a_scene_file_with_the_files_it_references(api, tenant, work
     assert pack.returncode == 2 and "hiviz render SCENE --farm" in " ".join(pack.stderr.split())
 
 
+def test_a_farm_render_from_the_cli_is_listed_for_its_tenant(api, make_tenant, workers, farm_env, tmp_path):
+    """`hiviz render --farm` queued its job beside the API's records, so no tenant's dashboard
+    or API listed it. With --tenant it is that tenant's job: listed, and its page and results
+    served to its tokens, not another tenant's; an unknown tenant is refused before anything is
+    queued."""
+    name, client = make_tenant("cli")
+    env = dict(farm_env)
+    args = ("render", "office:1", "--frames", "0-1", "--size", "64x64", "--window", "32",
+            "--farm", farm_env["HIVIZ_REDIS_URL"])
+    run = _hiviz(env, *args, "--tenant", name, "-o", str(tmp_path / "out"))
+    assert run.returncode == 0, run.stderr
+    listed = client.get("/v1/jobs").json()["jobs"]
+    assert len(listed) == 1 and listed[0]["state"] == "finished", listed
+    job_id = listed[0]["id"]
+    assert f"job {job_id}: on the dashboard of tenant {name!r}" in " ".join((run.stdout + run.stderr).split())
+    page = client.get(f"/jobs/{job_id}", headers={"Cookie": f"hiviz_token={client.token}"})
+    assert page.status_code == 200 and job_id[:12] in page.text
+    assert client.get("/", headers={"Cookie": f"hiviz_token={client.token}"}).text.count(job_id) >= 1
+    assert client.get(f"/v1/jobs/{job_id}/frames/0000.exr").status_code == 200
+    _, other = make_tenant("other")
+    assert other.get(f"/v1/jobs/{job_id}").status_code == 404
+    refused = _hiviz(env, *args, "--tenant", "nobody-here", "-o", str(tmp_path / "no"))
+    assert refused.returncode == 2 and "no tenant 'nobody-here'" in refused.stderr
+    assert not (tmp_path / "no").exists()
+    assert len(client.get("/v1/jobs").json()["jobs"]) == 1
+    local = _hiviz({k: v for k, v in env.items() if k != "HIVIZ_REDIS_URL"}, "render", "office:1",
+                   "--tenant", name, "-o", str(tmp_path / "local"))
+    assert local.returncode == 2 and "give --farm too" in local.stderr
+
+
 def test_no_auth_mode(tmp_path, redis_server):
     import asyncio
 
