@@ -9,7 +9,6 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 from worker.dispatch import Farm
@@ -27,14 +26,14 @@ class FarmJobError(RuntimeError):
 
 
 def submit_and_follow(spec: JobSpec, redis_url: str | None, out_dir: str | os.PathLike,
-                      progress: bool = True, timeout: float | None = None, tenant: str = "",
-                      submitted: Callable[[Farm, str], None] | None = None) -> dict:
-    """`tenant`: the job's owner on the farm (as the API's jobs have); `submitted(farm, job_id)`
-    runs once the job is queued, before it is followed."""
+                      progress: bool = True, timeout: float | None = None) -> dict:
     farm = Farm(redis_url)
-    job_id = farm.submit(spec, tenant=tenant)
-    if submitted is not None:
-        submitted(farm, job_id)
+    return follow_and_download(farm, farm.submit(spec), out_dir, progress, timeout)
+
+
+def follow_and_download(farm: Farm, job_id: str, out_dir: str | os.PathLike, progress: bool = True,
+                        timeout: float | None = None) -> dict:
+    """Follow a submitted job to its end, download its results; its job.json."""
     follow(farm, job_id, progress=progress, timeout=timeout)
     download(farm, job_id, out_dir)
     return JobStore.at(out_dir).storage.read_json("job.json")

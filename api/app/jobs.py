@@ -113,6 +113,20 @@ def check_size(ctx: Context, spec: JobSpec) -> None:
                        f"a larger chunk or larger windows")
 
 
+def submit_spec(ctx: Context, tenant: str, spec: JobSpec, scene_name: str, job_id: str) -> None:
+    """Queue `spec` as `tenant`'s job `job_id`, as every submit does (the API's, and `hiviz
+    render --farm --tenant`): within the task limit and the tenant's jobs in flight, on the
+    farm, and in the API's records under the scene name the submitter gave."""
+    check_size(ctx, spec)
+    _reserve(ctx, tenant, job_id)
+    try:
+        ctx.farm.submit(spec, job_id=job_id, tenant=tenant)
+        ctx.records.add_job(tenant, job_id, time.time(), scene_name)
+    except Exception:
+        ctx.records.release_inflight(tenant, [job_id])
+        raise
+
+
 def submit(ctx: Context, tenant: str, req: JobRequest,
            idempotency_key: str | None) -> tuple[JobOut, bool]:
     """Submit a job; (job, created). With an Idempotency-Key, a repeat returns the first job."""
@@ -140,14 +154,7 @@ def submit(ctx: Context, tenant: str, req: JobRequest,
             spec = spec.with_scene_frames(summary.get("cameras", {}))
         except ValueError as exc:
             raise _invalid("frames", str(exc)) from None
-        check_size(ctx, spec)
-        _reserve(ctx, tenant, job_id)
-        try:
-            ctx.farm.submit(spec, job_id=job_id, tenant=tenant)
-            ctx.records.add_job(tenant, job_id, time.time(), req.scene)
-        except Exception:
-            ctx.records.release_inflight(tenant, [job_id])
-            raise
+        submit_spec(ctx, tenant, spec, req.scene, job_id)
     except Exception:
         if idempotency_key is not None:
             ctx.records.idempotent_release(tenant, idempotency_key)

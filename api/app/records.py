@@ -67,9 +67,9 @@ class Records:
         p.execute()
         return token
 
-    def tenant_exists(self, tenant: str) -> bool:
-        """Whether `tenant` ever had a token (tenants are made by `hiviz token create`)."""
-        return bool(self.r.sismember(f"{P}:tenants", tenant))
+    def tenant_has_tokens(self, tenant: str) -> bool:
+        """Whether any token acts for `tenant` now (none once all are revoked)."""
+        return self.r.scard(f"{P}:tenant:{tenant}:tokens") > 0
 
     def tenant_of(self, token: str) -> str | None:
         return self.r.hget(f"{P}:token:{token_hash(token)}", "tenant")

@@ -177,8 +177,7 @@ def render(
                                  "render that", param_hint="--root")
     if tenant is not None and not redis_url:
         raise typer.BadParameter("a local render has no dashboard: give --farm too", param_hint="--tenant")
-    if tenant is not None:
-        _check_tenant(redis_url, tenant)
+    submit_as = _tenant_submitter(redis_url, tenant) if tenant is not None else None
     started = time.perf_counter()
     loaded = _load_scene(scene, root, local=not redis_url)
     load_seconds = time.perf_counter() - started
@@ -202,13 +201,10 @@ def render(
             from worker.client import submit_and_follow
 
             console.print(f"submitting to the farm at {redis_url}")
-
-            def listed(farm, job_id: str) -> None:
-                _records(farm.redis_url).add_job(tenant, job_id, time.time(), scene)
-                console.print(f"job {job_id}: on the dashboard of tenant {tenant!r}, /jobs/{job_id}")
-
-            submit_and_follow(spec, redis_url, out, progress=True, tenant=tenant or "",
-                              submitted=listed if tenant else None)
+            if submit_as is None:
+                submit_and_follow(spec, redis_url, out, progress=True)
+            else:
+                submit_as(spec, scene, out)
         else:
             from worker.local import render_local
 
@@ -226,25 +222,39 @@ def render(
                   + (f"; report: {report}" if report.exists() else ""))
 
 
-def _records(redis_url: str):
-    """The API's records (api/app/records.py) in the farm's Redis."""
-    import redis
+def _tenant_submitter(redis_url: str, tenant: str):
+    """`submit(spec, scene, out)` queueing jobs as `tenant`'s, as the API's submit does (its task
+    limit and the tenant's jobs in flight, api/app/jobs.py), then following them. Refused now,
+    before the scene is loaded, if no token acts for the tenant: nobody could open its jobs.
+    The no-auth API's one tenant needs none."""
+    from api.app.context import Context
+    from api.app.errors import ApiError
+    from api.app.jobs import submit_spec
+    from api.app.records import new_id
+    from api.app.settings import LOCAL_TENANT, ApiSettings
+    from worker.client import follow_and_download
+    from worker.spec import JobSpec
 
-    from api.app.records import Records
-
-    return Records(redis.Redis.from_url(redis_url, decode_responses=True))
-
-
-def _check_tenant(redis_url: str, tenant: str) -> None:
-    """A tenant with no token could never open the job: refuse it before anything is queued."""
+    ctx = Context(ApiSettings(redis_url=redis_url))
     try:
-        known = _records(redis_url).tenant_exists(tenant)
+        known = tenant == LOCAL_TENANT or ctx.records.tenant_has_tokens(tenant)
     except RedisError as exc:
         console.print(f"[red]error:[/] the farm's Redis at {redis_url}: {exc}")
         raise typer.Exit(1) from None
     if not known:
-        raise typer.BadParameter(f"no tenant {tenant!r} on this farm (make one with "
+        raise typer.BadParameter(f"no token acts for tenant {tenant!r} on this farm (make one with "
                                  f"`hiviz token create --tenant {tenant}`)", param_hint="--tenant")
+
+    def submit(spec: JobSpec, scene: str, out: Path) -> None:
+        job_id = new_id()
+        try:
+            submit_spec(ctx, tenant, spec, scene, job_id)
+        except ApiError as exc:
+            raise ValueError(f"refused for tenant {tenant!r}: {exc.detail}") from None
+        console.print(f"job {job_id}: on the dashboard of tenant {tenant!r}, /jobs/{job_id}")
+        follow_and_download(ctx.farm, job_id, out, progress=True)
+
+    return submit
 
 
 def _job_spec(scene: str, camera_path: CameraPath | None, frames: range | None, width: int,

@@ -126,34 +126,46 @@ def test_live_job_followed_through_sse(browser, api, tenant, workers):
 
 def test_a_live_pages_figures_follow_the_frames_assembled(browser, api, tenant, workers):
     """The totals, the whole-shot heatmap, the charts and the timeline of a live job's page were
-    those of the page's loading until the job ended. They now follow each assembled frame,
-    without reloading the page: here the job is paused part-way (not an end), and the timeline
-    must then hold exactly the windows of the frames assembled."""
+    those of the page's loading until the job ended. They now follow the assembled frames
+    without reloading the page, and a heatmap holding the keyboard keeps it across a refresh.
+    Then the job is paused part-way (not an end): the timeline must hold exactly the windows of
+    the frames assembled."""
     from tests.api.conftest import wait_for
 
-    job = tenant.post("/v1/jobs", json={**GRID_JOB, "frames": [0, 23], "chunk": 1}).json()
+    job = tenant.post("/v1/jobs", json={**GRID_JOB, "frames": [0, 47], "chunk": 1}).json()
     url = f"/v1/jobs/{job['id']}"
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.context.add_cookies([{"name": "hiviz_token", "value": tenant.token, "url": api.url}])
     page.goto(f"{api.url}/jobs/{job['id']}")
     page.evaluate("() => { window.hivizLoadedOnce = true; }")
     loaded_with = page.locator(".timeline rect").count()
-    wait_for(lambda: tenant.get(url).json()["progress"]["frames_assembled"] >= 2, 60, "two frames")
+
+    def refreshes() -> int:
+        return int(page.evaluate("() => Number(document.body.dataset.figuresRefreshed || 0)"))
+    page.wait_for_function("() => Number(document.body.dataset.figuresRefreshed || 0) >= 1", timeout=60_000)
+    page.focus("#shot-heatmap")
+    page.keyboard.press("ArrowRight")
+    tip = page.locator("#tip")
+    expect(tip).to_contain_text("window 0")
+    before = refreshes()
+    page.wait_for_function(f"() => Number(document.body.dataset.figuresRefreshed || 0) > {before}",
+                           timeout=60_000)
+    assert page.evaluate("() => document.activeElement.id") == "shot-heatmap"
+    expect(tip).to_contain_text("window 0")
+    page.keyboard.press("ArrowRight")
+    expect(tip).to_contain_text("window 1")
+
     assert tenant.post(f"{url}/pause").json()["state"] == "paused"
 
     def timeline_matches():
         assembled = tenant.get(url).json()["progress"]["frames_assembled"]
         return page.locator(".timeline rect").count() == 24 * assembled and assembled
     assembled = wait_for(timeline_matches, 30, "the page's timeline to hold the assembled frames")
-    assert assembled < 24 and 24 * assembled > loaded_with
+    assert loaded_with < 24 * assembled and assembled < 48
     assert page.evaluate("() => window.hivizLoadedOnce === true")  # swapped in, not reloaded
     expect(page.locator("#job-state")).to_have_text("paused")
     assert page.locator(".chart svg polyline").count() >= 4
     assert page.locator("#shot-heatmap rect.cell[data-ms]").count() == 24
-    # The swapped-in heatmap still answers the keyboard.
-    page.focus("#shot-heatmap")
-    page.keyboard.press("ArrowRight")
-    expect(page.locator("#tip")).to_contain_text("window 0")
     tenant.post(f"{url}/cancel")
     page.close()
 

@@ -142,13 +142,9 @@ def test_cli_uploads_a_scene_file_with_the_files_it_references(api, tenant, work
 def test_a_farm_render_from_the_cli_is_listed_for_its_tenant(api, make_tenant, workers, farm_env, tmp_path):
     """`hiviz render --farm` queued its job beside the API's records, so no tenant's dashboard
     or API listed it. With --tenant it is that tenant's job: listed, and its page and results
-    served to its tokens, not another tenant's; an unknown tenant is refused before anything is
-    queued."""
+    served to its tokens, not another tenant's."""
     name, client = make_tenant("cli")
-    env = dict(farm_env)
-    args = ("render", "office:1", "--frames", "0-1", "--size", "64x64", "--window", "32",
-            "--farm", farm_env["HIVIZ_REDIS_URL"])
-    run = _hiviz(env, *args, "--tenant", name, "-o", str(tmp_path / "out"))
+    run = _hiviz(farm_env, *_farm_render_args(farm_env), "--tenant", name, "-o", str(tmp_path / "out"))
     assert run.returncode == 0, run.stderr
     listed = client.get("/v1/jobs").json()["jobs"]
     assert len(listed) == 1 and listed[0]["state"] == "finished", listed
@@ -156,15 +152,52 @@ def test_a_farm_render_from_the_cli_is_listed_for_its_tenant(api, make_tenant, w
     assert f"job {job_id}: on the dashboard of tenant {name!r}" in " ".join((run.stdout + run.stderr).split())
     page = client.get(f"/jobs/{job_id}", headers={"Cookie": f"hiviz_token={client.token}"})
     assert page.status_code == 200 and job_id[:12] in page.text
-    assert client.get("/", headers={"Cookie": f"hiviz_token={client.token}"}).text.count(job_id) >= 1
+    assert job_id in client.get("/", headers={"Cookie": f"hiviz_token={client.token}"}).text
     assert client.get(f"/v1/jobs/{job_id}/frames/0000.exr").status_code == 200
     _, other = make_tenant("other")
     assert other.get(f"/v1/jobs/{job_id}").status_code == 404
-    refused = _hiviz(env, *args, "--tenant", "nobody-here", "-o", str(tmp_path / "no"))
-    assert refused.returncode == 2 and "no tenant 'nobody-here'" in refused.stderr
-    assert not (tmp_path / "no").exists()
-    assert len(client.get("/v1/jobs").json()["jobs"]) == 1
-    local = _hiviz({k: v for k, v in env.items() if k != "HIVIZ_REDIS_URL"}, "render", "office:1",
+
+
+def _farm_render_args(env) -> tuple[str, ...]:
+    return ("render", "office:1", "--frames", "0-1", "--size", "64x64", "--window", "32",
+            "--farm", env["HIVIZ_REDIS_URL"])
+
+
+def test_a_cli_farm_render_for_a_tenant_keeps_the_apis_limits(api, make_tenant, workers, farm_env, tmp_path):
+    """A tenant's job from the CLI is refused as the API refuses it, and before anything is
+    queued: a tenant no token acts for (never made, or revoked), one at its limit of jobs in
+    flight, a job over the task limit; --tenant needs --farm."""
+    import redis
+
+    from api.app.records import Records
+    from worker.state import PREFIX
+
+    r = redis.Redis.from_url(farm_env["HIVIZ_REDIS_URL"], decode_responses=True)
+
+    def farm_jobs() -> set[str]:
+        return {k for k in r.scan_iter(f"{PREFIX}:job:*") if k.count(":") == PREFIX.count(":") + 2}
+
+    name, client = make_tenant("limits")
+    revoked, _ = make_tenant("revoked")
+    Records(r).revoke_tokens(revoked)
+    held = client.post("/v1/jobs", json={**SMALL_JOB, "frames": [0, 47], "chunk": 1}).json()["id"]
+    assert client.post(f"/v1/jobs/{held}/pause").json()["state"] == "paused"  # in flight
+    before = farm_jobs()
+    cases = [
+        ({}, "nobody-here", "no token acts for tenant 'nobody-here'"),
+        ({}, revoked, f"no token acts for tenant {revoked!r}"),
+        ({"HIVIZ_TENANT_MAX_INFLIGHT": "1"}, name, f"1 jobs of tenant {name!r} are in flight; the limit is 1"),
+        ({"HIVIZ_MAX_TASKS_PER_JOB": "5"}, name, "the limit is 5"),
+    ]
+    for extra, tenant, says in cases:
+        run = _hiviz({**farm_env, **extra}, *_farm_render_args(farm_env), "--tenant", tenant,
+                     "-o", str(tmp_path / "no"))
+        assert run.returncode in (1, 2) and says in " ".join(run.stderr.split()), (tenant, run.stderr)
+        assert not (tmp_path / "no").exists()
+    assert farm_jobs() == before
+    assert [j["id"] for j in client.get("/v1/jobs").json()["jobs"]] == [held]
+    client.post(f"/v1/jobs/{held}/cancel")
+    local = _hiviz({k: v for k, v in farm_env.items() if k != "HIVIZ_REDIS_URL"}, "render", "office:1",
                    "--tenant", name, "-o", str(tmp_path / "local"))
     assert local.returncode == 2 and "give --farm too" in local.stderr
 

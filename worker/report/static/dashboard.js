@@ -245,21 +245,41 @@
 
   // The totals, the whole-shot heatmap, the charts and the timeline cover the assembled frames:
   // the server draws them, so after a frame is assembled the page fetches itself and swaps
-  // those parts in (data-live), at most once every few seconds, one fetch at a time.
-  var figuresBusy = false, figuresDue = null, figuresLast = 0, FIGURES_EVERY_MS = 2500;
+  // those parts in (data-live), at most once every few seconds and one fetch at a time; a frame
+  // assembled during a fetch gets another one after it.
+  var figuresBusy = false, figuresDue = null, figuresDirty = false, figuresLast = 0, FIGURES_EVERY_MS = 2500;
   function refreshFiguresSoon() {
+    if (figuresBusy) { figuresDirty = true; return; }
     if (figuresDue) return;
-    var wait = Math.max(0, figuresLast + FIGURES_EVERY_MS - Date.now());
-    figuresDue = setTimeout(refreshFigures, wait);
+    figuresDue = setTimeout(refreshFigures, Math.max(0, figuresLast + FIGURES_EVERY_MS - Date.now()));
+  }
+  function swapLive(el, fresh) {
+    // A heatmap holding the keyboard focus gets it back, on the same window.
+    var focused = el.contains(document.activeElement) ? document.activeElement.id : null;
+    var hot = focused && el.querySelector("rect.cell.hot");
+    var hotWindow = hot ? hot.dataset.window : null;
+    el.innerHTML = fresh.innerHTML;
+    prepareHeatmaps(el);
+    if (!focused) return;
+    var svg = document.getElementById(focused);
+    if (!svg) return;
+    svg.focus({ preventScroll: true });
+    var cell = hotWindow === null ? null : svg.querySelector('rect.cell[data-window="' + hotWindow + '"]');
+    if (cell) { var b = cell.getBoundingClientRect(); showTip(cell, b.left + b.width / 2, b.top + b.height / 2); }
   }
   function refreshFigures() {
     figuresDue = null;
-    if (figuresBusy || TERMINAL[job.state]) return;
+    if (TERMINAL[job.state]) return;
     figuresBusy = true;
+    figuresDirty = false;
     figuresLast = Date.now();
     fetch(location.pathname + "?frame=" + selected, { credentials: "same-origin" })
       .then(function (r) {
-        if (r.status === 401) location.href = "/login?next=" + encodeURIComponent(location.pathname);
+        // A revoked token or an expired cookie: the page answers with the login page.
+        if (r.status === 401 || (r.redirected && new URL(r.url).pathname === "/login")) {
+          location.href = "/login?next=" + encodeURIComponent(location.pathname);
+          return null;
+        }
         return r.ok ? r.text() : null;
       })
       .then(function (html) {
@@ -267,16 +287,17 @@
         var fresh = new DOMParser().parseFromString(html, "text/html");
         $all("[data-live]").forEach(function (el) {
           var now = fresh.querySelector('[data-live="' + el.dataset.live + '"]');
-          if (!now) return;
-          el.innerHTML = now.innerHTML;
-          prepareHeatmaps(el);
+          if (now) swapLive(el, now);
         });
         var data = fresh.getElementById("hiviz-job");
         if (data) vmax = Math.max(vmax, JSON.parse(data.textContent).vmax || 0);
         document.body.dataset.figuresRefreshed = Number(document.body.dataset.figuresRefreshed || 0) + 1;
       })
-      .catch(function () {})
-      .finally(function () { figuresBusy = false; });
+      .catch(function () { figuresDirty = true; })  // offline for a moment: try again later
+      .finally(function () {
+        figuresBusy = false;
+        if (figuresDirty) refreshFiguresSoon();
+      });
   }
 
   var es = null;
@@ -304,11 +325,13 @@
     es.addEventListener("frame", function (e) {
       var d = JSON.parse(e.data);
       received++;
+      // The stream replays the job's history first: the page already shows those frames.
+      var isNew = !assembled[d.frame];
       assembled[d.frame] = true;
       stripBar(d.frame);
       progress();
       if (d.frame === selected) loadFrame(d.frame).then(function () { paint(); showImages(); });
-      if (!replay) refreshFiguresSoon();
+      if (isNew && !replay) refreshFiguresSoon();
     });
     es.addEventListener("job", function (e) {
       var d = JSON.parse(e.data);
