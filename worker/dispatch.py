@@ -57,14 +57,22 @@ class Farm:
     def queue(self, name: str) -> Queue:
         return Queue(name, connection=self.rq)
 
+    def task_memory_bytes(self, live: dict[str, dict] | None = None) -> int:
+        """A work horse's memory limit: the smallest of the live workers' own (their heartbeats
+        say it), else this process's setting (no worker is up yet)."""
+        live = self.state.live_workers() if live is None else live
+        limits = [int(w["task_memory_mb"]) for w in live.values() if w.get("task_memory_mb")]
+        return (min(limits) if limits else self.settings.task_memory_mb) * 2**20
+
     # -- submit ----------------------------------------------------------------------------
     def submit(self, spec: JobSpec, *, job_id: str | None = None, tenant: str = "",
                workers: int | None = None) -> str:
         """Plan the job, write its manifest to storage, record it, and queue its render tasks."""
         job_id = job_id or uuid.uuid4().hex
+        live = self.state.live_workers()
         if workers is None:
-            workers = max(1, len(self.state.live_workers()))
-        plan = plan_job(spec, workers=workers)
+            workers = max(1, len(live))
+        plan = plan_job(spec, workers=workers, memory_bytes=self.task_memory_bytes(live))
         store = self.store(job_id)
         queue = QUEUES[spec.priority]
         # The manifest first: if Redis loses the job, the reconciler rebuilds it from here.

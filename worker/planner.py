@@ -91,8 +91,71 @@ def frame_chunks(frames: list[int], chunk: int) -> list[tuple[int, ...]]:
     return [tuple(frames[i:i + chunk]) for i in range(0, len(frames), chunk)]
 
 
-def auto_window_size(width: int, height: int, chunks: int, workers: int) -> int:
-    """The largest window that still gives every worker several tasks (at least 32).
+# A work horse's peak memory past what it inherits (measured 2026-12-15 with `/usr/bin/time -v`
+# on office:1 frames of 1024^2 to 4096^2, one window each): supersampled z-buffers keep about
+# 24 bytes a sample (depth, color, ids), tiling about 60 bytes a pixel whatever its samples,
+# and assembling a frame about 140 bytes a pixel (the frame's arrays, the window parts, the
+# EXR and PNG buffers). The models are rounded up; a job they say cannot fit is refused at
+# submit rather than failed by the memory limit after its windows rendered.
+BYTES_PER_SAMPLE_ZBUFFER = 28
+BYTES_PER_PIXEL_TILING = 80
+BYTES_PER_PIXEL_ASSEMBLY = 160
+BASE_BYTES = 8 * 2**20  # a task's scratch whatever its size (it inherits the scene and mask tables)
+
+
+def window_bytes(algorithm: str, samples: int, pixels: int) -> int:
+    """A work horse's memory to render a window of `pixels` (apron included)."""
+    per_pixel = BYTES_PER_PIXEL_TILING if algorithm == "tiling" else BYTES_PER_SAMPLE_ZBUFFER * samples
+    return BASE_BYTES + pixels * max(per_pixel, BYTES_PER_PIXEL_TILING)
+
+
+def assembly_bytes(pixels: int) -> int:
+    """A work horse's memory to assemble a frame of `pixels`."""
+    return BASE_BYTES + pixels * BYTES_PER_PIXEL_ASSEMBLY
+
+
+class DoesNotFit(ValueError):
+    """A job too big for a work horse's memory; `field`: the job spec's field to change."""
+
+    def __init__(self, message: str, field: str):
+        super().__init__(message)
+        self.field = field
+
+
+def check_memory(spec: JobSpec, window_size: int, memory_bytes: int | None) -> None:
+    """Refuse (DoesNotFit) a job whose frames or windows cannot fit a work horse's `memory_bytes`."""
+    if memory_bytes is None:
+        return
+    limit = f"a work horse's memory limit of {memory_bytes / 2**20:,.0f} MiB (HIVIZ_TASK_MEMORY_MB)"
+    if assembly_bytes(spec.width * spec.height) > memory_bytes:
+        raise DoesNotFit(f"a {spec.width} x {spec.height} frame needs about "
+                         f"{assembly_bytes(spec.width * spec.height) / 2**20:,.0f} MiB to assemble, "
+                         f"over {limit}: render fewer pixels", "width")
+    need = window_bytes(spec.algorithm, spec.samples,
+                        window_pixels(spec.width, spec.height, window_size, spec.apron))
+    if need > memory_bytes:
+        raise DoesNotFit(f"a {window_size}-pixel window of {spec.algorithm} at {spec.samples} samples "
+                         f"needs about {need / 2**20:,.0f} MiB, over {limit}: use smaller windows "
+                         "(or window auto)", "window")
+
+
+def window_pixels(width: int, height: int, size: int, apron: int) -> int:
+    """Pixels of the largest window of `size` in a frame, its apron included."""
+    return (min(size, width) + 2 * apron) * (min(size, height) + 2 * apron)
+
+
+def max_window_pixels(spec: JobSpec, memory_bytes: int | None) -> int | None:
+    """The most pixels (apron included) a window of `spec` may have in `memory_bytes`."""
+    if memory_bytes is None:
+        return None
+    per = window_bytes(spec.algorithm, spec.samples, 1) - BASE_BYTES
+    return max(1, (memory_bytes - BASE_BYTES) // per)
+
+
+def auto_window_size(width: int, height: int, chunks: int, workers: int,
+                     max_pixels: int | None = None, apron: int = 0) -> int:
+    """The largest window that still gives every worker several tasks (at least 32), and fits
+    in `max_pixels` (apron included) when given.
 
     Bigger windows amortize per-window work best (seed Figure 10). Sizes are the longer side cut
     into k near-equal parts (rounded up to 16 pixels), so edge windows are not slivers.
@@ -101,17 +164,22 @@ def auto_window_size(width: int, height: int, chunks: int, workers: int) -> int:
     longest = max(width, height)
     for k in range(1, longest // MIN_WINDOW + 2):
         size = max(MIN_WINDOW, -(-math.ceil(longest / k) // 16) * 16)
+        if size > MIN_WINDOW and max_pixels is not None and window_pixels(width, height, size, apron) > max_pixels:
+            continue
         windows = math.ceil(width / size) * math.ceil(height / size)
         if windows * chunks >= wanted or size == MIN_WINDOW:
             return size
     return MIN_WINDOW
 
 
-def plan_job(spec: JobSpec, workers: int = 1) -> Plan:
+def plan_job(spec: JobSpec, workers: int = 1, memory_bytes: int | None = None) -> Plan:
+    """The job's windows and tasks; with `memory_bytes` (a work horse's limit) auto windows fit
+    it and a job that cannot fit is refused (ValueError)."""
     frames = spec.frame_list()
     chunks = frame_chunks(frames, spec.chunk)
     size = spec.window if isinstance(spec.window, int) else auto_window_size(
-        spec.width, spec.height, len(chunks), workers)
+        spec.width, spec.height, len(chunks), workers, max_window_pixels(spec, memory_bytes), spec.apron)
+    check_memory(spec, size, memory_bytes)
     windows = window_grid(spec.width, spec.height, size)
     tasks = tuple(
         TaskPlan(f"r{w.index:04d}-{c:04d}", w.index, chunk)

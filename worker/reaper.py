@@ -253,8 +253,9 @@ class Maintenance(threading.Thread):
                                      connection=self.farm.rq, logging_level="WARNING")
         from renderer.render import core_build
 
+        # task_memory_mb: submitters size jobs by the workers' own limit (Farm.task_memory_bytes).
         self.info = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time(),
-                     "core": core_build()}
+                     "core": core_build(), "task_memory_mb": self.farm.settings.task_memory_mb}
 
     def beat(self) -> None:
         current = self.current_task() or {}

@@ -27,7 +27,7 @@ from api.app.errors import validation_errors as _errors
 from api.app.records import new_id
 from api.app.scenes import pack_ref, scene_out
 from api.app.schemas import ControlOut, JobList, JobOut, JobSummary, Progress
-from worker.planner import auto_window_size
+from worker.planner import DoesNotFit, auto_window_size, check_memory, max_window_pixels
 from worker.spec import JobSpec
 from worker.state import TERMINAL, FarmState
 
@@ -100,8 +100,14 @@ def check_size(ctx: Context, spec: JobSpec) -> None:
     first, last = spec.frame_range()
     frames = last - first + 1
     chunks = -(-frames // spec.chunk)  # in integers: no float to overflow
+    live = ctx.live_workers()
+    memory = ctx.farm.task_memory_bytes(live)
     size = spec.window if isinstance(spec.window, int) else auto_window_size(
-        spec.width, spec.height, chunks, max(1, ctx.live_worker_count()))
+        spec.width, spec.height, chunks, max(1, len(live)), max_window_pixels(spec, memory), spec.apron)
+    try:
+        check_memory(spec, size, memory)  # as the farm's plan will (worker/planner.py)
+    except DoesNotFit as exc:
+        raise _invalid(exc.field, str(exc)) from None
     # Every task the farm records at submit, in one transaction: a render task per window and
     # frame chunk, an assembly task per frame, and the finish. (Counting render tasks alone let a
     # million-frame job in, whose submit then timed out in Redis: a 500.)

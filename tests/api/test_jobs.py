@@ -76,6 +76,27 @@ def test_numbers_past_what_the_farm_can_hold_are_refused_at_submit(tenant):
     assert tenant.get("/v1/jobs").json()["total"] == 0
 
 
+def test_a_job_too_big_for_a_work_horses_memory_is_refused_at_submit(tenant, workers):
+    """A 16384 x 16384 frame was accepted; its windows rendered (11 GB of parts) and then its
+    assembly failed at the horses' 4096 MiB limit, on every retry (found by the adversarial
+    helper). Frames and windows that cannot fit are refused now, by the limit the live workers
+    report; auto windows are sized to fit."""
+    big = tenant.post("/v1/jobs", json={**SMALL_JOB, "width": 16384, "height": 16384, "window": 2048,
+                                        "frames": [0, 0]})
+    assert big.status_code == 422, big.text
+    error = big.json()["errors"][0]
+    assert error["path"] == "body.width" and "to assemble" in error["message"] and "4,096 MiB" in error["message"]
+    window = tenant.post("/v1/jobs", json={**SMALL_JOB, "width": 4096, "height": 4096, "window": 4096,
+                                           "algorithm": "hzb", "samples": 64, "frames": [0, 0]})
+    assert window.status_code == 422 and window.json()["errors"][0]["path"] == "body.window", window.text
+    assert tenant.get("/v1/jobs").json()["total"] == 0
+    auto = tenant.post("/v1/jobs", json={**SMALL_JOB, "width": 4096, "height": 4096, "window": "auto",
+                                         "algorithm": "hzb", "samples": 64, "frames": [0, 0]})
+    assert auto.status_code == 201, auto.text
+    assert auto.json()["window_size"] < 2048  # 28 bytes a sample x 64: a 2048^2 window would not fit
+    tenant.post(f"/v1/jobs/{auto.json()['id']}/cancel")
+
+
 def test_unknown_scene_and_missing_scene_camera(tenant, workers):
     response = tenant.post("/v1/jobs", json={"scene": "0" * 32, "frames": [0, 0]})
     assert response.status_code == 422 and response.json()["errors"][0]["path"] == "body.scene"

@@ -258,11 +258,15 @@ def test_a_worker_that_keeps_failing_is_kept_off_the_job(harness, tmp_path):
 
 
 def test_memory_cap_fails_the_task_with_the_reason_and_the_worker_keeps_serving(harness):
-    worker = harness.start_worker(HIVIZ_TASK_MEMORY_MB="24")
-    harness.wait_workers_alive()
+    """The cap holds where the submit's memory model (worker/planner.py) did not refuse: this
+    job is planned before the 24 MiB worker is up, by the submitter's own 4096 MiB."""
     farm = harness.farm()
     big = farm.submit(JobSpec(scene="office:3", frames=(0, 0), width=256, height=256, window=256,
                               samples=64))
+    worker = harness.start_worker(HIVIZ_TASK_MEMORY_MB="24")
+    harness.wait_workers_alive()
+    with pytest.raises(ValueError, match="over a work horse's memory limit of 24 MiB"):
+        farm.submit(JobSpec(scene="office:3", frames=(0, 0), width=256, height=256, window=256, samples=64))
     state = farm.state
     assert wait_job(state, big, 60, harness) == "failed"
     assert "memory limit of 24 MiB exceeded" in state.job(big)["reason"]

@@ -8,7 +8,16 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from worker.planner import auto_window_size, frame_chunks, plan_job, window_grid
+from worker.planner import (
+    DoesNotFit,
+    assembly_bytes,
+    auto_window_size,
+    frame_chunks,
+    plan_job,
+    window_bytes,
+    window_grid,
+    window_pixels,
+)
 from worker.spec import JobSpec
 
 ORBIT = {"version": 1, "fps": 24, "frames": [0, 11],
@@ -104,3 +113,22 @@ def test_tasks_cover_every_window_of_every_frame_once():
     assert len({t.id for t in plan.tasks}) == len(plan.tasks)
 
 
+
+
+def test_a_plan_keeps_its_windows_and_frames_within_a_work_horses_memory():
+    """Without a limit (a local render) any size plans; with one, auto windows shrink until the
+    largest (apron included) fits, and a frame or window that cannot fit is refused."""
+    limit = 1024 * 2**20
+    spec = JobSpec(scene="office:1", frames=(0, 47), width=2048, height=2048, algorithm="hzb", samples=64)
+    assert plan_job(spec, workers=1).window_size == 2048  # 6 chunks x 1 window: enough tasks
+    fitted = plan_job(spec, workers=1, memory_bytes=limit)
+    pixels = window_pixels(2048, 2048, fitted.window_size, spec.apron)
+    assert window_bytes("hzb", 64, pixels) <= limit < window_bytes("hzb", 64, 4 * pixels)
+    with pytest.raises(DoesNotFit) as info:
+        plan_job(spec.model_copy(update={"window": 2048}), memory_bytes=limit)
+    assert info.value.field == "window"
+    huge = JobSpec(scene="office:1", frames=(0, 0), width=8192, height=8192, window=256)
+    assert assembly_bytes(8192 * 8192) > limit
+    with pytest.raises(DoesNotFit) as info:
+        plan_job(huge, memory_bytes=limit)
+    assert info.value.field == "width" and "to assemble" in str(info.value)
