@@ -59,6 +59,8 @@ def ingest_scene(*, sha: str, suffix: str, storage_url: str, storage_options: di
     from worker.storage import Storage
 
     records = _records()
+    job = get_current_job()
+    rq_id = job.id if job is not None else None
     storage = Storage(storage_url, storage_options)
     # A private folder: a single-file bundle's references resolve inside its own folder only,
     # so it must not sit beside other people's uploads.
@@ -73,12 +75,19 @@ def ingest_scene(*, sha: str, suffix: str, storage_url: str, storage_options: di
             storage.write_json(f"scenes/{sha}.json", summary)
         except IngestError as exc:
             log.info("ingest of %s refused: %s", sha[:12], exc.message)
-            records.set_blob(sha, state="failed", code=exc.code, reason=_without_workdir(exc.message, tmp))
+            records.finish_ingest(sha, rq_id, state="failed", code=exc.code,
+                                  reason=_without_workdir(exc.message, tmp))
             return f"failed: {exc.code}"
         except Exception as exc:  # a bug or a storage failure: the scene says so, no retry
             log.exception("ingest of %s failed", sha[:12])
-            records.set_blob(sha, state="failed", code="ingest_failed",
-                             reason=_without_workdir(f"{type(exc).__name__}: {exc}", tmp))
+            records.finish_ingest(sha, rq_id, state="failed", code="ingest_failed",
+                                  reason=_without_workdir(f"{type(exc).__name__}: {exc}", tmp))
             return "failed"
-    records.set_blob(sha, state="ready", code="", reason="", summary=json.dumps(summary))
+    if not records.finish_ingest(sha, rq_id, state="ready", code="", reason="", summary=json.dumps(summary)):
+        # The scene was deleted while this ran (or a later upload's ingest took over): what this
+        # run published goes, unless that later ingest owns it now.
+        if not records.blob(sha):
+            storage.delete(f"scenes/{sha}.hvpack")
+            storage.delete(f"scenes/{sha}.json")
+        return "dropped"
     return "ready"

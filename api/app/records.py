@@ -127,6 +127,20 @@ class Records:
         return 1"""
         return bool(self.r.eval(script, 1, f"{P}:blob:{sha}", filename, *codes))
 
+    def finish_ingest(self, sha: str, rq_id: str | None, **fields: Any) -> bool:
+        """Record an ingest's outcome, unless the blob was dropped (its last scene deleted) or
+        handed to a later ingest meanwhile: a stale outcome must not bring back a record whose
+        bytes are gone. `rq_id` None (an ingest run by hand) records unconditionally."""
+        if rq_id is None:
+            self.set_blob(sha, **fields)
+            return True
+        flat = [x for k, v in fields.items() for x in (k, json.dumps(v) if isinstance(v, (dict, list)) else v)]
+        script = """
+        if redis.call('HGET', KEYS[1], 'rq_id') ~= ARGV[1] then return 0 end
+        redis.call('HSET', KEYS[1], unpack(ARGV, 2))
+        return 1"""
+        return bool(self.r.eval(script, 1, f"{P}:blob:{sha}", rq_id, *flat))
+
     def rename_scene(self, scene_id: str, filename: str) -> None:
         self.r.hset(f"{P}:scene:{scene_id}", "filename", filename)
 

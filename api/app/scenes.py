@@ -102,7 +102,9 @@ def add_upload(ctx: Context, tenant: str, upload: Upload) -> tuple[dict[str, str
         # The same bytes again after an ingest that failed for a reason not theirs (a crash, a
         # storage error), or under another name (the one a refusal told the user to give: an
         # archive's name picks its scene file): ingest them again rather than answer the old
-        # failure forever. The bytes were stored by the first upload, before its ingest was queued.
+        # failure forever. The bytes are stored again if they are gone (the scene was deleted
+        # while its ingest waited, and that ingest failed without them).
+        ctx.storage().put_file(upload.path, upload_ref(upload.sha256, upload.suffix), once=True)
         enqueue_ingest(ctx, upload.sha256, upload.suffix, upload.filename)
         if scene and upload.filename and scene.get("filename") != upload.filename:
             ctx.records.rename_scene(scene["id"], upload.filename)

@@ -311,3 +311,43 @@ def test_an_ingest_whose_worker_died_is_queued_again_at_once(redis_server, tmp_p
     worker_dies_running_it()
     out = scene_out(ctx, scene)
     assert out.state == "failed" and "lost 3 times" in out.reason
+
+
+def test_a_scene_deleted_while_its_ingest_waits_can_be_uploaded_again(redis_server, tmp_path):
+    """Deleting a scene whose ingest was still queued removed its bytes and record; the ingest
+    then failed without the bytes and wrote the record back as failed, and every later upload
+    of those bytes (by anyone) re-queued an ingest that could never find them (found by the
+    adversarial helper). The stale ingest now records nothing, and the next upload stores the
+    bytes again. A database of its own keeps the session's workers off these ingests."""
+    import hashlib
+
+    from rq import SimpleWorker
+
+    from api.app.context import Context
+    from api.app.scenes import INGEST_QUEUE, add_upload, delete_scene, scene_out
+    from api.app.settings import ApiSettings
+    from api.app.uploads import Upload
+
+    ctx = Context(ApiSettings(redis_url=redis_server.url.rsplit("/", 1)[0] + "/6",
+                              storage_url=(tmp_path / "storage").as_uri()))
+    data = bundles.cube_glb(size=1.2)
+    sha = hashlib.sha256(data).hexdigest()
+
+    def upload(tenant: str):
+        path = tmp_path / f"{tenant}.glb"
+        path.write_bytes(data)
+        return add_upload(ctx, tenant, Upload(path, "cube.glb", ".glb", sha, len(data)))[0]
+
+    delete_scene(ctx, "alice", upload("alice")["id"])  # its ingest still waits in the queue
+    SimpleWorker([INGEST_QUEUE], connection=ctx.rq).work(burst=True)
+    assert ctx.records.blob(sha) == {}
+    assert not (tmp_path / "storage" / "scenes" / f"{sha}.hvpack").exists()
+    again = upload("bob")
+    SimpleWorker([INGEST_QUEUE], connection=ctx.rq).work(burst=True)
+    assert scene_out(ctx, again).state == "ready"
+    # A record left failed without its bytes (by a version before this fix): an upload mends it.
+    ctx.records.set_blob(sha, state="failed", code="ingest_failed", reason="FileNotFoundError")
+    (tmp_path / "storage" / "uploads" / f"{sha}.glb").unlink()
+    mended = upload("carol")
+    SimpleWorker([INGEST_QUEUE], connection=ctx.rq).work(burst=True)
+    assert scene_out(ctx, mended).state == "ready"
