@@ -103,23 +103,30 @@ def _raise_problems(problems: list[Problem]) -> None:
 
 
 def _look_at_problem(position, target, up) -> Problem | None:
-    """Why look_at(position, target, up) has no orientation, as (field, message), or None."""
-    with np.errstate(over="ignore", invalid="ignore"):  # overflow is checked below
-        view = np.subtract(target, position, dtype=np.float64)
-        view_length = float(np.linalg.norm(view))
-    scale = max(1.0, float(np.abs(position).max()), float(np.abs(target).max()))
-    if not np.isfinite(view_length):  # finite ends 1e308 apart: the direction would be NaN
+    """Why look_at(position, target, up) has no orientation, as (field, message), or None.
+
+    In plain floats, not numpy: paths of tens of thousands of keys check each key (numpy's
+    per-call cost on 3-vectors made a 40,000-key path take 3 s, on the API's event loop). The
+    squares' sums overflow to inf as numpy's norms do, so the verdicts are the same."""
+    px, py, pz = position
+    tx, ty, tz = target
+    vx, vy, vz = tx - px, ty - py, tz - pz
+    view_length = math.sqrt(vx * vx + vy * vy + vz * vz)
+    scale = max(1.0, abs(px), abs(py), abs(pz), abs(tx), abs(ty), abs(tz))
+    if not math.isfinite(view_length):  # finite ends 1e308 apart: the direction would be NaN
         return "look_at", "is too far from position: their distance overflows"
     if view_length <= _MIN_VIEW_LENGTH * scale:
         return "look_at", "must differ from position"
-    up = np.asarray(up, dtype=np.float64)
-    up_length = float(np.linalg.norm(up))
+    ux, uy, uz = up
+    up_length = math.sqrt(ux * ux + uy * uy + uz * uz)
     if up_length == 0:
         return "up", "must not be zero"
-    if not np.isfinite(up_length):
+    if not math.isfinite(up_length):
         return "up", "is too long: its length overflows"
-    with np.errstate(over="ignore", invalid="ignore"):
-        sine = float(np.linalg.norm(np.cross(view / view_length, up / up_length)))
+    ax, ay, az = vx / view_length, vy / view_length, vz / view_length
+    bx, by, bz = ux / up_length, uy / up_length, uz / up_length
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    sine = math.sqrt(cx * cx + cy * cy + cz * cz)
     if not sine >= _MIN_UP_SINE:  # (NaN too)
         return "up", "must not be parallel to the view direction (look_at - position)"
     return None
@@ -272,10 +279,11 @@ class CameraPath(_Schema):
         if self.keys[0].orientation_kind != "look_at" or len(self.keys) == 1:
             return
         frames = np.arange(self.frame_range().start, self.frame_range().stop)
+        columns = _key_columns(self)
         for chunk in np.array_split(frames, max(1, len(frames) // 65536)):
             if len(chunk) == 0:
                 continue
-            sample = _sample_keys(self, chunk / self.fps)
+            sample = _sample_keys(self, chunk / self.fps, columns)
             bad = _degenerate(sample["position"], sample["look_at"], sample["up"])
             if bad.any():
                 i = int(np.argmax(bad))
@@ -411,37 +419,53 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
-def _sample_keys(path: CameraPath, t: np.ndarray) -> dict[str, np.ndarray]:
-    """Interpolated key values at times t (seconds), one row per time."""
+def _key_columns(path: CameraPath) -> dict[str, np.ndarray]:
+    """The keys' values as arrays: made once by callers that sample a path many times (a
+    40,000-key path's check rebuilt them for every chunk of frames)."""
+    keys = path.keys or []
+    column = lambda get: np.array([get(k) for k in keys], dtype=np.float64)
+    columns = {"time": column(lambda k: k.time), "position": column(lambda k: k.position),
+               "fov_y": column(lambda k: k.fov_y), "near": column(lambda k: k.near),
+               "far": column(lambda k: k.far)}
+    if keys and keys[0].orientation_kind == "rotation":
+        columns["rotation"] = column(lambda k: k.rotation)
+    elif keys:
+        columns["look_at"] = column(lambda k: k.look_at)
+        columns["up"] = column(lambda k: k.up_or_default)
+    return columns
+
+
+def _sample_keys(path: CameraPath, t: np.ndarray, columns: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """Interpolated key values at times t (seconds), one row per time (`columns`: _key_columns)."""
     keys = path.keys
     t = np.atleast_1d(np.asarray(t, dtype=np.float64))
-    column = lambda get: np.array([get(k) for k in keys], dtype=np.float64)
+    columns = columns if columns is not None else _key_columns(path)
     if len(keys) == 1:
         i, u = np.zeros(len(t), dtype=np.int64), np.zeros(len(t))
         times = np.array([keys[0].time, keys[0].time + 1.0])
         pad = lambda a: np.concatenate([a, a[-1:]])
     else:
-        times = column(lambda k: k.time)
+        times = columns["time"]
         i, u = _segments(times, t)
         pad = lambda a: a
     catmull_rom = path.interpolation == "catmull-rom" and len(keys) > 2
     lerp = lambda a: a[i] + u * (a[i + 1] - a[i])
     sample = {
         "position": _interpolate_points(
-            times, pad(column(lambda k: k.position)), i, u, catmull_rom
+            times, pad(columns["position"]), i, u, catmull_rom
         ),
-        "fov_y": lerp(pad(column(lambda k: k.fov_y))),
-        "near": lerp(pad(column(lambda k: k.near))),
-        "far": lerp(pad(column(lambda k: k.far))),
+        "fov_y": lerp(pad(columns["fov_y"])),
+        "near": lerp(pad(columns["near"])),
+        "far": lerp(pad(columns["far"])),
     }
     if keys[0].orientation_kind == "rotation":
-        quats = pad(column(lambda k: k.rotation))
+        quats = pad(columns["rotation"])
         sample["rotation"] = _slerp(quats[i], quats[i + 1], u)
     else:
         sample["look_at"] = _interpolate_points(
-            times, pad(column(lambda k: k.look_at)), i, u, catmull_rom
+            times, pad(columns["look_at"]), i, u, catmull_rom
         )
-        ups = pad(column(lambda k: k.up_or_default))
+        ups = pad(columns["up"])
         sample["up"] = ups[i] + u[:, None] * (ups[i + 1] - ups[i])
     return sample
 
