@@ -92,10 +92,18 @@ def ingest(bundle: Annotated[Path, typer.Argument(help=".glb .gltf .usd* .zip bu
     """Parse an (untrusted) bundle in a sandbox, build its octrees, write a scene pack."""
     from renderer.ingest import IngestError, ingest_bundle
 
+    # Checked before parsing: the pack is written last, and a failed write left its temp file.
+    if output.is_dir():
+        _fail(f"{output} is a folder; give the scene pack's file name, e.g. "
+              f"{output / (bundle.stem + '.pack')}")
+    if not output.parent.is_dir():
+        _fail(f"cannot write {output}: the folder {output.parent} does not exist")
     try:
         summary = ingest_bundle(bundle, output, fps=fps, **({} if root is None else {"root": root}))
     except IngestError as exc:
         _fail(f"{exc} [{exc.code}]{root_hint(exc)}")
+    except OSError as exc:  # writing the pack (permissions, a full disk)
+        _fail(f"cannot write {output}: {exc.strerror or exc}")
     if as_json:
         out.print_json(json.dumps(summary, default=str))
         return

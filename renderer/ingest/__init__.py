@@ -16,7 +16,7 @@ import time as _time
 from pathlib import Path
 from typing import Any
 
-from renderer.ingest.errors import IngestError
+from renderer.ingest.errors import IngestError, InvalidGeometry
 from renderer.ingest.limits import IngestLimits
 from renderer.pack import PACK_SUFFIXES
 from renderer.scene import Scene
@@ -64,7 +64,10 @@ def ingest_bundle(path: str | os.PathLike, out_pack: str | os.PathLike, *,
     t1 = _time.perf_counter()
     blob, build_info = None, {}
     if build_octrees:
-        core_scene = scene.to_core()
+        try:
+            core_scene = scene.to_core()
+        except ValueError as exc:  # the core's own checks: still the input's fault, not ours
+            raise InvalidGeometry(f"the scene was refused by the renderer: {exc}") from None
         blob = core_structures(core_scene)
         build_info = dict(getattr(core_scene, "build_info", {}) or {})
     t2 = _time.perf_counter()

@@ -3,6 +3,7 @@
 Loaders hand over prototypes in their own space and instances as 4x4 world matrices (float64);
 this module checks counts before allocating, drops what is non-finite with a warning, refuses
 indices out of range, and converts world matrices of cameras into camera-path JSON (version 1).
+"Finite" is in float32, what the renderer stores: 1e39 is finite in float64 but not there.
 """
 
 from __future__ import annotations
@@ -17,6 +18,14 @@ from renderer.ingest.limits import IngestLimits
 from renderer.scene import Prototype, Scene
 
 DEFAULT_COLOR = (0.8, 0.8, 0.8)
+F32_MAX = float(np.finfo(np.float32).max)
+
+
+def finite32(values) -> np.ndarray:
+    """Elementwise: finite once stored as float32 (NaN, inf and |x| > 3.4e38 are not)."""
+    values = np.asarray(values, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        return np.abs(values) <= F32_MAX
 
 
 class SceneBuilder:
@@ -47,6 +56,11 @@ class SceneBuilder:
                                 self.limits.max_prototype_triangles)
 
     def material(self, color, double_sided: bool, name: str = "") -> int:
+        if not finite32(color[:3]).all():
+            shown = ", ".join(f"{float(c):g}" for c in color[:3])
+            self.warn(f"material {name or 'unnamed'!r}: colour ({shown}) is not finite, the "
+                      "default grey used")
+            color = DEFAULT_COLOR
         color = tuple(float(np.float32(c)) for c in color[:3])
         key = (color, bool(double_sided))
         if key not in self.materials:
@@ -80,9 +94,16 @@ class SceneBuilder:
     def add_instances(self, proto: int, world: np.ndarray, what: str) -> None:
         """Place prototype `proto` at each 4x4 (or a (N,4,4) stack of) world matrices."""
         world = np.asarray(world, dtype=np.float64).reshape(-1, 4, 4)
-        finite = np.isfinite(world).all(axis=(1, 2))
+        # The stored 3x4 must be finite in float32, and so must the world coordinates it gives
+        # the prototype's vertices (bounded by |M| |p|max + |t|: scales of 1e30 twice, a
+        # translation of 1e39, are finite in float64 only).
+        reach = np.abs(self.prototypes[proto].positions).max(axis=0).astype(np.float64)
+        with np.errstate(invalid="ignore", over="ignore"):
+            extent = np.abs(world[:, :3, :3]) @ reach + np.abs(world[:, :3, 3])
+        finite = finite32(world[:, :3, :]).all(axis=(1, 2)) & finite32(extent).all(axis=1)
         if not finite.all():
-            self.warn(f"{what}: {int((~finite).sum())} instance transform(s) not finite, dropped")
+            self.warn(f"{what}: {int((~finite).sum())} instance transform(s) not finite (or "
+                      "placing the mesh past the 32-bit float range, 3.4e38), dropped")
             world = world[finite]
         if len(world) == 0:
             return
@@ -147,11 +168,11 @@ def clean_mesh(positions, indices, material_ids, name: str, warn):
             f"{name}: vertex index {int(bad.flat[0])} is out of range ({len(positions)} vertices, "
             f"{bad.size} bad indices); the file is corrupt: re-export it")
     indices = indices.astype(np.int64)
-    finite = np.isfinite(positions).all(axis=1)
+    finite = finite32(positions).all(axis=1)
     if not finite.all():
         keep = finite[indices].all(axis=1)
-        warn(f"{name}: {int((~finite).sum())} non-finite vertices; {int((~keep).sum())} "
-             "triangles using them dropped")
+        warn(f"{name}: {int((~finite).sum())} non-finite vertices (NaN, infinite or past the "
+             f"32-bit float range); {int((~keep).sum())} triangles using them dropped")
         indices, material_ids = indices[keep], material_ids[keep]
     return positions, indices, material_ids
 
@@ -170,7 +191,11 @@ def fan_triangulate(counts: np.ndarray, flat: np.ndarray, name: str, warn):
     """Triangles (T,3) and their face index from polygons given as counts + flat vertex indices."""
     counts = np.asarray(counts, dtype=np.int64)
     flat = np.asarray(flat, dtype=np.int64)
-    if (counts < 0).any() or counts.sum() != len(flat):
+    if (counts < 0).any():
+        face = int(np.argmax(counts < 0))
+        raise InvalidGeometry(f"{name}: face {face} has a negative vertex count "
+                              f"({int(counts[face])}); the file is corrupt")
+    if counts.sum() != len(flat):
         raise InvalidGeometry(f"{name}: face vertex counts add up to {int(counts.sum())} but there "
                               f"are {len(flat)} face vertex indices; the file is corrupt")
     small = counts < 3
@@ -185,6 +210,16 @@ def fan_triangulate(counts: np.ndarray, flat: np.ndarray, name: str, warn):
     tris = np.stack([flat[s], flat[s + k + 1], flat[s + k + 2]], axis=1) if len(face) else \
         np.zeros((0, 3), dtype=np.int64)
     return tris, face
+
+
+def camera_orientable(world: np.ndarray) -> bool:
+    """Whether a camera's 4x4 world matrix has a view direction: finite, and its 3x3 part not
+    singular (a zero rotation quaternion or scale leaves none)."""
+    m = np.asarray(world, dtype=np.float64)
+    if not np.isfinite(m).all():
+        return False
+    s = np.linalg.svd(m[:3, :3], compute_uv=False)
+    return bool(s[-1] > 1e-9 * s[0])
 
 
 def camera_frame(world: np.ndarray, fov_y: float, near: float, far: float) -> dict:

@@ -120,11 +120,19 @@ class Bundle:
             raise MissingReference(
                 f"{what}: {_relative_name(path, self.root)} is not in the bundle; add it to the "
                 ".zip next to the scene file")
+        if path.is_dir():
+            raise MissingReference(f"{what}: {_relative_name(path, self.root)!r} is a folder of "
+                                   "the bundle, not a file; reference the file by its name")
         with open_confined_fd(path) as f:
             size = os.fstat(f.fileno()).st_size
             if size > limit:
                 raise LimitExceeded(f"{what} ({_relative_name(path, self.root)}) size", size, limit)
-            return f.read(limit + 1)
+            # size + 1, not limit + 1: read(n) allocates n bytes first (2 GiB for any file).
+            data = f.read(size + 1)
+            if len(data) > limit:  # it grew since fstat
+                raise LimitExceeded(f"{what} ({_relative_name(path, self.root)}) size",
+                                    len(data), limit)
+            return data
 
 
 def open_bundle(path: str | os.PathLike, workdir: Path, limits: IngestLimits,
@@ -179,8 +187,9 @@ def _central_directory_size(path: Path) -> int:
 
 def open_checked_zip(path: Path, limits: IngestLimits, shown_as: str | None = None) -> zipfile.ZipFile:
     """The zip at `path`, open, once its directory passed every check that needs no inflating:
-    directory size and entry count, declared total size, names (relative, inside the archive),
-    no links, no encryption. `shown_as` names the file in messages. The caller closes it."""
+    directory size and entry count, declared total size and its ratio to the archive's, names
+    (relative, inside the archive, one entry per path), no links, no encryption. `shown_as`
+    names the file in messages. The caller closes it."""
     shown = shown_as or path.name
     try:
         directory = _central_directory_size(path)
@@ -194,19 +203,35 @@ def open_checked_zip(path: Path, limits: IngestLimits, shown_as: str | None = No
         # (A name flagged UTF-8 that is not, a corrupt directory, an unknown feature.)
         raise MalformedFile(f"{shown}: not a readable zip archive ({exc})") from exc
     try:
-        _check_directory(archive.infolist(), limits, shown)
+        _check_directory(archive.infolist(), limits, shown, os.path.getsize(path))
     except BaseException:
         archive.close()
         raise
     return archive
 
 
-def _check_directory(infos: list[zipfile.ZipInfo], limits: IngestLimits, shown: str) -> None:
+# Below this uncompressed total an archive's overall ratio is not checked: a small archive of
+# very compressible text is no threat to the disk, as entries up to _CHUNK are not either.
+_RATIO_FREE_TOTAL = 16 << 20
+
+
+def _check_directory(infos: list[zipfile.ZipInfo], limits: IngestLimits, shown: str,
+                     archive_bytes: int) -> None:
     if len(infos) > limits.max_zip_entries:
         raise LimitExceeded(f"{shown}: zip entry count", len(infos), limits.max_zip_entries)
+    # The total is capped like a single-file bundle (an extracted archive is never larger than
+    # the largest file we would take whole), and its ratio like an entry's: many entries each
+    # under the per-entry check's floor (2,000 x 1 MiB of zeros) are one bomb together. The
+    # archive's size on disk is the denominator, as declared compressed sizes can lie.
     total = sum(i.file_size for i in infos)
     if total > limits.max_bundle_bytes:
         raise LimitExceeded(f"{shown}: uncompressed size", total, limits.max_bundle_bytes)
+    ratio = total / max(archive_bytes, 1)
+    if total > _RATIO_FREE_TOTAL and ratio > limits.max_zip_ratio:
+        raise LimitExceeded(f"{shown}: compression ratio of the whole archive", round(ratio, 1),
+                            limits.max_zip_ratio, "this looks like a zip bomb")
+    files: set[str] = set()
+    folders: set[str] = set()
     for info in infos:
         name = info.filename
         if info.flag_bits & 0x1:
@@ -217,6 +242,22 @@ def _check_directory(infos: list[zipfile.ZipInfo], limits: IngestLimits, shown: 
                 or ".." in Path(name).parts or "\x00" in name):
             raise UnsafeReference(name, "zip entry names must be relative paths inside the "
                                   "archive", shown)
+        if info.is_dir():
+            continue
+        # Two entries extracting to one path (a name twice, "./a" and "a", a file "a" and a
+        # file "a/b") would make one silently replace or block the other.
+        path = os.path.normpath(name)
+        if path == ".":
+            raise MalformedFile(f"{shown}: zip entry {name!r} names no file; re-create the archive")
+        if path in files:
+            raise MalformedFile(f"{shown}: {path!r} is in the archive twice; keep one copy")
+        parents = {str(p) for p in Path(path).parents if str(p) != "."}
+        if path in folders or files & parents:
+            clash = path if path in folders else min(files & parents)
+            raise MalformedFile(f"{shown}: {clash!r} is both a file and a folder in the "
+                                "archive; rename one of them")
+        files.add(path)
+        folders |= parents
 
 
 def extract_zip(path: Path, dest: Path, limits: IngestLimits) -> list[str]:

@@ -17,7 +17,7 @@ import urllib.parse
 import numpy as np
 import trimesh.transformations as tf
 
-from renderer.ingest.build import SceneBuilder, camera_frame, camera_path
+from renderer.ingest.build import SceneBuilder, camera_frame, camera_orientable, camera_path
 from renderer.ingest.bundle import Bundle
 from renderer.ingest.errors import CycleError, InvalidGeometry, LimitExceeded, MalformedFile
 from renderer.ingest.gltf_schema import Accessor, Gltf, Node, parse_gltf_json
@@ -42,12 +42,15 @@ class _Reader:
         self.limits = bundle.limits
         self.builder = SceneBuilder(bundle.limits, name=bundle.scene.stem)
         self.glb_bin: bytes | None = None
+        self.file_bytes = 0
         self.doc = self._read_document()
         self._buffers: dict[int, bytes] = {}
+        self._zero_filled = 0  # bytes of accessors without a bufferView made so far
 
     # ---- container -------------------------------------------------------------------------
     def _read_document(self) -> Gltf:
         data = self.bundle.read_bytes(self.bundle.scene, self.name)
+        self.file_bytes = len(data)
         if self.bundle.kind == "glb":
             text = self._split_glb(data)
         else:
@@ -90,8 +93,9 @@ class _Reader:
         return json_chunk
 
     def _item(self, items: list, index: int | None, what: str, where: str):
-        if index is None or not 0 <= index < len(items):
-            raise MalformedFile(f"{self.name}: {where} refers to {what} {index}, but the file has "
+        # (Indices inside extensions are not validated by the schema: "x", 1.5, true.)
+        if type(index) is not int or not 0 <= index < len(items):
+            raise MalformedFile(f"{self.name}: {where} refers to {what} {index!r}, but the file has "
                                 f"{len(items)} {what}; the file is corrupt")
         return items[index]
 
@@ -139,6 +143,7 @@ class _Reader:
             if acc.count * elem > self.limits.max_bundle_bytes:
                 raise LimitExceeded(f"{self.name} {where} size", acc.count * elem,
                                     self.limits.max_bundle_bytes)
+            self._check_zero_fill(acc.count * elem, where)
             out = np.zeros((acc.count, width), dtype=dtype)
         else:
             out = self._view_array(acc.bufferView, acc.byteOffset, acc.count, dtype, width, where)
@@ -158,6 +163,22 @@ class _Reader:
         if acc.normalized and acc.componentType in _NORM:
             out = np.maximum(out.astype(np.float64) / _NORM[acc.componentType], -1.0)
         return out
+
+    def _check_zero_fill(self, nbytes: int, where: str) -> None:
+        """An accessor without a bufferView is zeros (plus sparse values) made of nothing: a few
+        hundred bytes of JSON could declare gigabytes. They may expand the bytes the file and
+        its buffers hold as much as a zip entry may (max_zip_ratio): no more than what a
+        compressed upload carrying those zeros could already make."""
+        own = self.file_bytes + sum(
+            len(self._buffer(i, f"buffers[{i}]")) for i, b in enumerate(self.doc.buffers)
+            if b.uri is not None and not b.uri.startswith("data:"))  # (data: URIs are in the file)
+        self._zero_filled += nbytes
+        allowed = int(self.limits.max_zip_ratio * own)
+        if self._zero_filled > allowed:
+            raise LimitExceeded(
+                f"{self.name}: zero-filled accessor bytes (at {where}, which has no bufferView)",
+                self._zero_filled, allowed, f"at most {self.limits.max_zip_ratio:g} times the "
+                f"{own:,} bytes of the file and its buffers; store the data in a buffer")
 
     def _view_array(self, view_index: int, offset: int, count: int, dtype: np.dtype, width: int,
                     where: str) -> np.ndarray:
@@ -266,30 +287,44 @@ class _Reader:
             stack.extend((c, world[index]) for c in node.children)
         return world
 
+    def _instancing(self, node: Node, node_index: int) -> dict[str, int]:
+        """The TRANSLATION / ROTATION / SCALE accessors of a node's EXT_mesh_gpu_instancing,
+        checked against the extension's types (the schema does not cover extensions)."""
+        ext = node.extensions.get("EXT_mesh_gpu_instancing")
+        attrs = ext.get("attributes", {}) if isinstance(ext, dict) else {}
+        where = f"nodes[{node_index}].extensions.EXT_mesh_gpu_instancing.attributes"
+        if not isinstance(attrs, dict):
+            raise MalformedFile(f"{self.name}: {where} is not an object of accessor indices")
+        found = {}
+        for key, kind in (("TRANSLATION", "VEC3"), ("ROTATION", "VEC4"), ("SCALE", "VEC3")):
+            if key not in attrs:
+                continue
+            acc = self._item(self.doc.accessors, attrs[key], "accessors", f"{where}.{key}")
+            if acc.type != kind:
+                raise MalformedFile(f"{self.name}: {where}.{key} is accessors[{attrs[key]}], a "
+                                    f"{acc.type}; {key} must be {kind}")
+            found[key] = attrs[key]
+        return found
+
     def _check_instance_budget(self, world: dict[int, np.ndarray]) -> None:
         total = 0
         for index in world:
             node = self.doc.nodes[index]
             if node.mesh is None:
                 continue
-            ext = node.extensions.get("EXT_mesh_gpu_instancing")
-            attrs = (ext or {}).get("attributes", {}) if isinstance(ext, dict) else {}
+            attrs = self._instancing(node, index)
             if attrs:
-                first = self._item(self.doc.accessors, next(iter(attrs.values())), "accessors",
-                                   f"nodes[{index}].extensions.EXT_mesh_gpu_instancing")
-                total += first.count
+                total += self.doc.accessors[next(iter(attrs.values()))].count
             else:
                 total += 1
         self.builder.reserve_instances(total, self.name)
 
     def _gpu_instances(self, node: Node, node_index: int, world: np.ndarray) -> np.ndarray:
-        ext = node.extensions.get("EXT_mesh_gpu_instancing")
-        attrs = ext.get("attributes", {}) if isinstance(ext, dict) else {}
+        attrs = self._instancing(node, node_index)
         if not attrs:
             return world
         where = f"nodes[{node_index}].extensions.EXT_mesh_gpu_instancing"
-        arrays = {k: self.accessor(v, where) for k, v in attrs.items()
-                  if k in ("TRANSLATION", "ROTATION", "SCALE")}
+        arrays = {k: self.accessor(v, f"{where}.attributes.{k}") for k, v in attrs.items()}
         counts = {len(a) for a in arrays.values()}
         if len(counts) != 1:
             raise MalformedFile(f"{self.name}: {where} attributes have different counts {counts}")
@@ -392,6 +427,10 @@ class _Reader:
         animations = [a for a in self.doc.animations
                       if any(c.target.node in chain for c in a.channels)]
         if not animations:
+            if not camera_orientable(world[node_index]):
+                self.builder.warn(f"camera {name!r}: its transform has no view direction (a zero "
+                                  "rotation or scale, or not finite), skipped")
+                return
             self.builder.add_camera(name, camera_path([camera_frame(world[node_index], fov, near,
                                                                      far)], fps, 0))
             return
@@ -404,13 +443,19 @@ class _Reader:
                 raise LimitExceeded(f"camera {name!r} frames", last - first + 1,
                                     self.limits.max_camera_frames)
             frames = []
+            label = name if len(animations) == 1 else f"{name}@{anim.name or anim_index}"
             for f in range(first, last + 1):
                 matrix = np.eye(4)
-                for at in reversed(chain):  # root first
-                    matrix = matrix @ self._animated_local(at, tracks, f / fps)
+                with np.errstate(invalid="ignore", divide="ignore"):  # (zero quaternions)
+                    for at in reversed(chain):  # root first
+                        matrix = matrix @ self._animated_local(at, tracks, f / fps)
+                if not camera_orientable(matrix):
+                    self.builder.warn(f"camera {label!r}: no view direction at frame {f} (a zero "
+                                      "rotation or scale, or not finite), skipped")
+                    break
                 frames.append(camera_frame(matrix, fov, near, far))
-            label = name if len(animations) == 1 else f"{name}@{anim.name or anim_index}"
-            self.builder.add_camera(label, camera_path(frames, fps, first))
+            else:
+                self.builder.add_camera(label, camera_path(frames, fps, first))
 
     def _tracks(self, anim, anim_index: int, nodes: set[int]):
         tracks = {}

@@ -1,10 +1,11 @@
 """Run a parse in a child process with a memory cap and a time limit.
 
 Parsers of untrusted files can crash (usd-core segfaults on deeply nested layers), hang, or
-allocate without bound. The child sets RLIMIT_AS (address space) and RLIMIT_CPU, parses, and
-writes the scene as a pack file (no octrees) that the parent maps; only a small (code, message)
-tuple crosses the pipe. The parent waits at most `time_seconds`, then kills the child. Whatever
-happens in the child, the caller gets a `Scene` or a typed `IngestError`.
+allocate without bound. The child sets RLIMIT_DATA (private writable memory: heap and anonymous
+maps, as a farm work horse is capped) and RLIMIT_CPU, parses, and writes the scene as a pack
+file (no octrees) that the parent maps; only a small (code, message) tuple crosses the pipe.
+The parent waits at most `time_seconds`, then kills the child. Whatever happens in the child,
+the caller gets a `Scene` or a typed `IngestError`.
 
 Children are forked from a forkserver that has already imported numpy, pxr and trimesh, so a
 parse costs a fork rather than a fresh interpreter, and the caller's threads are never forked.
@@ -98,7 +99,7 @@ def _death(exitcode: int | None, name: str, limits: IngestLimits) -> IngestError
 def _child_main(sender, path: str, work: str, out: str, limits: dict, options: dict) -> None:
     limits_obj = IngestLimits(**limits)
     cap = limits_obj.memory_bytes
-    resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+    resource.setrlimit(resource.RLIMIT_DATA, (cap, cap))
     cpu = int(limits_obj.time_seconds) + 2
     resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))
     try:
@@ -118,8 +119,10 @@ def _child_main(sender, path: str, work: str, out: str, limits: dict, options: d
         sender.send(("error", "malformed", f"{Path(path).name} is nested too deeply to parse"))
     except Exception as exc:  # noqa: BLE001 (a parser bug on this input: report it, never crash the caller)
         last = traceback.extract_tb(exc.__traceback__)[-1]
+        private = os.path.realpath(work) + os.sep  # (an OSError names the extracted files)
+        text = str(exc).replace(private + "bundle" + os.sep, "").replace(private, "")
         sender.send(("error", "malformed",
-                     (f"{Path(path).name} could not be parsed: {type(exc).__name__}: {exc} "
+                     (f"{Path(path).name} could not be parsed: {type(exc).__name__}: {text} "
                       f"(at {Path(last.filename).name}:{last.lineno})")))
     finally:
         sender.close()

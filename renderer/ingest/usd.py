@@ -15,14 +15,17 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
 
 from renderer.ingest.build import (
     DEFAULT_COLOR,
+    F32_MAX,
     SceneBuilder,
     camera_frame,
+    camera_orientable,
     camera_path,
     fan_triangulate,
 )
@@ -42,6 +45,7 @@ os.environ.pop("PXR_AR_DEFAULT_SEARCH_PATH", None)  # no resolver search outside
 from pxr import Gf, Pcp, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdUtils
 
 _LAYER_EXTS = {".usd", ".usda", ".usdc", ".usdz"}
+_PXR_NAMESPACE = re.compile(r"pxrInternal_v\w+?__pxrReserved__::")
 _GPRIMS = ("Cube", "Sphere", "Cylinder", "Cone", "Capsule", "Plane")
 
 
@@ -50,7 +54,8 @@ def load_usd(bundle: Bundle, time: float | None = None, correct_layer_units: boo
     try:
         stage = Usd.Stage.Open(str(bundle.scene), Usd.Stage.LoadAll)
     except Tf.ErrorException as exc:
-        raise MalformedFile(f"{bundle.scene.name}: USD could not open it: {exc}") from None
+        raise MalformedFile(f"{bundle.scene.name}: USD could not open it: "
+                            f"{usd_error_text(exc)}") from None
     if stage is None:
         raise MalformedFile(f"{bundle.scene.name}: USD could not open it")
     return _StageReader(stage, bundle, time, correct_layer_units).load()
@@ -79,7 +84,8 @@ def check_layer_graph(bundle: Bundle) -> None:
         try:
             sublayers, references, payloads = UsdUtils.ExtractExternalReferences(str(path))
         except Tf.ErrorException as exc:
-            raise MalformedFile(f"{path.name}: USD could not parse it: {exc}") from None
+            raise MalformedFile(f"{path.name}: USD could not parse it: "
+                                f"{usd_error_text(exc)}") from None
         for kind, refs in (("sublayer", sublayers), ("reference", references),
                            ("payload", payloads)):
             for ref in refs:
@@ -98,13 +104,20 @@ def check_layer_graph(bundle: Bundle) -> None:
     visit(bundle.scene, ())
 
 
+def usd_error_text(exc: Tf.ErrorException) -> str:
+    """What USD said, without the C++ function, source file and namespace around each error
+    (loaders.parse_bundle takes the bundle's folder out of the paths)."""
+    texts = [str(getattr(e, "commentary", e)).strip() for e in exc.args] or [str(exc)]
+    return "; ".join(_PXR_NAMESPACE.sub("", t) for t in texts)
+
+
 def check_composition_cycles(stage: Usd.Stage) -> list[str]:
     """Refuse prim-level composition cycles that Pcp found; the other errors become warnings."""
     warnings = []
     for err in stage.GetCompositionErrors():
         text = str(err)
         if "cycle" in type(err).__name__.lower() or "cycle" in text.lower():
-            raise CycleError(f"composition cycle: {text.strip()}; break the loop of "
+            raise CycleError(f"composition cycle: {' '.join(text.split())}; break the loop of "
                              "references/payloads")
         warnings.append(f"composition: {text.strip()}")
     return warnings
@@ -344,8 +357,10 @@ class _StageReader:
         params = {"size": float(get("size", 2.0)), "radius": float(get("radius", 1.0)),
                   "height": float(get("height", 2.0)), "axis": str(get("axis", "Z")),
                   "width": float(get("width", 2.0)), "length": float(get("length", 2.0))}
-        if not all(math.isfinite(v) for v in params.values() if isinstance(v, float)):
-            self.builder.warn(f"{prim.GetPath()}: non-finite {type_name} parameters, skipped")
+        # Finite as the float32 vertices they become (NaN fails the comparison too).
+        if not all(abs(v) <= F32_MAX for v in params.values() if isinstance(v, float)):
+            self.builder.warn(f"{prim.GetPath()}: non-finite {type_name} parameters (NaN, "
+                              "infinite or past the 32-bit float range), skipped")
             return None
         material = self._constant_material(prim, double)
         key = (type_name, tuple(sorted(params.items())), material)
@@ -464,7 +479,7 @@ class _StageReader:
                 if gf.projection != Gf.Camera.Perspective:
                     self.builder.warn(f"camera {prim.GetPath()}: orthographic, skipped")
                     break
-                if not (0 < fov < 180 and np.isfinite(world).all()):
+                if not (0 < fov < 180 and camera_orientable(world)):
                     self.builder.warn(f"camera {prim.GetPath()}: invalid at time {t}, skipped")
                     break
                 frames.append(camera_frame(world, fov, near * self.units[0],

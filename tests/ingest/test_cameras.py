@@ -39,12 +39,13 @@ def test_usd_static_camera_is_one_frame(data):
     assert name == "/World/Camera" and len(path["cameras"]) == 1
 
 
-def _animated_camera_glb(tmp_path):
+def _animated_camera_glb(tmp_path, rots=None):
     doc, blob = gltf_document(None)
     times = np.array([0.0, 1.0], np.float32)
     trans = np.array([[0, 0, 5], [10, 0, 5]], np.float32)
     s = math.sin(math.pi / 4)
-    rots = np.array([[0, 0, 0, 1], [0, s, 0, s]], np.float32)  # 0 -> 90 degrees about +Y
+    if rots is None:
+        rots = np.array([[0, 0, 0, 1], [0, s, 0, s]], np.float32)  # 0 -> 90 degrees about +Y
     extra = times.tobytes() + trans.tobytes() + rots.tobytes()
     base = len(blob)
     for i, (offset, length, kind, count) in enumerate([(0, 8, "SCALAR", 2), (8, 24, "VEC3", 2),
@@ -77,6 +78,16 @@ def test_gltf_camera_animation_is_sampled_at_fps(tmp_path):
         a = math.radians(angle)
         np.testing.assert_allclose(view, [-math.sin(a), 0, -math.cos(a)], atol=1e-5)
         assert math.isclose(cam.fov_y, 40.0) and cam.near == 0.05 and cam.far == 200
+
+
+def test_gltf_camera_with_a_zero_rotation_key_is_skipped_with_a_warning(tmp_path):
+    """A zero quaternion key refused the whole scene ("LinAlgError: SVD did not converge");
+    other unusable cameras are skipped with a warning, and so is this one."""
+    s = math.sin(math.pi / 4)
+    rots = np.array([[0, 0, 0, 0], [0, s, 0, s]], np.float32)
+    scene = load_scene_file(_animated_camera_glb(tmp_path, rots), fps=24)
+    assert scene.triangle_count == 12 and not scene.cameras
+    assert any(w.startswith("camera 'lens': no view direction at frame") for w in scene.warnings)
 
 
 def test_gltf_static_camera_and_orthographic_skip(data):

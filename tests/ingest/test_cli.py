@@ -8,6 +8,7 @@ from typer.testing import CliRunner
 
 from api.cli import _register_all, app
 from renderer.pack import open_pack
+from tests.ingest.hostile import write_gltf
 from tests.ingest.library import library_scene
 
 _register_all()
@@ -73,3 +74,27 @@ def test_inspect_refuses_an_npz_a_render_would_refuse(tmp_path):
     np.savez(tmp_path / "bad.npz", positions=np.zeros((3, 3), np.float32), indices=np.array([[0, 1, 9]]))
     result = runner.invoke(app, ["inspect", str(tmp_path / "bad.npz")])
     assert result.exit_code == 2 and "indices must lie in 0..2" in result.output
+
+
+def test_ingest_to_a_folder_or_into_a_missing_folder_exits_2_leaving_nothing(tmp_path):
+    """Both gave a traceback, and a folder left a `NAME.pack.tmpPID` file beside it."""
+    scene = write_gltf(tmp_path / "scene.gltf")
+    (tmp_path / "out.pack").mkdir()
+    result = runner.invoke(app, ["ingest", str(scene), "-o", str(tmp_path / "out.pack")])
+    assert result.exit_code == 2 and "is a folder" in result.output, result.output
+    result = runner.invoke(app, ["ingest", str(scene), "-o", str(tmp_path / "no" / "x.pack")])
+    assert result.exit_code == 2 and "does not exist" in result.output, result.output
+    assert "Traceback" not in result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cube.bin", "out.pack", "scene.gltf"]
+    assert not any((tmp_path / "out.pack").iterdir())
+
+
+def test_float32_overflow_is_refused_alike_by_ingest_and_inspect(tmp_path):
+    """A translation of 1e39 (finite in float64 only): ingest crashed in the octree build and
+    inspect showed bounds 0..0."""
+    scene = write_gltf(tmp_path / "scene.gltf", nodes=[{"mesh": 0, "translation": [1e39, 0, 0]}])
+    for args in (["ingest", str(scene), "-o", str(tmp_path / "s.pack")], ["inspect", str(scene)]):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, result.output
+        assert "no renderable triangles" in result.output and "not finite" in result.output
+    assert not (tmp_path / "s.pack").exists()

@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import json
 import zipfile
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from renderer.ingest import load_scene_file
+from renderer.ingest import IngestLimits, load_scene_file
 from renderer.ingest.errors import (
     CycleError,
     InvalidGeometry,
     LimitExceeded,
     MagicMismatch,
     MalformedFile,
+    MissingReference,
     ParserCrashed,
     ParserOutOfMemory,
     ParserTimeout,
@@ -204,6 +207,48 @@ def test_zip_bomb_ratio_is_refused_before_inflating(tmp_path):
         load_scene_file(archive)
 
 
+def test_zip_of_many_entries_each_under_the_entry_check_is_refused_by_its_total_ratio(tmp_path):
+    """Entries of exactly 1 MiB of zeros escaped the per-entry ratio check (it starts above
+    1 MiB): 2,000 of them, a 2.2 MB upload, wrote 2 GB to the worker's disk."""
+    entries = _cube_entries() | {f"p/{i}.bin": b"\x00" * (1 << 20) for i in range(24)}
+    archive = _zip(tmp_path / "b.zip", entries)
+    with pytest.raises(LimitExceeded, match="compression ratio of the whole archive"):
+        load_scene_file(archive)
+    # The same bytes, incompressible, are an ordinary bundle.
+    rng = np.random.default_rng(0)
+    entries = _cube_entries() | {f"p/{i}.bin": rng.bytes(1 << 20) for i in range(24)}
+    assert load_scene_file(_zip(tmp_path / "ok.zip", entries)).triangle_count == 12
+
+
+@pytest.mark.filterwarnings("ignore:Duplicate name")
+@pytest.mark.parametrize("names,why", [
+    (["scene.gltf", "scene.gltf"], "'scene.gltf' is in the archive twice"),
+    (["scene.gltf", "./scene.gltf"], "'scene.gltf' is in the archive twice"),
+    (["a", "a/b"], "'a' is both a file and a folder"),
+    (["a/b", "a"], "'a' is both a file and a folder"),
+    ([".", "x"], "zip entry '.' names no file"),
+])
+def test_zip_entries_that_extract_to_one_path_are_refused_saying_which(tmp_path, names, why):
+    """They failed as raw FileExistsError text with the server's temp path in it."""
+    archive = tmp_path / "b.zip"
+    with zipfile.ZipFile(archive, "w") as z:
+        for name, data in _cube_entries().items():
+            if name not in names:
+                z.writestr(name, data)
+        for name in names:
+            z.writestr(name, _cube_entries()["scene.gltf"])
+    with pytest.raises(MalformedFile) as refused:
+        load_scene_file(archive)
+    assert why in refused.value.message and "hiviz-ingest" not in refused.value.message
+
+
+def test_a_buffer_uri_naming_a_folder_is_refused_as_not_a_file(tmp_path):
+    doc, _ = gltf_document(".")
+    archive = _zip(tmp_path / "b.zip", {"scene.gltf": json.dumps(doc).encode()})
+    with pytest.raises(MissingReference, match="'.' is a folder of the bundle, not a file"):
+        load_scene_file(archive)
+
+
 def test_bundle_size_is_capped(tmp_path):
     scene = write_gltf(tmp_path / "scene.gltf", buffer_uri="cube.bin")
     with pytest.raises(LimitExceeded, match="size"):
@@ -255,6 +300,30 @@ def test_instance_count_is_capped_before_matrices_are_built(tmp_path):
     assert load_scene_file(scene).instance_count == count
     with pytest.raises(LimitExceeded, match="instance count"):
         load_scene_file(scene, max_instances=999)
+
+
+def _zero_filled_instances(path, count: int):
+    """A one-cube glb placed `count` times by a TRANSLATION accessor without a bufferView."""
+    doc, blob = gltf_document(None)
+    doc["accessors"].append({"componentType": 5126, "count": count, "type": "VEC3"})
+    doc["nodes"] = [{"mesh": 0, "extensions": {"EXT_mesh_gpu_instancing": {
+        "attributes": {"TRANSLATION": 2}}}}]
+    return write_glb(path, doc, blob)
+
+
+def test_accessors_without_a_buffer_view_are_capped_by_the_bytes_of_the_file(tmp_path):
+    """Zeros made of nothing: 700 bytes declared 9 M instances (a 5.5 GB process) or 100 M
+    positions (6 GB before the memory cap). They may not outgrow the file max_zip_ratio times."""
+    assert load_scene_file(_zero_filled_instances(tmp_path / "few.glb", 10)).instance_count == 10
+    with pytest.raises(LimitExceeded, match="zero-filled accessor bytes"):
+        load_scene_file(_zero_filled_instances(tmp_path / "many.glb", 100_000))
+    doc, blob = gltf_document("cube.bin")
+    doc["accessors"][0] = {"componentType": 5126, "count": 3_000_000, "type": "VEC3"}
+    del doc["meshes"][0]["primitives"][0]["indices"]
+    (tmp_path / "cube.bin").write_bytes(blob)
+    (tmp_path / "scene.gltf").write_text(json.dumps(doc))
+    with pytest.raises(LimitExceeded, match=r"zero-filled accessor bytes \(at accessors\[0\]"):
+        load_scene_file(tmp_path / "scene.gltf")
 
 
 def test_prototype_count_is_capped(tmp_path):
@@ -318,6 +387,24 @@ def test_usd_reference_cycle_is_refused(tmp_path):
         load_scene_file(tmp_path / "a.usda")
 
 
+def test_usd_errors_in_a_zip_name_layers_by_their_place_in_the_bundle(tmp_path):
+    """They listed the server's /tmp/hiviz-ingest-XXXX/bundle/... paths (and C++ function
+    names, for parse errors)."""
+    archive = _zip(tmp_path / "cycle.zip", {
+        "scene.usda": usda('def Xform "A" (\n references = @sub/b.usda@</B>\n) {}').encode(),
+        "sub/b.usda": usda('def Xform "B" (\n references = @../scene.usda@</A>\n) {}').encode()})
+    with pytest.raises(CycleError) as refused:
+        load_scene_file(archive)
+    assert "@sub/b.usda@" in refused.value.message and "hiviz-ingest" not in refused.value.message
+    archive = _zip(tmp_path / "garbage.zip", {
+        "scene.usda": b'#usda 1.0\ndef Mesh "X" { int[] faceVertexCounts = [3\n'})
+    with pytest.raises(MalformedFile) as refused:
+        load_scene_file(archive)
+    message = refused.value.message
+    assert "USD could not parse it: scene.usda:3:1: parse error" in message
+    assert "hiviz-ingest" not in message and "pxrInternal" not in message
+
+
 def test_point_instancer_containing_itself_is_refused(tmp_path):
     body = '''def PointInstancer "pi" {
         rel prototypes = </pi>
@@ -355,6 +442,46 @@ def test_non_finite_transform_drops_the_node_with_a_warning(tmp_path):
     assert scene.instance_count == 1 and any("not finite" in w for w in scene.warnings)
 
 
+def test_values_finite_in_float64_only_are_dropped_like_non_finite_ones(tmp_path):
+    """1e39 is finite in float64 but infinite as the float32 the renderer stores: such scenes
+    passed the checks, then failed building octrees as a server error, with bounds 0..0."""
+    cases = {  # a bad node beside a good one
+        "translate.gltf": [{"children": [1, 2]}, {"mesh": 0, "translation": [1e39, 0, 0]},
+                           {"mesh": 0}],
+        "scales.gltf": [{"children": [1, 3]}, {"scale": [1e30] * 3, "children": [2]},
+                        {"mesh": 0, "scale": [1e30] * 3}, {"mesh": 0}],
+    }
+    for name, nodes in cases.items():
+        doc, blob = gltf_document("cube.bin", nodes=nodes)
+        (tmp_path / "cube.bin").write_bytes(blob)
+        (tmp_path / name).write_text(json.dumps(doc))
+        scene = load_scene_file(tmp_path / name)
+        assert scene.instance_count == 1, name
+        assert any("not finite" in w for w in scene.warnings), name
+        assert np.isfinite(scene.bounds()).all() and scene.bounds()[1][0] == 0.5, name
+        scene.to_core()  # the renderer's own checks pass
+    lone = write_gltf(tmp_path / "lone.gltf", nodes=[{"mesh": 0, "translation": [1e39, 0, 0]}])
+    with pytest.raises(InvalidGeometry, match="no renderable triangles.*not finite"):
+        load_scene_file(lone)
+    doc, blob = gltf_document("cube.bin", extra={"materials": [
+        {"pbrMetallicRoughness": {"baseColorFactor": [1e39, 0, 0, 1]}}]})
+    doc["meshes"][0]["primitives"][0]["material"] = 0
+    (tmp_path / "color.gltf").write_text(json.dumps(doc))
+    scene = load_scene_file(tmp_path / "color.gltf")
+    assert np.isfinite(scene.material_colors).all()
+    assert any("colour (1e+39, 0, 0) is not finite" in w for w in scene.warnings)
+    body = ('def Cube "big" {\n double size = 1e39\n}\n'
+            + usd_cube("far", 'double3 xformOp:translate = (1e41, 0, 0)\n'  # (cm: 1e39 m)
+                              'uniform token[] xformOpOrder = ["xformOp:translate"]')
+            + usd_cube("ok"))
+    (tmp_path / "scene.usda").write_text(usda(body))
+    scene = load_scene_file(tmp_path / "scene.usda")
+    assert scene.instance_count == 1 and np.isfinite(scene.bounds()).all()
+    assert any("/big: non-finite Cube parameters" in w for w in scene.warnings)
+    assert any("/far" in w and "not finite" in w for w in scene.warnings)
+    scene.to_core()
+
+
 @pytest.mark.parametrize("name", ["IndexOutOfRange.gltf", "AllIndicesOutOfRange.gltf"])
 def test_gltf_indices_out_of_range_are_an_error(data, name):
     with pytest.raises(InvalidGeometry, match="out of range"):
@@ -366,6 +493,29 @@ def test_usd_indices_out_of_range_are_an_error(tmp_path):
     (tmp_path / "scene.usda").write_text(usda(body))
     with pytest.raises(InvalidGeometry, match="out of range"):
         load_scene_file(tmp_path / "scene.usda")
+
+
+def test_usd_negative_face_vertex_count_is_named(tmp_path):
+    body = usd_cube().replace("faceVertexCounts = [4, 4, 4, 4, 4, 4]",
+                              "faceVertexCounts = [-4, 12, 4, 4, 4, 4]")
+    (tmp_path / "scene.usda").write_text(usda(body))
+    with pytest.raises(InvalidGeometry, match=r"face 0 has a negative vertex count \(-4\)"):
+        load_scene_file(tmp_path / "scene.usda")
+
+
+@pytest.mark.parametrize("attributes,why", [
+    ({"TRANSLATION": 0, "ROTATION": 0}, r"ROTATION is accessors\[0\], a VEC3; ROTATION must be VEC4"),
+    ({"SCALE": 1}, r"SCALE is accessors\[1\], a SCALAR; SCALE must be VEC3"),
+    ({"TRANSLATION": "x"}, "TRANSLATION refers to accessors 'x'"),
+    ([0], "attributes is not an object"),
+])
+def test_gpu_instancing_attribute_of_the_wrong_type_is_named(tmp_path, attributes, why):
+    """A VEC3 ROTATION failed as "not enough values to unpack (at gltf.py:476)", a string index
+    as a TypeError."""
+    nodes = [{"mesh": 0, "extensions": {"EXT_mesh_gpu_instancing": {"attributes": attributes}}}]
+    scene = write_gltf(tmp_path / "scene.gltf", nodes=nodes)
+    with pytest.raises(MalformedFile, match=why):
+        load_scene_file(scene)
 
 
 def test_accessor_past_its_buffer_view_is_malformed(tmp_path):
@@ -404,4 +554,27 @@ def test_parser_memory_cap(tmp_path):
     (tmp_path / "scene.gltf").write_text(json.dumps(doc))
     with pytest.raises(ParserOutOfMemory, match="memory cap"):
         load_scene_file(tmp_path / "scene.gltf", memory_bytes=3 << 30,
-                        max_bundle_bytes=64 << 30)
+                        max_bundle_bytes=64 << 30, max_zip_ratio=1e12)
+
+
+def test_parser_memory_cap_fits_the_worker_container():
+    """The parser child runs in a worker's container: a cap above its limit (8 GiB against
+    3 GiB) let the kernel kill the worker instead of the parse failing with a reason."""
+    import re
+
+    root = Path(__file__).resolve().parents[2]
+    k8s = (root / "deploy/k8s/base/worker.yaml").read_text()
+    limit = re.search(r"limits:\s*(?:\n\s+\w+: .*)*?\n\s+memory: (\d+)Gi", k8s)
+    compose = re.search(r"worker:.*?memory: (\d+)g", (root / "docker-compose.yml").read_text(),
+                        re.DOTALL)
+    assert limit and compose
+    room = 512 << 20  # the worker process, the forkserver and the waiting work horse
+    for gib in (int(limit.group(1)), int(compose.group(1))):
+        assert IngestLimits().memory_bytes <= (gib << 30) - room
+
+
+def test_a_small_bundle_parses_under_a_small_memory_cap(tmp_path):
+    """Reading a file allocated max_bundle_bytes (2 GiB) whatever its size, and the cap counted
+    address space that libraries only reserve: a 1 KB glTF needed 2.7 GiB."""
+    scene = load_scene_file(write_gltf(tmp_path / "scene.gltf"), memory_bytes=1 << 30)
+    assert scene.triangle_count == 12
