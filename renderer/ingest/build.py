@@ -97,7 +97,7 @@ class SceneBuilder:
         # The stored 3x4 must be finite in float32, and so must the world coordinates it gives
         # the prototype's vertices (bounded by |M| |p|max + |t|: scales of 1e30 twice, a
         # translation of 1e39, are finite in float64 only).
-        reach = np.abs(self.prototypes[proto].positions).max(axis=0).astype(np.float64)
+        reach = np.abs(self.prototypes[proto].positions).max(axis=0, initial=0.0).astype(np.float64)
         with np.errstate(invalid="ignore", over="ignore"):
             extent = np.abs(world[:, :3, :3]) @ reach + np.abs(world[:, :3, 3])
         finite = finite32(world[:, :3, :]).all(axis=(1, 2)) & finite32(extent).all(axis=1)
