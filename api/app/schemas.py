@@ -45,7 +45,7 @@ class SceneOut(BaseModel):
     state: SceneState
     code: str | None = Field(default=None, description="why ingest refused it, machine-readable")
     reason: str | None = Field(default=None, description="why ingest refused it, for people")
-    sha256: str
+    sha256: str = Field(description="the bundle's SHA-256; for a zip with several scene files at its top, whose name picks the scene, of the bundle's SHA-256 and that name")
     bytes: int = Field(ge=0)
     created_at: float
     summary: SceneSummary | None = None

@@ -5,6 +5,7 @@ limit. Raw bodies (`application/octet-stream`, `?filename=`) and multipart (`fil
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import re
 from dataclasses import dataclass
@@ -202,17 +203,28 @@ def _finish(sink: _Sink, name: str) -> Upload:
     return Upload(final, name, suffix, sink.hash.hexdigest(), sink.size)
 
 
-def precheck(upload: Upload) -> None:
+def precheck(upload: Upload) -> Upload:
     """Refusals that need no parse: magic bytes against the extension, and a zip's directory
-    (entry names, links, counts, declared sizes). Everything else is ingest's, in its sandbox."""
-    from renderer.ingest.bundle import open_checked_zip, sniff
+    (entry names, links, counts, declared sizes). Everything else is ingest's, in its sandbox.
+
+    Returns the upload as stored: bundles are kept by content (sha256), except a zip with
+    several scene files at its top, whose name picks its scene: it is kept by content and
+    name, or the same bytes uploaded as a.zip then b.zip would both be a's scene."""
+    from api.tasks import bundle_name
+    from renderer.ingest.bundle import open_checked_zip, sniff, top_scene_files
     from renderer.ingest.errors import IngestError
     from renderer.ingest.limits import IngestLimits
 
     try:
         kind = sniff(upload.path)
         if kind in ("zip", "usdz"):
-            open_checked_zip(upload.path, IngestLimits(), shown_as=upload.filename).close()
+            with open_checked_zip(upload.path, IngestLimits(), shown_as=upload.filename) as archive:
+                names = [i.filename for i in archive.infolist() if not i.is_dir()]
+            if kind == "zip" and len(top_scene_files(names)) > 1:
+                stem = Path(bundle_name(upload.filename, upload.suffix)).stem  # as ingest names it
+                key = hashlib.sha256(f"{upload.sha256}\n{stem}".encode()).hexdigest()
+                return dataclasses.replace(upload, sha256=key)
     except IngestError as exc:
         message = exc.message.replace("bundle" + upload.suffix, upload.filename)
         raise SceneRejected(message, code=exc.code) from exc
+    return upload

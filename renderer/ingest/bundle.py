@@ -290,17 +290,29 @@ def extract_zip(path: Path, dest: Path, limits: IngestLimits) -> list[str]:
         return names
 
 
+_SCENE_SUFFIXES = (".glb", ".gltf", ".usd", ".usda", ".usdc")
+
+
+def top_scene_files(names: list[str]) -> list[str]:
+    """A zip's scene files nearest its top: the candidates for its root. When there are several,
+    the archive's own name picks one (_pick_scene), so the same bytes are two scenes under two
+    names (api/app/uploads.py keys them apart)."""
+    scenes = [n for n in names if Path(n).suffix.lower() in _SCENE_SUFFIXES]
+    if not scenes:
+        return []
+    depth = min(len(Path(n).parts) for n in scenes)
+    return [n for n in scenes if len(Path(n).parts) == depth]
+
+
 def _pick_scene(names: list[str], archive: Path, kind: str) -> str:
-    scenes = [n for n in names if Path(n).suffix.lower() in (".glb", ".gltf", ".usd", ".usda",
-                                                               ".usdc")]
+    scenes = [n for n in names if Path(n).suffix.lower() in _SCENE_SUFFIXES]
     if not scenes:
         raise MalformedFile(f"{archive.name}: no .glb, .gltf or .usd* file inside")
     if kind == "usdz":  # the package's first file is its root layer (usdz spec)
         if names[0] not in scenes:
             raise MalformedFile(f"{archive.name}: its first file {names[0]!r} is not a USD layer")
         return names[0]
-    depth = min(len(Path(n).parts) for n in scenes)
-    top = [n for n in scenes if len(Path(n).parts) == depth]
+    top = top_scene_files(scenes)
     if len(top) > 1:
         same_stem = [n for n in top if Path(n).stem == archive.stem]
         if len(same_stem) == 1:

@@ -3,6 +3,7 @@ refused with the reason when malformed or hostile, ingested by a real worker."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import socket
 import time
@@ -259,10 +260,29 @@ def test_a_refused_archive_renamed_as_its_refusal_says_is_ingested(tenant, worke
     refused = _raw(tenant, data, "both.zip", wait=60)
     assert refused.status_code == 422 and "several scene files" in refused.json()["detail"], refused.text
     renamed = _raw(tenant, data, "b.zip", wait=60).json()
-    assert renamed["id"] == refused.json()["scene"] and renamed["state"] == "ready", renamed
-    assert renamed["filename"] == "b.zip"
+    assert renamed["state"] == "ready" and renamed["filename"] == "b.zip", renamed
     lo, hi = renamed["summary"]["bounds"]
     assert abs((hi[0] - lo[0]) - 2.6) < 1e-3  # b.glb, the larger cube
+
+
+def test_the_same_archive_under_two_names_is_the_two_scenes_its_names_pick(tenant, make_tenant, workers):
+    """Bundles were stored by content alone, so a zip holding a.glb and b.glb, uploaded as a.zip
+    by one tenant and as b.zip by another, was a's scene for both (found by the adversarial
+    helper). Such a zip is now keyed by content and name; a zip with one scene is still one
+    scene under any name."""
+    data = bundles.zip_of({"a.glb": bundles.cube_glb(size=1.4), "b.glb": bundles.cube_glb(size=2.8)})
+    first = _raw(tenant, data, "a.zip", wait=60).json()
+    _, other = make_tenant("names")
+    second = _raw(other, data, "b.zip", wait=60).json()
+    sizes = []
+    for scene in (first, second):
+        assert scene["state"] == "ready", scene
+        lo, hi = scene["summary"]["bounds"]
+        sizes.append(round(hi[0] - lo[0], 3))
+    assert sizes == [1.4, 2.8] and first["sha256"] != second["sha256"]
+    single = bundles.zip_of({"scene.glb": bundles.cube_glb(size=1.9)})
+    one, two = (_raw(tenant, single, name, wait=60).json() for name in ("x.zip", "y.zip"))
+    assert one["id"] == two["id"] and one["sha256"] == hashlib.sha256(single).hexdigest()
 
 
 def test_an_ingest_whose_worker_died_is_queued_again_at_once(redis_server, tmp_path):

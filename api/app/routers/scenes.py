@@ -42,7 +42,7 @@ async def upload_scene(
 ) -> SceneOut:
     with ctx.storage().staging_dir() as tmp:
         upload = await receive_upload(request, tmp, ctx.settings.max_upload_bytes, filename)
-        await run_in_threadpool(precheck, upload)
+        upload = await run_in_threadpool(precheck, upload)
         scene, created = await run_in_threadpool(svc.add_upload, ctx, tenant, upload)
     out = await run_in_threadpool(svc.scene_out, ctx, scene)
     deadline = time.monotonic() + wait
