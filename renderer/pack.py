@@ -99,14 +99,18 @@ def write_pack(scene: Scene, path: str | os.PathLike, octree_blob: np.ndarray | 
     if _PREFIX.size + len(blob) > reserve:
         raise AssertionError("pack header outgrew its reserved space")
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(_PREFIX.pack(PACK_MAGIC, PACK_FORMAT_VERSION, 0, len(blob), 0))
-        f.write(blob)
-        for name, arr in arrays.items():
-            f.seek(table[name]["offset"])
-            f.write(memoryview(arr).cast("B") if arr.nbytes else b"")
-        f.truncate(max(offset, f.tell()))
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(_PREFIX.pack(PACK_MAGIC, PACK_FORMAT_VERSION, 0, len(blob), 0))
+            f.write(blob)
+            for name, arr in arrays.items():
+                f.seek(table[name]["offset"])
+                f.write(memoryview(arr).cast("B") if arr.nbytes else b"")
+            f.truncate(max(offset, f.tell()))
+        os.replace(tmp, path)
+    except BaseException:  # a full disk, a folder at `path`: no half-written pack left beside it
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 

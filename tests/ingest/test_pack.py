@@ -155,3 +155,14 @@ def test_opening_a_large_pack_reads_no_array_pages(tmp_path):
     grown = proc.memory_info().rss - rss0
     assert elapsed < 0.1 and grown < 4 << 20, (elapsed, grown)
     assert mapped.triangle_count == n
+
+
+def test_a_pack_that_cannot_be_published_leaves_no_temporary_file(tmp_path):
+    """Writing a pack over a folder (or on a full disk) left its `.tmpPID` file beside it."""
+    from renderer.scenes import load_scene_spec
+
+    target = tmp_path / "taken.pack"
+    target.mkdir()
+    with pytest.raises(OSError):
+        write_pack(load_scene_spec("office:1"), target)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken.pack"]
