@@ -90,7 +90,7 @@ def _death(exitcode: int | None, name: str, limits: IngestLimits) -> IngestError
         if sig == signal.SIGXCPU:
             return ParserTimeout(f"parsing {name} used more than its CPU time limit")
         hint = (" (likely out of memory under the "
-                f"{limits.memory_bytes / 2**30:.1f} GiB cap)") if sig == signal.SIGABRT else ""
+                f"{limits.parser_memory_cap() / 2**30:.1f} GiB cap)") if sig == signal.SIGABRT else ""
         return ParserCrashed(f"the parser crashed on {name} with {sig.name}{hint}; the file is "
                              "malformed or hostile: re-export it from its authoring tool")
     return ParserCrashed(f"the parser exited (code {exitcode}) on {name} without a result")
@@ -98,7 +98,7 @@ def _death(exitcode: int | None, name: str, limits: IngestLimits) -> IngestError
 
 def _child_main(sender, path: str, work: str, out: str, limits: dict, options: dict) -> None:
     limits_obj = IngestLimits(**limits)
-    cap = limits_obj.memory_bytes
+    cap = limits_obj.parser_memory_cap()
     resource.setrlimit(resource.RLIMIT_DATA, (cap, cap))
     cpu = int(limits_obj.time_seconds) + 2
     resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))

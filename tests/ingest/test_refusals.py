@@ -570,7 +570,11 @@ def test_parser_memory_cap_fits_the_worker_container():
     assert limit and compose
     room = 512 << 20  # the worker process, the forkserver and the waiting work horse
     for gib in (int(limit.group(1)), int(compose.group(1))):
-        assert IngestLimits().memory_bytes <= (gib << 30) - room
+        assert IngestLimits().parser_memory_cap(container_limit=gib << 30) <= (gib << 30) - room
+    # Outside a container a big scene keeps room (a 20M-triangle glTF needs 3 to 4 GiB), and a
+    # cap given is the cap.
+    assert IngestLimits().parser_memory_cap(container_limit=64 << 30) == 8 << 30
+    assert IngestLimits(memory_bytes=1 << 30).parser_memory_cap(container_limit=3 << 30) == 1 << 30
 
 
 def test_a_small_bundle_parses_under_a_small_memory_cap(tmp_path):
