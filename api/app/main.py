@@ -9,6 +9,7 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 
 from api.app.context import Context
 from api.app.errors import (
@@ -43,7 +44,9 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
         yield
         await ctx.aclose()
 
-    app = FastAPI(title="hiviz", version="1", description=DESCRIPTION, lifespan=lifespan,
+    # FastAPIOffline: /docs and /redoc from files installed with the package (Swagger UI 5,
+    # which reads OpenAPI 3.1), not from a CDN a farm without internet cannot reach.
+    app = FastAPIOffline(title="hiviz", version="1", description=DESCRIPTION, lifespan=lifespan,
                   max_body_size=settings.max_json_bytes,
                   openapi_tags=[{"name": t} for t in (
                       "scenes", "jobs", "results", "events", "workers", "health", "dashboard")])

@@ -212,3 +212,17 @@ def test_a_cancelled_jobs_page_shows_the_windows_of_frames_never_assembled(brows
     width = page.eval_on_selector(f"#strip .frame[data-frame='{partial[0]}'] .bar i", "i => i.style.width")
     assert width not in ("", "0%", "0.0%"), width
     page.close()
+
+
+def test_the_api_docs_render_with_no_internet(browser, api):
+    """/docs loaded Swagger UI from a CDN, so on a farm without internet it stayed blank. Here
+    every request off this host is refused, and the page still lists the API's operations."""
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    local = api.url.split("//", 1)[1].split("/", 1)[0]
+    page.route("**/*", lambda route: route.continue_() if f"//{local}/" in route.request.url + "/"
+               else route.abort())
+    page.goto(api.url + "/docs")
+    expect(page.locator(".opblock").first).to_be_visible(timeout=30_000)
+    assert page.locator(".opblock").count() >= 20
+    expect(page.locator(".opblock-summary-path", has_text="/v1/jobs").first).to_be_visible()
+    page.close()
