@@ -84,10 +84,8 @@ def ingest_scene(*, sha: str, suffix: str, storage_url: str, storage_options: di
                                   reason=_without_workdir(f"{type(exc).__name__}: {exc}", tmp))
             return "failed"
     if not records.finish_ingest(sha, rq_id, state="ready", code="", reason="", summary=json.dumps(summary)):
-        # The scene was deleted while this ran (or a later upload's ingest took over): what this
-        # run published goes, unless that later ingest owns it now.
-        if not records.blob(sha):
-            storage.delete(f"scenes/{sha}.hvpack")
-            storage.delete(f"scenes/{sha}.json")
+        # The scene was deleted while this ran (or a later upload's ingest took over). What this
+        # run published stays: it is the same content a later ingest of these bytes publishes,
+        # and deleting it here could race with that ingest (a ready record without its pack).
         return "dropped"
     return "ready"

@@ -91,22 +91,24 @@ def frame_chunks(frames: list[int], chunk: int) -> list[tuple[int, ...]]:
     return [tuple(frames[i:i + chunk]) for i in range(0, len(frames), chunk)]
 
 
-# A work horse's peak memory past what it inherits (measured 2026-12-15 with `/usr/bin/time -v`
-# on office:1 frames of 1024^2 to 4096^2, one window each): supersampled z-buffers keep about
-# 24 bytes a sample (depth, color, ids), tiling about 60 bytes a pixel whatever its samples,
-# and assembling a frame about 140 bytes a pixel (the frame's arrays, the window parts, the
-# EXR and PNG buffers). The models are rounded up; a job they say cannot fit is refused at
-# submit rather than failed by the memory limit after its windows rendered.
-BYTES_PER_SAMPLE_ZBUFFER = 28
-BYTES_PER_PIXEL_TILING = 80
-BYTES_PER_PIXEL_ASSEMBLY = 160
-BASE_BYTES = 8 * 2**20  # a task's scratch whatever its size (it inherits the scene and mask tables)
+# A work horse's peak memory past what it inherits. Windows: README's "Sizing workers"
+# (bench/worker_memory.py: 150 bytes a pixel plus 25 a sample for the z-buffers, measured with
+# 64- and 256-pixel windows; a 2048^2 hzb window at 64 samples took 1.4 KB a pixel by
+# `/usr/bin/time -v`, under the model's 1.75); tiling keeps one coverage bit a sample, not a depth.
+# Frame assembly: 140 bytes a pixel (office:1 frames of 2048^2 and 4096^2, one window each: the
+# frame's arrays, the window parts, the EXR and PNG buffers). A job the model says cannot fit is
+# refused at submit rather than failed by the memory limit after its windows rendered.
+BYTES_PER_PIXEL_WINDOW = 150
+BYTES_PER_SAMPLE_ZBUFFER = 25
+BYTES_PER_PIXEL_TILING_SAMPLES = 10
+BYTES_PER_PIXEL_ASSEMBLY = 140
+BASE_BYTES = 4 * 2**20  # a task's scratch whatever its size (64-pixel windows: 3 MiB)
 
 
 def window_bytes(algorithm: str, samples: int, pixels: int) -> int:
     """A work horse's memory to render a window of `pixels` (apron included)."""
-    per_pixel = BYTES_PER_PIXEL_TILING if algorithm == "tiling" else BYTES_PER_SAMPLE_ZBUFFER * samples
-    return BASE_BYTES + pixels * max(per_pixel, BYTES_PER_PIXEL_TILING)
+    extra = BYTES_PER_PIXEL_TILING_SAMPLES if algorithm == "tiling" else BYTES_PER_SAMPLE_ZBUFFER * samples
+    return BASE_BYTES + pixels * (BYTES_PER_PIXEL_WINDOW + extra)
 
 
 def assembly_bytes(pixels: int) -> int:

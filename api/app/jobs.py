@@ -128,6 +128,9 @@ def submit_spec(ctx: Context, tenant: str, spec: JobSpec, scene_name: str, job_i
     try:
         ctx.farm.submit(spec, job_id=job_id, tenant=tenant)
         ctx.records.add_job(tenant, job_id, time.time(), scene_name)
+    except DoesNotFit as exc:  # a smaller worker joined since check_size looked: still the job's size
+        ctx.records.release_inflight(tenant, [job_id])
+        raise _invalid(exc.field, str(exc)) from None
     except Exception:
         ctx.records.release_inflight(tenant, [job_id])
         raise

@@ -7,7 +7,9 @@ Keys, under `hiviz:api:`:
   tenant:<t>:tokens            set of token hashes
   tenants                      set of tenant names
   blob:<sha256>                hash: one uploaded bundle, stored and ingested once: state
-                               (ingesting, ready, failed), code, reason, summary, ext, bytes
+                               (ingesting, ready, failed), code, reason, summary, ext, bytes,
+                               rq_id (its ingest's); keyed by content, or for a zip whose name
+                               picks its scene by content and name (uploads.precheck)
   blob:<sha256>:refs           set of scene ids (of any tenant) that use the blob
   scene:<id>                   hash: id, tenant, sha, filename, created_at
   tenant:<t>:scenes            sorted set of scene ids by creation time
@@ -131,6 +133,8 @@ class Records:
         """Record an ingest's outcome, unless the blob was dropped (its last scene deleted) or
         handed to a later ingest meanwhile: a stale outcome must not bring back a record whose
         bytes are gone. `rq_id` None (an ingest run by hand) records unconditionally."""
+        if not fields:
+            raise ValueError("finish_ingest records an outcome: give its fields")
         if rq_id is None:
             self.set_blob(sha, **fields)
             return True

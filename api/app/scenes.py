@@ -3,7 +3,8 @@
 Storage layout (beside the farm's jobs/): `uploads/<sha>.<ext>` (the bundle as received),
 `scenes/<sha>.hvpack` (the scene pack a job renders) and `scenes/<sha>.json` (its summary). A
 tenant's scene is a record naming a blob; two tenants uploading the same bytes get two scene ids
-and one pack.
+and one pack. (The key of a zip whose name picks one of its several scene files is of its
+content and that name, uploads.precheck: the same bytes under two names are two blobs.)
 """
 
 from __future__ import annotations
@@ -104,8 +105,13 @@ def add_upload(ctx: Context, tenant: str, upload: Upload) -> tuple[dict[str, str
         # archive's name picks its scene file): ingest them again rather than answer the old
         # failure forever. The bytes are stored again if they are gone (the scene was deleted
         # while its ingest waited, and that ingest failed without them).
-        ctx.storage().put_file(upload.path, upload_ref(upload.sha256, upload.suffix), once=True)
-        enqueue_ingest(ctx, upload.sha256, upload.suffix, upload.filename)
+        try:
+            ctx.storage().put_file(upload.path, upload_ref(upload.sha256, upload.suffix), once=True)
+            enqueue_ingest(ctx, upload.sha256, upload.suffix, upload.filename)
+        except Exception as exc:  # failed again, not left "ingesting" for an ingest never queued
+            ctx.records.set_blob(upload.sha256, state="failed", code="ingest_failed",
+                                 reason=f"storing the upload failed: {type(exc).__name__}")
+            raise
         if scene and upload.filename and scene.get("filename") != upload.filename:
             ctx.records.rename_scene(scene["id"], upload.filename)
             scene = {**scene, "filename": upload.filename}

@@ -41,6 +41,20 @@ def _get_context():
         if "forkserver" in mp.get_all_start_methods():
             _context = mp.get_context("forkserver")
             _context.set_forkserver_preload(_PRELOAD)
+            # Started now with one BLAS thread: OpenBLAS starts a thread per visible core, each
+            # with private memory every parse child inherits (41 MiB a thread; over a GiB on a
+            # 32-core host), and a parse needs none of them.
+            saved = os.environ.get("OPENBLAS_NUM_THREADS")
+            os.environ["OPENBLAS_NUM_THREADS"] = "1"
+            try:
+                from multiprocessing import forkserver
+
+                forkserver.ensure_running()
+            finally:
+                if saved is None:
+                    os.environ.pop("OPENBLAS_NUM_THREADS", None)
+                else:
+                    os.environ["OPENBLAS_NUM_THREADS"] = saved
         else:
             _context = mp.get_context("spawn")
     return _context
@@ -98,8 +112,12 @@ def _death(exitcode: int | None, name: str, limits: IngestLimits) -> IngestError
 
 def _child_main(sender, path: str, work: str, out: str, limits: dict, options: dict) -> None:
     limits_obj = IngestLimits(**limits)
+    # Private memory past what the child inherits from the forkserver (as work horses are
+    # capped, worker/tasks.py): an absolute cap would count the preloaded libraries too.
     cap = limits_obj.parser_memory_cap()
-    resource.setrlimit(resource.RLIMIT_DATA, (cap, cap))
+    with open("/proc/self/status") as f:
+        inherited = next((int(line.split()[1]) * 1024 for line in f if line.startswith("VmData:")), 0)
+    resource.setrlimit(resource.RLIMIT_DATA, (inherited + cap, inherited + cap))
     cpu = int(limits_obj.time_seconds) + 2
     resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))
     try:

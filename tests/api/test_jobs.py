@@ -93,7 +93,7 @@ def test_a_job_too_big_for_a_work_horses_memory_is_refused_at_submit(tenant, wor
     auto = tenant.post("/v1/jobs", json={**SMALL_JOB, "width": 4096, "height": 4096, "window": "auto",
                                          "algorithm": "hzb", "samples": 64, "frames": [0, 0]})
     assert auto.status_code == 201, auto.text
-    assert auto.json()["window_size"] < 2048  # 28 bytes a sample x 64: a 2048^2 window would not fit
+    assert auto.json()["window_size"] < 2048  # 1,750 bytes a pixel at 64 samples: a 2048^2 window would not fit
     tenant.post(f"/v1/jobs/{auto.json()['id']}/cancel")
 
 

@@ -582,3 +582,23 @@ def test_a_small_bundle_parses_under_a_small_memory_cap(tmp_path):
     address space that libraries only reserve: a 1 KB glTF needed 2.7 GiB."""
     scene = load_scene_file(write_gltf(tmp_path / "scene.gltf"), memory_bytes=1 << 30)
     assert scene.triangle_count == 12
+
+    # The cap is what the parse may add to what the child inherits (the preloaded numpy, pxr
+    # and trimesh, about 150 MiB, more with a BLAS thread per core): counted whole, a 256 MiB
+    # cap left a 1M-triangle parse no room at all.
+    side = 710
+    ys, xs = np.mgrid[0:side, 0:side]
+    positions = np.stack([xs.ravel(), ys.ravel(), np.zeros(side * side)], 1).astype(np.float32)
+    i = (ys[:-1, :-1] * side + xs[:-1, :-1]).ravel()
+    tris = np.concatenate([np.stack([i, i + 1, i + side], 1), np.stack([i + 1, i + side + 1, i + side], 1)])
+    blob = positions.tobytes() + tris.astype(np.uint32).tobytes()
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+           "buffers": [{"byteLength": len(blob)}],
+           "bufferViews": [{"buffer": 0, "byteLength": positions.nbytes},
+                           {"buffer": 0, "byteOffset": positions.nbytes, "byteLength": tris.size * 4}],
+           "accessors": [{"bufferView": 0, "componentType": 5126, "count": len(positions), "type": "VEC3",
+                          "min": positions.min(0).tolist(), "max": positions.max(0).tolist()},
+                         {"bufferView": 1, "componentType": 5125, "count": tris.size, "type": "SCALAR"}]}
+    big = load_scene_file(write_glb(tmp_path / "grid.glb", doc, blob), memory_bytes=256 << 20)
+    assert big.triangle_count == len(tris) > 1_000_000
