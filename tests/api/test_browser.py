@@ -226,3 +226,24 @@ def test_the_api_docs_render_with_no_internet(browser, api):
     assert page.locator(".opblock").count() >= 20
     expect(page.locator(".opblock-summary-path", has_text="/v1/jobs").first).to_be_visible()
     page.close()
+
+
+def test_a_workers_name_is_shown_as_text_in_the_window_details(browser, api, finished_job):
+    """The details tip built its HTML from the window's worker name, which is whatever a
+    worker's operator named it: `--name '<img src=x onerror=...>'` ran script on the job page
+    and in report.html (found by the web security helper). The name is text now."""
+    client, job = finished_job
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.context.add_cookies([{"name": "hiviz_token", "value": client.token, "url": api.url}])
+    page.goto(f"{api.url}/jobs/{job['id']}")
+    cell = page.locator("#heatmap rect.cell[data-worker]").first
+    expect(cell).to_be_attached(timeout=30_000)
+    hostile = '<img src=x onerror="window.hivizXss=1">'
+    cell.evaluate("(c, name) => { c.dataset.worker = name; }", hostile)
+    cell.hover()
+    tip = page.locator("#tip")
+    expect(tip).to_contain_text(hostile)
+    assert tip.locator("img").count() == 0
+    page.wait_for_timeout(300)
+    assert page.evaluate("() => window.hivizXss") is None
+    page.close()

@@ -1,5 +1,12 @@
 // hiviz dashboard: hover details, frame selection, live updates over server-sent events.
 // Plain JavaScript, no build step; the pages work (less live) without it.
+
+// Text (a worker's name is whatever its operator gave) into HTML built as a string.
+function esc(x) {
+  return String(x).replace(/[&<>"']/g, function (c) {
+    return { "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c];
+  });
+}
 (function () {
   "use strict";
   var VIRIDIS = [[68, 1, 84], [71, 44, 122], [59, 81, 139], [44, 113, 142], [33, 144, 141],
@@ -20,6 +27,7 @@
   function $(sel, root) { return (root || document).querySelector(sel); }
   function $all(sel, root) { return Array.prototype.slice.call((root || document).querySelectorAll(sel)); }
   function fmt(x, d) { return Number(x).toFixed(d); }
+
   function name4(n) { var s = String(n); while (s.length < 4) s = "0" + s; return s; }
 
   // -- hover / tap details on heatmap cells ------------------------------------------------
@@ -28,18 +36,18 @@
     if (!tip) return;
     var d = rect.dataset, html;
     if (d.ms === undefined) {
-      html = "<b>window " + d.window + "</b><br><span class=k>not rendered yet</span>";
+      html = "<b>window " + esc(d.window) + "</b><br><span class=k>not rendered yet</span>";
     } else if (d.worker !== undefined) {
-      html = "<b>window " + d.window + "</b> &middot; " + fmt(d.ms, 2) + " ms<br>" +
-        "<span class=k>worker</span> " + d.worker + "<br>" +
-        "<span class=k>primitives tiled</span> " + d.tiled + "<br>" +
-        "<span class=k>cubes culled</span> " + d.culled + "<br>" +
+      html = "<b>window " + esc(d.window) + "</b> &middot; " + fmt(d.ms, 2) + " ms<br>" +
+        "<span class=k>worker</span> " + esc(d.worker) + "<br>" +
+        "<span class=k>primitives tiled</span> " + esc(d.tiled) + "<br>" +
+        "<span class=k>cubes culled</span> " + esc(d.culled) + "<br>" +
         "<span class=k>depth complexity</span> " + fmt(d.depth, 2);
     } else if (d.frames !== undefined) {
-      html = "<b>window " + d.window + "</b> &middot; " + fmt(d.ms, 2) + " ms mean<br>" +
-        "<span class=k>over</span> " + d.frames + " frame" + (d.frames == 1 ? "" : "s");
+      html = "<b>window " + esc(d.window) + "</b> &middot; " + fmt(d.ms, 2) + " ms mean<br>" +
+        "<span class=k>over</span> " + esc(d.frames) + " frame" + (d.frames == 1 ? "" : "s");
     } else {
-      html = "<b>window " + d.window + "</b> &middot; " + fmt(d.ms, 2) + " ms<br><span class=k>details when the frame is assembled</span>";
+      html = "<b>window " + esc(d.window) + "</b> &middot; " + fmt(d.ms, 2) + " ms<br><span class=k>details when the frame is assembled</span>";
     }
     tip.innerHTML = html;
     tip.style.display = "block";
@@ -423,7 +431,7 @@
         tbody.innerHTML = "";
         body.workers.forEach(function (w) {
           var tr = document.createElement("tr");
-          var job = w.job ? '<a class="mono" href="/jobs/' + w.job + '">' + w.job.slice(0, 12) + "</a> " + (w.task || "") : (w.busy ? "another tenant's job" : "");
+          var job = w.job ? '<a class="mono" href="/jobs/' + encodeURIComponent(w.job) + '">' + esc(w.job.slice(0, 12)) + "</a> " + esc(w.task || "") : (w.busy ? "another tenant's job" : "");
           var st = w.silent ? '<span class="state state-failed" title="no heartbeat: likely gone">silent</span>'
             : w.busy ? '<span class="state state-running">busy</span>' : '<span class="state">idle</span>';
           tr.innerHTML = "<td class=mono></td><td class=wide></td><td>" + st +
