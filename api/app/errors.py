@@ -39,6 +39,10 @@ class Unauthorized(ApiError):
     status, slug, title = 401, "unauthorized", "Missing or unknown bearer token"
 
 
+class Forbidden(ApiError):
+    status, slug, title = 403, "forbidden", "Refused where it comes from"
+
+
 class NotFound(ApiError):
     status, slug, title = 404, "not-found", "No such resource"
 

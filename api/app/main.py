@@ -18,6 +18,7 @@ from api.app.errors import (
     all_problem_types,
     register_error_handlers,
 )
+from api.app.guards import RequestOrigins
 from api.app.metrics import FarmMetrics
 from api.app.routers import dashboard, events, health, jobs, results, scenes, workers
 from api.app.settings import ApiSettings
@@ -52,8 +53,10 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
                       "scenes", "jobs", "results", "events", "workers", "health", "dashboard")])
     app.state.ctx = ctx
     register_error_handlers(app)
-    build_stack = app.build_middleware_stack  # the body limit sits outside every handler
-    app.build_middleware_stack = lambda: PlainTooLargeAsProblem(build_stack(), settings.max_json_bytes)
+    build_stack = app.build_middleware_stack  # the body limit and the origin checks sit outside every handler
+    app.build_middleware_stack = lambda: RequestOrigins(
+        PlainTooLargeAsProblem(build_stack(), settings.max_json_bytes),
+        no_auth=settings.no_auth, cors_origins=settings.cors_origins)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
                            allow_methods=["*"], allow_headers=["*"],

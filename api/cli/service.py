@@ -148,10 +148,28 @@ def serve(
     os.environ.update({"HIVIZ_HOST": settings.host, "HIVIZ_PORT": str(settings.port),
                        "HIVIZ_NO_AUTH": "true" if settings.no_auth else "false"})
     mode = " in SINGLE-USER MODE (no authentication, loopback only)" if settings.no_auth else ""
-    typer.echo(f"hiviz API on http://{settings.host}:{settings.port}/{mode}; Redis {settings.redis}",
-               err=True)
+    typer.echo(f"hiviz API on http://{settings.host}:{settings.port}/{mode}; "
+               f"Redis {_without_password(settings.redis)}", err=True)
+    # h11 with a cap on a request's head: httptools accepted 256 MiB of headers, without a token.
     uvicorn.run("api.app:app", host=settings.host, port=settings.port, workers=workers,
-                log_level="info", proxy_headers=False)
+                log_level="info", proxy_headers=False, http="h11",
+                h11_max_incomplete_event_size=MAX_REQUEST_HEAD_BYTES)
+
+
+MAX_REQUEST_HEAD_BYTES = 64 << 10  # the request line and headers (deploy/docker/Dockerfile too)
+
+
+def _without_password(url: str) -> str:
+    """`url` with its password (a Redis URL's, for logs) replaced by ***."""
+    from urllib.parse import urlsplit, urlunsplit
+
+    parts = urlsplit(url)
+    if parts.password is None:
+        return url
+    user = parts.username or ""
+    host = parts.hostname or ""
+    netloc = f"{user}:***@{host}" + (f":{parts.port}" if parts.port else "")
+    return urlunsplit(parts._replace(netloc=netloc))
 
 
 def _size(text: str) -> tuple[int, int]:

@@ -39,3 +39,19 @@ def test_the_jobs_list_names_an_uploaded_scene_by_its_file(tenant, workers):
     assert listed["scene"] == scene["id"] and listed["scene_file"] == "lobby.glb"
     assert "lobby.glb" in tenant.get("/", headers=_page_headers(tenant)).text
     wait_job(tenant, job["id"])
+
+
+def test_login_and_logout_from_another_site_are_refused(api, tenant):
+    """Any web page could post a token of its own to /login, so the victim's browser then worked
+    in the attacker's tenant (login CSRF), or post to /logout (found by the web security
+    helper). Writes a browser marks as cross-site are refused; the login page's own post works."""
+    import httpx
+
+    form = {"token": tenant.token, "next": "/scenes"}
+    with httpx.Client(base_url=api.url, timeout=30) as browser:
+        for headers in ({"Origin": "http://localhost:8490"}, {"Sec-Fetch-Site": "cross-site"}):
+            for path, data in (("/login", form), ("/logout", None)):
+                refused = browser.post(path, data=data, headers=headers)
+                assert refused.status_code == 403 and "hiviz_token" not in refused.headers.get("set-cookie", ""), path
+        same = browser.post("/login", data=form, headers={"Origin": api.url, "Sec-Fetch-Site": "same-origin"})
+        assert same.status_code in (200, 303) and "hiviz_token=" in same.headers.get("set-cookie", ""), same.text

@@ -220,14 +220,29 @@ def test_no_auth_mode(tmp_path, redis_server):
     app = create_app(ApiSettings(no_auth=True, redis_url=redis_server.url,
                                  storage_url=(tmp_path / "s").as_uri()))
 
-    async def probe():
+    async def probe(base="http://127.0.0.1:8000", **headers):
         transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
-            return await c.get("/v1/jobs"), await c.get("/")
+        async with httpx.AsyncClient(transport=transport, base_url=base, headers=headers) as c:
+            return await c.get("/v1/jobs"), await c.get("/"), await c.post("/v1/jobs/0/cancel")
 
-    jobs, page = asyncio.run(probe())
+    jobs, page, _ = asyncio.run(probe())
     assert jobs.status_code == 200
     assert page.status_code == 200 and "Single-user mode: no authentication" in page.text
+    # Found by the web security helper: the check read HIVIZ_HOST, not the address the server
+    # was reached on (the image binds 0.0.0.0); any Host was answered (DNS rebinding); any web
+    # page could cancel jobs (the single user's browser sends no token to refuse).
+    for base, headers, says in [
+            ("http://192.0.2.2:8000", {}, "loopback only"),
+            ("http://127.0.0.1:8000", {"Host": "rebind.attacker.example"}, "loopback host names"),
+    ]:
+        for response in asyncio.run(probe(base, **headers)):
+            assert response.status_code == 403 and says in response.json()["detail"], (base, response.text)
+    *_, cancel = asyncio.run(probe(Origin="http://localhost:8490"))
+    assert cancel.status_code == 403 and "another origin" in cancel.json()["detail"]
+    *_, cancel = asyncio.run(probe(**{"Sec-Fetch-Site": "cross-site"}))
+    assert cancel.status_code == 403
+    *_, cancel = asyncio.run(probe(Origin="http://127.0.0.1:8000"))
+    assert cancel.status_code == 404  # same origin: on to the route (no job 0)
 
 
 def test_api_imports_without_the_compiled_core():
@@ -271,3 +286,45 @@ def test_a_silent_worker_is_shown_as_such(tenant, workers, farm_env):
         assert listed["apitest-w1"]["silent"] is False
     finally:
         state.worker_gone("ghost")
+
+
+def test_hiviz_serve_caps_a_requests_head_and_hides_the_redis_password(redis_server, tmp_path):
+    """`hiviz serve` ran uvicorn's httptools parser, which took 256 MiB of headers without a
+    token (the process grew by as much), and printed the Redis URL with its password (found by
+    the web security helper)."""
+    import signal
+    import socket
+
+    from tests.waiting import wait_for
+    from worker.redis_server import free_port
+
+    port = free_port()
+    url = redis_server.url.replace("redis://", "redis://:s3cr3t-pass@")
+    env = {**os.environ, "HIVIZ_REDIS_URL": url, "HIVIZ_STORAGE_URL": (tmp_path / "s").as_uri()}
+    log = tmp_path / "serve.log"
+    proc = subprocess.Popen([sys.executable, "-c", "from api.cli import main; main()", "serve", "--port", str(port)],
+                            env=env, stdout=log.open("w"), stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        def up():
+            try:
+                return httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200
+            except httpx.HTTPError:
+                return False
+        wait_for(up, 60, "hiviz serve to answer")
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+            s.sendall(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+            pad = b"X-Pad: " + b"a" * 8000 + b"\r\n"
+            try:
+                for _ in range(128):  # 1 MiB of headers
+                    s.sendall(pad)
+                s.sendall(b"\r\n")
+                answer = s.recv(200)
+            except (BrokenPipeError, ConnectionResetError):
+                answer = b""
+        assert not answer.startswith(b"HTTP/1.1 200"), answer
+        assert httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=5).status_code == 200
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(30)
+    text = log.read_text()
+    assert "Redis redis://:***@" in text and "s3cr3t-pass" not in text, text[:500]
