@@ -71,10 +71,16 @@ class Context:
         self.r = self.state.r  # str responses
         self._farm: Farm | None = None
         self.records = Records(self.r)
-        # The event stream blocks on XREAD for up to sse_poll_ms: the socket must wait longer
-        # (redis-py's default read timeout is 5 s, which broke every idle stream at 5 s).
+        # Short commands (token lookups, reads) and the event streams' blocking XREADs use two
+        # pools: a hundred open streams took every connection of a shared one, and every other
+        # request, of any tenant, then failed with "Too many connections". The streams' sockets
+        # wait longer than a poll (redis-py's default 5 s read timeout broke idle streams at 5 s).
         self.aio = aioredis.Redis.from_url(settings.redis, decode_responses=True,
                                            socket_timeout=settings.sse_poll_ms / 1000 + 10)
+        self.aio_streams = aioredis.Redis.from_url(
+            settings.redis, decode_responses=True, socket_timeout=settings.sse_poll_ms / 1000 + 10,
+            max_connections=settings.max_streams + 8)
+        self.open_streams: dict[str, int] = {}  # tenant -> event streams open in this process
         self._plans = _Lru(512)
         self._window_times = _Lru(512)
         self._workers: tuple[float, dict] = (0.0, {})
@@ -184,6 +190,7 @@ class Context:
 
     async def aclose(self) -> None:
         await self.aio.aclose()
+        await self.aio_streams.aclose()
         self.rq.close()
 
 

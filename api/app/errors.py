@@ -87,6 +87,10 @@ class TooManyJobs(ApiError):
     status, slug, title = 429, "too-many-jobs", "Too many jobs in flight for this tenant"
 
 
+class TooManyStreams(ApiError):
+    status, slug, title = 429, "too-many-streams", "Too many event streams open"
+
+
 class Unavailable(ApiError):
     status, slug, title = 503, "unavailable", "A service the API needs is unreachable"
 

@@ -42,6 +42,10 @@ class ApiSettings(FarmSettings):
     ingest_timeout: int = Field(default=900, gt=0, description="seconds per ingest task")
     idempotency_ttl: int = Field(default=24 * 3600, gt=0, description="seconds a key is kept")
     sse_poll_ms: int = Field(default=5000, ge=100, description="longest wait on the event stream")
+    max_streams_per_tenant: int = Field(
+        default=20, ge=1, description="event streams one tenant holds open per API process (429 past it)")
+    max_streams: int = Field(
+        default=200, ge=1, description="event streams open per API process, all tenants (429 past it)")
 
     @model_validator(mode="after")
     def _no_auth_only_on_loopback(self) -> ApiSettings:

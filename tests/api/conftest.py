@@ -24,6 +24,7 @@ from worker.redis_server import RedisServer, free_port
 
 UPLOAD_LIMIT = 256 << 10
 MAX_INFLIGHT = 3
+MAX_STREAMS = 6  # event streams per tenant (the browser tests open one a page)
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 FAST = {"HIVIZ_HEARTBEAT_INTERVAL": "0.5", "HIVIZ_HEARTBEAT_TTL": "4",
         "HIVIZ_REAPER_INTERVAL": "1", "HIVIZ_RECONCILE_INTERVAL": "2",
@@ -78,7 +79,8 @@ def farm_env(redis_server, tmp_path_factory):
     return {**os.environ, "HIVIZ_REDIS_URL": redis_server.url,
             "HIVIZ_STORAGE_URL": (root / "storage").as_uri(), "HIVIZ_CACHE_DIR": str(root / "cache"),
             "HIVIZ_MAX_UPLOAD_BYTES": str(UPLOAD_LIMIT),
-            "HIVIZ_TENANT_MAX_INFLIGHT": str(MAX_INFLIGHT), "HIVIZ_SSE_POLL_MS": "1000", **FAST}
+            "HIVIZ_TENANT_MAX_INFLIGHT": str(MAX_INFLIGHT), "HIVIZ_SSE_POLL_MS": "1000",
+            "HIVIZ_MAX_STREAMS_PER_TENANT": str(MAX_STREAMS), **FAST}
 
 
 @pytest.fixture(scope="session")

@@ -142,3 +142,38 @@ def test_a_busy_stream_ends_soon_after_its_token_is_revoked(make_tenant, workers
     from worker.dispatch import Farm
 
     Farm(farm_env["HIVIZ_REDIS_URL"]).cancel(job["id"])  # its token is gone: the farm's own cancel
+
+
+def test_a_tenants_open_streams_are_capped_and_never_starve_other_requests(api, make_tenant, workers):
+    """About a hundred streams of one tenant took every connection of the API's shared Redis
+    pool: every other request, of every tenant, then failed with 503 "Too many connections"
+    (found by the web security helper). A tenant's streams are capped (429 past it), and the
+    streams have a pool of their own."""
+    import contextlib
+
+    import httpx
+
+    from tests.api.conftest import MAX_STREAMS
+
+    _, alice = make_tenant("streams")
+    _, bob = make_tenant("bystander")
+    job = alice.post("/v1/jobs", json={**SMALL_JOB, "frames": [0, 47], "chunk": 1}).json()["id"]
+    alice.post(f"/v1/jobs/{job}/pause")
+    headers = {"Authorization": f"Bearer {alice.token}"}
+    with contextlib.ExitStack() as streams, httpx.Client(base_url=api.url, timeout=30) as c:
+        for _ in range(MAX_STREAMS):
+            r = streams.enter_context(c.stream("GET", f"/v1/jobs/{job}/events", headers=headers))
+            assert r.status_code == 200
+        refused = c.get(f"/v1/jobs/{job}/events", headers=headers, timeout=10)  # (a stream never ends)
+        assert refused.status_code == 429 and refused.headers["Retry-After"] == "5", refused.text
+        assert f"the limit is {MAX_STREAMS}" in refused.json()["detail"]
+        assert bob.get("/v1/jobs").status_code == 200 and alice.get(f"/v1/jobs/{job}").status_code == 200
+    # Closed streams give their places back (each notices its client gone within a poll).
+    from tests.waiting import wait_for
+
+    def opens() -> bool:
+        with httpx.Client(base_url=api.url, timeout=30) as c, \
+                c.stream("GET", f"/v1/jobs/{job}/events", headers=headers) as again:
+            return again.status_code == 200
+    wait_for(opens, 30, "a stream to open again", interval=0.5)
+    alice.post(f"/v1/jobs/{job}/cancel")

@@ -21,6 +21,7 @@ from starlette.concurrency import run_in_threadpool
 
 from api.app.auth import still_allowed
 from api.app.deps import CtxDep, TenantDep
+from api.app.errors import TooManyStreams
 from api.app.jobs import owned_job
 from api.app.schemas import Problem
 from worker.state import TERMINAL, FarmState
@@ -44,11 +45,34 @@ async def _owned(job_id: str, ctx: CtxDep, tenant: TenantDep) -> dict[str, Any]:
     return await run_in_threadpool(owned_job, ctx, tenant, job_id)
 
 
+async def _stream_slot(ctx: CtxDep, tenant: TenantDep) -> AsyncIterator[None]:
+    """A place among this process's open streams, held while the stream runs (FastAPI runs a
+    yield dependency's exit after the response's last byte)."""
+    s = ctx.settings
+    mine, total = ctx.open_streams.get(tenant, 0), sum(ctx.open_streams.values())
+    if mine >= s.max_streams_per_tenant or total >= s.max_streams:
+        which = (f"{mine} event streams of tenant {tenant!r} are open here; the limit is "
+                 f"{s.max_streams_per_tenant}") if mine >= s.max_streams_per_tenant else (
+                 f"{total} event streams are open here; the limit is {s.max_streams}")
+        raise TooManyStreams(which + ": close a page following a job, or poll the job instead",
+                             headers={"Retry-After": "5"})
+    ctx.open_streams[tenant] = mine + 1
+    try:
+        yield
+    finally:
+        left = ctx.open_streams.get(tenant, 1) - 1
+        if left > 0:
+            ctx.open_streams[tenant] = left
+        else:
+            ctx.open_streams.pop(tenant, None)
+
+
 @router.get("/events", response_class=EventSourceResponse,
-            responses={404: {"model": Problem}},
+            responses={404: {"model": Problem}, 429: {"model": Problem}},
             summary="Live events of a job (server-sent events)")
 async def job_events(
     job_id: str, request: Request, ctx: CtxDep, job: Annotated[dict, Depends(_owned)],
+    _slot: Annotated[None, Depends(_stream_slot)],
     last_event_id: Annotated[StreamId, Header(pattern=STREAM_ID)] = None,
     after: Annotated[StreamId, Query(
         pattern=STREAM_ID, description="start after this event id (as Last-Event-ID does)")] = None,
@@ -63,7 +87,7 @@ async def job_events(
             if not await still_allowed(request, ctx):
                 return
             checked = time.monotonic()
-        got = await ctx.aio.xread({key: cursor}, count=500, block=ctx.settings.sse_poll_ms)
+        got = await ctx.aio_streams.xread({key: cursor}, count=500, block=ctx.settings.sse_poll_ms)
         entries = [e for _stream, es in got or [] for e in es]
         for eid, fields in entries:
             cursor = eid
@@ -73,6 +97,6 @@ async def job_events(
                 ended = True
         if entries:
             continue
-        state = await ctx.aio.hget(FarmState.job_key(job_id), "state")
+        state = await ctx.aio_streams.hget(FarmState.job_key(job_id), "state")
         if state is None or (ended and state in TERMINAL):
             return
