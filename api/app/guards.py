@@ -1,4 +1,5 @@
-"""Where a request may come from (ASGI middleware, outside every handler).
+"""Where a request may come from, and where a response may be shown (ASGI middleware, outside
+every handler).
 
 - Cross-site writes: a state-changing request (POST, PUT, PATCH, DELETE) that a browser marks as
   coming from another site (`Sec-Fetch-Site: cross-site`, or an `Origin` other than this host
@@ -8,6 +9,7 @@
 - Single-user mode (no tokens) answers on loopback only: the address the connection reached
   must be a loopback one (the image's uvicorn binds 0.0.0.0 whatever HIVIZ_HOST says), and the
   Host header a loopback name, or a DNS-rebinding page could read everything.
+- Responses may not be framed by another page (the dashboard's controls), nor type-sniffed.
 """
 
 from __future__ import annotations
@@ -65,3 +67,25 @@ class RequestOrigins:
                                             scope.get("path", ""))
                 return await response(scope, receive, send)
         return await self.app(scope, receive, send)
+
+
+class ResponseHeaders:
+    """Every response: not to be framed by another page (clickjacking of the dashboard's
+    controls), nor sniffed as another type than it says."""
+
+    HEADERS = ((b"x-frame-options", b"DENY"), (b"content-security-policy", b"frame-ancestors 'none'"),
+               (b"x-content-type-options", b"nosniff"))
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+
+        async def with_headers(message):
+            if message["type"] == "http.response.start":
+                message = {**message, "headers": [*message.get("headers", []), *self.HEADERS]}
+            await send(message)
+
+        await self.app(scope, receive, with_headers)

@@ -18,7 +18,7 @@ from api.app.errors import (
     all_problem_types,
     register_error_handlers,
 )
-from api.app.guards import RequestOrigins
+from api.app.guards import RequestOrigins, ResponseHeaders
 from api.app.metrics import FarmMetrics
 from api.app.routers import dashboard, events, health, jobs, results, scenes, workers
 from api.app.settings import ApiSettings
@@ -47,16 +47,18 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
 
     # FastAPIOffline: /docs and /redoc from files installed with the package (Swagger UI 5,
     # which reads OpenAPI 3.1), not from a CDN a farm without internet cannot reach.
+    # redirect_slashes off: the redirect's Location took whatever Host the request gave.
     app = FastAPIOffline(title="hiviz", version="1", description=DESCRIPTION, lifespan=lifespan,
+                         redirect_slashes=False,
                   max_body_size=settings.max_json_bytes,
                   openapi_tags=[{"name": t} for t in (
                       "scenes", "jobs", "results", "events", "workers", "health", "dashboard")])
     app.state.ctx = ctx
     register_error_handlers(app)
     build_stack = app.build_middleware_stack  # the body limit and the origin checks sit outside every handler
-    app.build_middleware_stack = lambda: RequestOrigins(
+    app.build_middleware_stack = lambda: ResponseHeaders(RequestOrigins(
         PlainTooLargeAsProblem(build_stack(), settings.max_json_bytes),
-        no_auth=settings.no_auth, cors_origins=settings.cors_origins)
+        no_auth=settings.no_auth, cors_origins=settings.cors_origins))
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
                            allow_methods=["*"], allow_headers=["*"],

@@ -118,6 +118,8 @@ async def _receive_multipart(request: Request, dest_dir: Path, limit: int,
                              boundary: bytes | None) -> Upload:
     if not boundary:
         raise InvalidRequest("multipart/form-data without a boundary")
+    if len(boundary) > 70:  # (a 5,000-character one was a 500 from the parser)
+        raise InvalidRequest("a multipart boundary is at most 70 characters (RFC 2046)")
     part: dict = {"headers": {}, "field": b"", "value": b""}
     found: dict = {}
     sink: _Sink | None = None
@@ -179,7 +181,10 @@ async def _receive_multipart(request: Request, dest_dir: Path, limit: int,
                 raise InvalidRequest(f"malformed multipart body: {exc}") from exc
             if sink is not None:
                 await sink.flush()
-        parser.finalize()
+        try:
+            parser.finalize()
+        except Exception as exc:  # python-multipart's parse errors
+            raise InvalidRequest(f"malformed multipart body: {exc}") from exc
         if sink is None:
             raise InvalidRequest("the multipart body has no `file` part")
         # finalize() does not check that the body was whole: a connection cut inside the file

@@ -55,3 +55,20 @@ def test_login_and_logout_from_another_site_are_refused(api, tenant):
                 assert refused.status_code == 403 and "hiviz_token" not in refused.headers.get("set-cookie", ""), path
         same = browser.post("/login", data=form, headers={"Origin": api.url, "Sec-Fetch-Site": "same-origin"})
         assert same.status_code in (200, 303) and "hiviz_token=" in same.headers.get("set-cookie", ""), same.text
+
+
+def test_pages_may_not_be_framed_and_odd_requests_are_4xx(api, tenant):
+    """Found by the web security helper: no page forbade framing (clickjacking of the controls);
+    a trailing slash redirected to whatever Host the request named; a 5,000-character multipart
+    boundary was a 500."""
+    import httpx
+
+    page = tenant.get("/login")
+    assert page.headers["x-frame-options"] == "DENY" and "frame-ancestors 'none'" in page.headers["content-security-policy"]
+    slash = httpx.get(api.url + "/v1/jobs/", headers={"Host": "evil.example",
+                                                      "Authorization": f"Bearer {tenant.token}"})
+    assert slash.status_code == 404 and "evil.example" not in slash.headers.get("location", "")
+    boundary = "b" * 5000
+    upload = tenant.post("/v1/scenes", content=f"--{boundary}\r\n".encode(),
+                         headers={"Content-Type": f"multipart/form-data; boundary={boundary}"})
+    assert upload.status_code == 422 and "70 characters" in upload.json()["detail"], upload.text
