@@ -57,10 +57,9 @@ class Farm:
     def queue(self, name: str) -> Queue:
         return Queue(name, connection=self.rq)
 
-    def task_memory_bytes(self, live: dict[str, dict] | None = None) -> int:
-        """A work horse's memory limit: the smallest of the live workers' own (their heartbeats
-        say it), else this process's setting (no worker is up yet)."""
-        live = self.state.live_workers() if live is None else live
+    def task_memory_bytes(self, live: dict[str, dict]) -> int:
+        """A work horse's memory limit: the smallest of the `live` workers' own (their
+        heartbeats say it), else this process's setting (no worker is up yet)."""
         limits = [int(w["task_memory_mb"]) for w in live.values() if w.get("task_memory_mb")]
         return (min(limits) if limits else self.settings.task_memory_mb) * 2**20
 

@@ -124,19 +124,20 @@ class DoesNotFit(ValueError):
         self.field = field
 
 
-def check_memory(spec: JobSpec, window_size: int, memory_bytes: int | None) -> None:
+def _check_memory(spec: JobSpec, size: int, memory_bytes: int | None) -> None:
     """Refuse (DoesNotFit) a job whose frames or windows cannot fit a work horse's `memory_bytes`."""
     if memory_bytes is None:
         return
     limit = f"a work horse's memory limit of {memory_bytes / 2**20:,.0f} MiB (HIVIZ_TASK_MEMORY_MB)"
-    if assembly_bytes(spec.width * spec.height) > memory_bytes:
+    assembly = assembly_bytes(spec.width * spec.height)
+    if assembly > memory_bytes:
         raise DoesNotFit(f"a {spec.width} x {spec.height} frame needs about "
-                         f"{assembly_bytes(spec.width * spec.height) / 2**20:,.0f} MiB to assemble, "
-                         f"over {limit}: render fewer pixels", "width")
+                         f"{assembly / 2**20:,.0f} MiB to assemble, over {limit}: render fewer pixels",
+                         "width")
     need = window_bytes(spec.algorithm, spec.samples,
-                        window_pixels(spec.width, spec.height, window_size, spec.apron))
+                        window_pixels(spec.width, spec.height, size, spec.apron))
     if need > memory_bytes:
-        raise DoesNotFit(f"a {window_size}-pixel window of {spec.algorithm} at {spec.samples} samples "
+        raise DoesNotFit(f"a {size}-pixel window of {spec.algorithm} at {spec.samples} samples "
                          f"needs about {need / 2**20:,.0f} MiB, over {limit}: use smaller windows "
                          "(or window auto)", "window")
 
@@ -146,7 +147,7 @@ def window_pixels(width: int, height: int, size: int, apron: int) -> int:
     return (min(size, width) + 2 * apron) * (min(size, height) + 2 * apron)
 
 
-def max_window_pixels(spec: JobSpec, memory_bytes: int | None) -> int | None:
+def _max_window_pixels(spec: JobSpec, memory_bytes: int | None) -> int | None:
     """The most pixels (apron included) a window of `spec` may have in `memory_bytes`."""
     if memory_bytes is None:
         return None
@@ -174,14 +175,21 @@ def auto_window_size(width: int, height: int, chunks: int, workers: int,
     return MIN_WINDOW
 
 
+def window_size(spec: JobSpec, chunks: int, workers: int, memory_bytes: int | None = None) -> int:
+    """The job's window side: its own, or auto for `chunks` frame chunks on `workers`. With
+    `memory_bytes` (a work horse's limit) auto windows fit it, and a job whose frames or windows
+    cannot fit is refused (DoesNotFit, a ValueError)."""
+    size = spec.window if isinstance(spec.window, int) else auto_window_size(
+        spec.width, spec.height, chunks, workers, _max_window_pixels(spec, memory_bytes), spec.apron)
+    _check_memory(spec, size, memory_bytes)
+    return size
+
+
 def plan_job(spec: JobSpec, workers: int = 1, memory_bytes: int | None = None) -> Plan:
-    """The job's windows and tasks; with `memory_bytes` (a work horse's limit) auto windows fit
-    it and a job that cannot fit is refused (ValueError)."""
+    """The job's windows and tasks (window_size says what `memory_bytes` does)."""
     frames = spec.frame_list()
     chunks = frame_chunks(frames, spec.chunk)
-    size = spec.window if isinstance(spec.window, int) else auto_window_size(
-        spec.width, spec.height, len(chunks), workers, max_window_pixels(spec, memory_bytes), spec.apron)
-    check_memory(spec, size, memory_bytes)
+    size = window_size(spec, len(chunks), workers, memory_bytes)
     windows = window_grid(spec.width, spec.height, size)
     tasks = tuple(
         TaskPlan(f"r{w.index:04d}-{c:04d}", w.index, chunk)

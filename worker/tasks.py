@@ -79,18 +79,10 @@ def run_task(job_id: str, task_id: str, token: str) -> str:
 
 
 def limit_memory(cap_mb: int) -> None:
-    """Cap this work horse's data segment at its current size plus `cap_mb` (RLIMIT_DATA counts
-    private writable memory: heap and anonymous maps, not the memory-mapped scene pack). An
-    allocation past it raises MemoryError, in Python and in the core (std::bad_alloc)."""
-    import resource
+    """Cap this work horse's private memory at what it inherited plus `cap_mb`."""
+    from renderer.memory_cap import cap_private_memory
 
-    with open("/proc/self/status") as f:
-        data = next((int(line.split()[1]) * 1024 for line in f if line.startswith("VmData:")), 0)
-    hard = resource.getrlimit(resource.RLIMIT_DATA)[1]
-    limit = data + cap_mb * 2**20
-    if hard != resource.RLIM_INFINITY:
-        limit = min(limit, hard)
-    resource.setrlimit(resource.RLIMIT_DATA, (limit, hard))
+    cap_private_memory(cap_mb * 2**20)
 
 
 def describe_failure(exc: BaseException, farm: Farm) -> tuple[str, bool]:

@@ -27,7 +27,7 @@ from api.app.errors import validation_errors as _errors
 from api.app.records import new_id
 from api.app.scenes import pack_ref, scene_out
 from api.app.schemas import ControlOut, JobList, JobOut, JobSummary, Progress
-from worker.planner import DoesNotFit, auto_window_size, check_memory, max_window_pixels
+from worker.planner import DoesNotFit, window_size
 from worker.spec import JobSpec
 from worker.state import TERMINAL, FarmState
 
@@ -101,11 +101,8 @@ def check_size(ctx: Context, spec: JobSpec) -> None:
     frames = last - first + 1
     chunks = -(-frames // spec.chunk)  # in integers: no float to overflow
     live = ctx.live_workers()
-    memory = ctx.farm.task_memory_bytes(live)
-    size = spec.window if isinstance(spec.window, int) else auto_window_size(
-        spec.width, spec.height, chunks, max(1, len(live)), max_window_pixels(spec, memory), spec.apron)
-    try:
-        check_memory(spec, size, memory)  # as the farm's plan will (worker/planner.py)
+    try:  # as the farm's plan will (worker/planner.py), without planning a million frames
+        size = window_size(spec, chunks, max(1, len(live)), ctx.farm.task_memory_bytes(live))
     except DoesNotFit as exc:
         raise _invalid(exc.field, str(exc)) from None
     # Every task the farm records at submit, in one transaction: a render task per window and
@@ -128,11 +125,10 @@ def submit_spec(ctx: Context, tenant: str, spec: JobSpec, scene_name: str, job_i
     try:
         ctx.farm.submit(spec, job_id=job_id, tenant=tenant)
         ctx.records.add_job(tenant, job_id, time.time(), scene_name)
-    except DoesNotFit as exc:  # a smaller worker joined since check_size looked: still the job's size
+    except Exception as exc:
         ctx.records.release_inflight(tenant, [job_id])
-        raise _invalid(exc.field, str(exc)) from None
-    except Exception:
-        ctx.records.release_inflight(tenant, [job_id])
+        if isinstance(exc, DoesNotFit):  # a smaller worker joined since check_size: still a 422
+            raise _invalid(exc.field, str(exc)) from None
         raise
 
 

@@ -49,10 +49,9 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
     # which reads OpenAPI 3.1), not from a CDN a farm without internet cannot reach.
     # redirect_slashes off: the redirect's Location took whatever Host the request gave.
     app = FastAPIOffline(title="hiviz", version="1", description=DESCRIPTION, lifespan=lifespan,
-                         redirect_slashes=False,
-                  max_body_size=settings.max_json_bytes,
-                  openapi_tags=[{"name": t} for t in (
-                      "scenes", "jobs", "results", "events", "workers", "health", "dashboard")])
+                         redirect_slashes=False, max_body_size=settings.max_json_bytes,
+                         openapi_tags=[{"name": t} for t in (
+                             "scenes", "jobs", "results", "events", "workers", "health", "dashboard")])
     app.state.ctx = ctx
     register_error_handlers(app)
     build_stack = app.build_middleware_stack  # the body limit and the origin checks sit outside every handler

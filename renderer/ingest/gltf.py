@@ -46,6 +46,7 @@ class _Reader:
         self.doc = self._read_document()
         self._buffers: dict[int, bytes] = {}
         self._zero_filled = 0  # bytes of accessors without a bufferView made so far
+        self._own_bytes: int | None = None  # the file's and its external buffers', once read
 
     # ---- container -------------------------------------------------------------------------
     def _read_document(self) -> Gltf:
@@ -169,9 +170,11 @@ class _Reader:
         hundred bytes of JSON could declare gigabytes. They may expand the bytes the file and
         its buffers hold as much as a zip entry may (max_zip_ratio): no more than what a
         compressed upload carrying those zeros could already make."""
-        own = self.file_bytes + sum(
-            len(self._buffer(i, f"buffers[{i}]")) for i, b in enumerate(self.doc.buffers)
-            if b.uri is not None and not b.uri.startswith("data:"))  # (data: URIs are in the file)
+        if self._own_bytes is None:  # (data: URIs are in the file)
+            self._own_bytes = self.file_bytes + sum(
+                len(self._buffer(i, f"buffers[{i}]")) for i, b in enumerate(self.doc.buffers)
+                if b.uri is not None and not b.uri.startswith("data:"))
+        own = self._own_bytes
         self._zero_filled += nbytes
         allowed = int(self.limits.max_zip_ratio * own)
         if self._zero_filled > allowed:

@@ -30,6 +30,7 @@ from renderer.ingest.errors import (
     rebuild,
 )
 from renderer.ingest.limits import IngestLimits
+from renderer.memory_cap import cap_private_memory
 
 _PRELOAD = ["renderer.ingest.loaders"]
 _context = None
@@ -112,12 +113,10 @@ def _death(exitcode: int | None, name: str, limits: IngestLimits) -> IngestError
 
 def _child_main(sender, path: str, work: str, out: str, limits: dict, options: dict) -> None:
     limits_obj = IngestLimits(**limits)
-    # Private memory past what the child inherits from the forkserver (as work horses are
-    # capped, worker/tasks.py): an absolute cap would count the preloaded libraries too.
+    # Private memory past what the child inherits from the forkserver: an absolute cap would
+    # count the preloaded libraries too.
     cap = limits_obj.parser_memory_cap()
-    with open("/proc/self/status") as f:
-        inherited = next((int(line.split()[1]) * 1024 for line in f if line.startswith("VmData:")), 0)
-    resource.setrlimit(resource.RLIMIT_DATA, (inherited + cap, inherited + cap))
+    cap_private_memory(cap)
     cpu = int(limits_obj.time_seconds) + 2
     resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))
     try:

@@ -50,12 +50,12 @@ async def _stream_slot(ctx: CtxDep, tenant: TenantDep) -> AsyncIterator[None]:
     yield dependency's exit after the response's last byte)."""
     s = ctx.settings
     mine, total = ctx.open_streams.get(tenant, 0), sum(ctx.open_streams.values())
-    if mine >= s.max_streams_per_tenant or total >= s.max_streams:
-        which = (f"{mine} event streams of tenant {tenant!r} are open here; the limit is "
-                 f"{s.max_streams_per_tenant}") if mine >= s.max_streams_per_tenant else (
-                 f"{total} event streams are open here; the limit is {s.max_streams}")
-        raise TooManyStreams(which + ": close a page following a job, or poll the job instead",
-                             headers={"Retry-After": "5"})
+    for count, limit, whose in ((mine, s.max_streams_per_tenant, f" of tenant {tenant!r}"),
+                                (total, s.max_streams, "")):
+        if count >= limit:
+            raise TooManyStreams(f"{count} event streams{whose} are open here; the limit is {limit}: "
+                                 "close a page following a job, or poll the job instead",
+                                 headers={"Retry-After": "5"})
     ctx.open_streams[tenant] = mine + 1
     try:
         yield

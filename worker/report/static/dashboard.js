@@ -1,6 +1,14 @@
 // hiviz dashboard: hover details, frame selection, live updates over server-sent events.
 // Plain JavaScript, no build step; the pages work (less live) without it.
 
+// A revoked token or an expired cookie (a 401, or a page's own URL answering with the login
+// page): log in again, back here. Whether it was so.
+function shutOut(r) {
+  if (r.status !== 401 && !(r.redirected && new URL(r.url).pathname === "/login")) return false;
+  location.href = "/login?next=" + encodeURIComponent(location.pathname + location.search);
+  return true;
+}
+
 // Text (a worker's name is whatever its operator gave) into HTML built as a string.
 function esc(x) {
   return String(x).replace(/[&<>"']/g, function (c) {
@@ -282,14 +290,7 @@ function esc(x) {
     figuresDirty = false;
     figuresLast = Date.now();
     fetch(location.pathname + "?frame=" + selected, { credentials: "same-origin" })
-      .then(function (r) {
-        // A revoked token or an expired cookie: the page answers with the login page.
-        if (r.status === 401 || (r.redirected && new URL(r.url).pathname === "/login")) {
-          location.href = "/login?next=" + encodeURIComponent(location.pathname);
-          return null;
-        }
-        return r.ok ? r.text() : null;
-      })
+      .then(function (r) { return shutOut(r) || !r.ok ? null : r.text(); })
       .then(function (html) {
         if (!html) return;
         var fresh = new DOMParser().parseFromString(html, "text/html");
@@ -362,8 +363,7 @@ function esc(x) {
     // The ETA and the window count from the job itself, every few seconds (the stream has no ETA).
     var poll = replay ? null : setInterval(function () {
       fetch(job.api, { credentials: "same-origin" }).then(function (r) {
-        if (r.status === 401) location.href = "/login?next=" + encodeURIComponent(location.pathname);
-        return r.ok ? r.json() : null;
+        return shutOut(r) || !r.ok ? null : r.json();
       })
         .then(function (body) {
           if (!body) return;
@@ -382,9 +382,7 @@ function esc(x) {
       }
       document.body.dataset.sse = "retrying";
       // EventSource hides the status: ask the job itself whether we are still let in.
-      fetch(job.api, { credentials: "same-origin" }).then(function (r) {
-        if (r.status === 401) location.href = "/login?next=" + encodeURIComponent(location.pathname);
-      });
+      fetch(job.api, { credentials: "same-origin" }).then(shutOut);
     };
   }
   paint();
@@ -396,10 +394,7 @@ function esc(x) {
 (function () {
   "use strict";
   var page = document.body.dataset.page;
-  function toLogin(r) {  // a revoked token or an expired cookie: log in again, here
-    if (r.status === 401) location.href = "/login?next=" + encodeURIComponent(location.pathname + location.search);
-    return r.ok ? r.json() : null;
-  }
+  function toLogin(r) { return shutOut(r) || !r.ok ? null : r.json(); }
   var filter = new URLSearchParams(location.search).get("state");
   function refreshJobs() {
     // The same query as the page's own list (api/app/routers/dashboard.py: 200 newest).
