@@ -46,6 +46,9 @@ class ApiSettings(FarmSettings):
         default=20, ge=1, description="event streams one tenant holds open per API process (429 past it)")
     max_streams: int = Field(
         default=200, ge=1, description="event streams open per API process, all tenants (429 past it)")
+    request_head_timeout: float = Field(
+        default=20.0, gt=0, description="seconds a connection may take to send a request's whole head "
+        "(request line and headers); slower ones are closed (api/app/http_protocol.py)")
 
     @model_validator(mode="after")
     def _no_auth_only_on_loopback(self) -> ApiSettings:

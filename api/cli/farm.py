@@ -88,8 +88,12 @@ def up(
             children.append((f"worker {i + 1}", proc))
         api_line = "API: not installed"
         if importlib.util.find_spec("api.app") is not None:
+            from api.cli.service import HTTP_PROTOCOL, MAX_REQUEST_HEAD_BYTES
+
             proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "api.app:app", "--host", "127.0.0.1",
-                                     "--port", str(port)], env=env, start_new_session=True)
+                                     "--port", str(port), "--http", HTTP_PROTOCOL,
+                                     "--h11-max-incomplete-event-size", str(MAX_REQUEST_HEAD_BYTES)],
+                                    env=env, start_new_session=True)
             children.append(("api", proc))
             api_line = f"API: http://127.0.0.1:{port}/"
             if no_auth:

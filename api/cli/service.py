@@ -150,13 +150,15 @@ def serve(
     mode = " in SINGLE-USER MODE (no authentication, loopback only)" if settings.no_auth else ""
     typer.echo(f"hiviz API on http://{settings.host}:{settings.port}/{mode}; "
                f"Redis {_without_password(settings.redis)}", err=True)
-    # h11 with a cap on a request's head: httptools accepted 256 MiB of headers, without a token.
     uvicorn.run("api.app:app", host=settings.host, port=settings.port, workers=workers,
-                log_level="info", proxy_headers=False, http="h11",
+                log_level="info", proxy_headers=False, http=HTTP_PROTOCOL,
                 h11_max_incomplete_event_size=MAX_REQUEST_HEAD_BYTES)
 
 
-MAX_REQUEST_HEAD_BYTES = 64 << 10  # the request line and headers (deploy/docker/Dockerfile too)
+# h11 with caps on a request's head, in bytes (httptools accepted 256 MiB of headers, without a
+# token) and in time (api/app/http_protocol.py). deploy/docker/Dockerfile and `hiviz up` run the same.
+HTTP_PROTOCOL = "api.app.http_protocol:H11HeadTimeoutProtocol"
+MAX_REQUEST_HEAD_BYTES = 64 << 10  # the request line and headers
 
 
 def _without_password(url: str) -> str:

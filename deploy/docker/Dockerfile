@@ -54,6 +54,7 @@ FROM runtime AS api
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=4s --start-period=20s --retries=3 \
   CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=3).status != 200)"]
-# h11 with a cap on a request's head (httptools has none: 256 MiB of headers were accepted).
+# h11 with caps on a request's head in bytes (httptools has none: 256 MiB of headers were
+# accepted) and in time (HIVIZ_REQUEST_HEAD_TIMEOUT: api/app/http_protocol.py), as `hiviz serve`.
 CMD ["uvicorn", "--factory", "api.app:create_app", "--host", "0.0.0.0", "--port", "8000", "--proxy-headers", \
-     "--http", "h11", "--h11-max-incomplete-event-size", "65536"]
+     "--http", "api.app.http_protocol:H11HeadTimeoutProtocol", "--h11-max-incomplete-event-size", "65536"]

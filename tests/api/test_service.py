@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import httpx
@@ -328,3 +329,69 @@ def test_hiviz_serve_caps_a_requests_head_and_hides_the_redis_password(redis_ser
         proc.wait(30)
     text = log.read_text()
     assert "Redis redis://:***@" in text and "s3cr3t-pass" not in text, text[:500]
+
+
+def test_hiviz_serve_closes_connections_that_send_no_whole_request_head_in_time(redis_server, tmp_path):
+    """uvicorn has no timeout for a request's head: a connection that sent nothing, or a header
+    byte every few seconds (slowloris), was held for ever, and enough of them use up the server's
+    file descriptors. Requests that send their head in time are served, on a kept-alive
+    connection too."""
+    import signal
+    import socket
+
+    from tests.waiting import wait_for
+    from worker.redis_server import free_port
+
+    port = free_port()
+    env = {**os.environ, "HIVIZ_REDIS_URL": redis_server.url, "HIVIZ_STORAGE_URL": (tmp_path / "s").as_uri(),
+           "HIVIZ_REQUEST_HEAD_TIMEOUT": "1.5"}
+    proc = subprocess.Popen([sys.executable, "-c", "from api.cli import main; main()", "serve", "--port", str(port)],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+    def closed_by_server(s: socket.socket) -> bool:
+        """Whether the server closes `s` (reads give EOF) within 20 s: far above the 1.5 s allowed."""
+        s.settimeout(20)
+        try:
+            return s.recv(100) == b""
+        except TimeoutError:
+            return False
+        except ConnectionResetError:
+            return True
+
+    try:
+        def up():
+            try:
+                return httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200
+            except httpx.HTTPError:
+                return False
+        wait_for(up, 60, "hiviz serve to answer")
+        with socket.create_connection(("127.0.0.1", port)) as idle:
+            assert closed_by_server(idle), "a connection that sent nothing was kept"
+        with socket.create_connection(("127.0.0.1", port)) as slow:
+            slow.sendall(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+            started = time.monotonic()
+            try:
+                while time.monotonic() - started < 4:  # a header byte every 0.2 s, never the end
+                    slow.sendall(b"X")
+                    time.sleep(0.2)
+            except (BrokenPipeError, ConnectionResetError):
+                pass
+            assert closed_by_server(slow), "a head sent a byte at a time was waited for past its deadline"
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as kept:
+            for _ in range(2):  # slow but in time, twice on one kept-alive connection
+                for part in (b"GET /healthz HTTP/1.1\r\n", b"Host: 127.0.0.1\r\n", b"\r\n"):
+                    kept.sendall(part)
+                    time.sleep(0.3)
+                answer = b""
+                while b"\r\n\r\n" not in answer:
+                    answer += kept.recv(4096)
+                head, _, body = answer.partition(b"\r\n\r\n")
+                assert head.startswith(b"HTTP/1.1 200"), answer
+                length = int(next(line.split(b":")[1] for line in head.split(b"\r\n")
+                                  if line.lower().startswith(b"content-length:")))
+                while len(body) < length:
+                    body += kept.recv(4096)
+        assert httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=5).status_code == 200
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(30)
