@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -289,22 +290,18 @@ def test_a_silent_worker_is_shown_as_such(tenant, workers, farm_env):
         state.worker_gone("ghost")
 
 
-def test_hiviz_serve_caps_a_requests_head_and_hides_the_redis_password(redis_server, tmp_path):
-    """`hiviz serve` ran uvicorn's httptools parser, which took 256 MiB of headers without a
-    token (the process grew by as much), and printed the Redis URL with its password (found by
-    the web security helper)."""
+@contextmanager
+def hiviz_serve(env: dict[str, str], log: Path | None = None):
+    """`hiviz serve` in a process of its own, answering on the port it yields."""
     import signal
-    import socket
 
     from tests.waiting import wait_for
     from worker.redis_server import free_port
 
     port = free_port()
-    url = redis_server.url.replace("redis://", "redis://:s3cr3t-pass@")
-    env = {**os.environ, "HIVIZ_REDIS_URL": url, "HIVIZ_STORAGE_URL": (tmp_path / "s").as_uri()}
-    log = tmp_path / "serve.log"
+    out = log.open("w") if log else subprocess.DEVNULL
     proc = subprocess.Popen([sys.executable, "-c", "from api.cli import main; main()", "serve", "--port", str(port)],
-                            env=env, stdout=log.open("w"), stderr=subprocess.STDOUT, start_new_session=True)
+                            env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         def up():
             try:
@@ -312,6 +309,22 @@ def test_hiviz_serve_caps_a_requests_head_and_hides_the_redis_password(redis_ser
             except httpx.HTTPError:
                 return False
         wait_for(up, 60, "hiviz serve to answer")
+        yield port
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(30)
+
+
+def test_hiviz_serve_caps_a_requests_head_and_hides_the_redis_password(redis_server, tmp_path):
+    """`hiviz serve` ran uvicorn's httptools parser, which took 256 MiB of headers without a
+    token (the process grew by as much), and printed the Redis URL with its password (found by
+    the web security helper)."""
+    import socket
+
+    url = redis_server.url.replace("redis://", "redis://:s3cr3t-pass@")
+    env = {**os.environ, "HIVIZ_REDIS_URL": url, "HIVIZ_STORAGE_URL": (tmp_path / "s").as_uri()}
+    log = tmp_path / "serve.log"
+    with hiviz_serve(env, log) as port:
         with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
             s.sendall(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n")
             pad = b"X-Pad: " + b"a" * 8000 + b"\r\n"
@@ -324,9 +337,6 @@ def test_hiviz_serve_caps_a_requests_head_and_hides_the_redis_password(redis_ser
                 answer = b""
         assert not answer.startswith(b"HTTP/1.1 200"), answer
         assert httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=5).status_code == 200
-    finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        proc.wait(30)
     text = log.read_text()
     assert "Redis redis://:***@" in text and "s3cr3t-pass" not in text, text[:500]
 
@@ -336,17 +346,10 @@ def test_hiviz_serve_closes_connections_that_send_no_whole_request_head_in_time(
     byte every few seconds (slowloris), was held for ever, and enough of them use up the server's
     file descriptors. Requests that send their head in time are served, on a kept-alive
     connection too."""
-    import signal
     import socket
 
-    from tests.waiting import wait_for
-    from worker.redis_server import free_port
-
-    port = free_port()
     env = {**os.environ, "HIVIZ_REDIS_URL": redis_server.url, "HIVIZ_STORAGE_URL": (tmp_path / "s").as_uri(),
            "HIVIZ_REQUEST_HEAD_TIMEOUT": "1.5"}
-    proc = subprocess.Popen([sys.executable, "-c", "from api.cli import main; main()", "serve", "--port", str(port)],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
 
     def closed_by_server(s: socket.socket) -> bool:
         """Whether the server closes `s` (reads give EOF) within 20 s: far above the 1.5 s allowed."""
@@ -358,13 +361,7 @@ def test_hiviz_serve_closes_connections_that_send_no_whole_request_head_in_time(
         except ConnectionResetError:
             return True
 
-    try:
-        def up():
-            try:
-                return httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200
-            except httpx.HTTPError:
-                return False
-        wait_for(up, 60, "hiviz serve to answer")
+    with hiviz_serve(env) as port:
         with socket.create_connection(("127.0.0.1", port)) as idle:
             assert closed_by_server(idle), "a connection that sent nothing was kept"
         with socket.create_connection(("127.0.0.1", port)) as slow:
@@ -392,6 +389,3 @@ def test_hiviz_serve_closes_connections_that_send_no_whole_request_head_in_time(
                 while len(body) < length:
                     body += kept.recv(4096)
         assert httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=5).status_code == 200
-    finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        proc.wait(30)
