@@ -123,11 +123,15 @@ def submit_spec(ctx: Context, tenant: str, spec: JobSpec, scene_name: str, job_i
     check_size(ctx, spec)
     _reserve(ctx, tenant, job_id)
     try:
-        ctx.farm.submit(spec, job_id=job_id, tenant=tenant)
+        # Listed before it is queued, so the farm never runs a job its tenant cannot see (a
+        # record whose job never reached the farm is not listed: list_jobs skips it). A job
+        # half-queued when Redis failed stays listed: the reconciler finishes queueing it.
         ctx.records.add_job(tenant, job_id, time.time(), scene_name)
+        ctx.farm.submit(spec, job_id=job_id, tenant=tenant)
     except Exception as exc:
         ctx.records.release_inflight(tenant, [job_id])
         if isinstance(exc, DoesNotFit):  # a smaller worker joined since check_size: still a 422
+            ctx.records.remove_job(tenant, job_id)
             raise _invalid(exc.field, str(exc)) from None
         raise
 

@@ -281,3 +281,35 @@ def test_a_json_body_over_the_limit_is_a_problem_not_plain_text(tenant):
     problem = response.json()
     assert problem["type"].endswith("/problems/payload-too-large") and "HIVIZ_MAX_JSON_BYTES" in problem["detail"]
     assert tenant.get("/v1/jobs").json()["total"] == 0
+
+
+def test_a_job_whose_record_cannot_be_written_is_not_queued(redis_server, tmp_path, monkeypatch):
+    """A submit queued the job on the farm, then wrote the tenant's record of it: when that
+    write failed (Redis refusing writes), the client got a 500 and the farm rendered a job that
+    no tenant's list showed. The record now comes first. A database of its own keeps the
+    session's workers off this job."""
+    import pytest
+    import redis
+
+    from api.app.context import Context
+    from api.app.jobs import submit_spec
+    from api.app.settings import ApiSettings
+    from worker.spec import JobSpec
+
+    ctx = Context(ApiSettings(redis_url=redis_server.url.rsplit("/", 1)[0] + "/5",
+                              storage_url=(tmp_path / "storage").as_uri()))
+    ctx.r.flushdb()
+    spec = JobSpec.model_validate(SMALL_JOB)
+
+    def refused(*args, **kwargs):
+        raise redis.ResponseError("READONLY You can't write against a read only replica.")
+
+    monkeypatch.setattr(ctx.records, "add_job", refused)
+    with pytest.raises(redis.ResponseError):
+        submit_spec(ctx, "t", spec, "office:1", "a" * 32)
+    assert ctx.state.job("a" * 32) is None
+    assert not [k for k in ctx.r.keys("rq:job:*")], "tasks were queued"
+    assert ctx.records.inflight("t") == []  # its place in the tenant's jobs in flight given back
+    monkeypatch.undo()
+    submit_spec(ctx, "t", spec, "office:1", "b" * 32)  # the same farm, writable again
+    assert ctx.state.job("b" * 32) is not None and ctx.records.job_ids("t") == ["b" * 32]
