@@ -41,11 +41,27 @@ class FarmSettings(BaseSettings):
     # Per-task caps enforced by the worker on its work horse.
     task_timeout: int = Field(default=1800, description="wall-clock seconds per task")
     task_memory_mb: int = Field(default=4096, description="private memory per work horse, MiB")
+    redis_start_wait: float = Field(
+        default=60.0, ge=0, description="seconds a starting worker waits for an unreachable Redis "
+        "(a farm's pods start in any order) before it gives up")
     # Bounded retries: attempts per task; RQ retries exceptions with these backoff delays.
     max_attempts: int = 3
     retry_backoff: list[int] = Field(default_factory=lambda: [1, 4])
     # A worker with this many failures on one job is kept off that job.
     worker_failure_limit: int = 2
+
+
+def without_password(url: str) -> str:
+    """`url` with its password (a Redis URL's, for logs) replaced by ***."""
+    from urllib.parse import urlsplit, urlunsplit
+
+    parts = urlsplit(url)
+    if parts.password is None:
+        return url
+    user = parts.username or ""
+    host = parts.hostname or ""
+    netloc = f"{user}:***@{host}" + (f":{parts.port}" if parts.port else "")
+    return urlunsplit(parts._replace(netloc=netloc))
 
 
 @lru_cache(maxsize=1)

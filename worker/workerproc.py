@@ -37,7 +37,7 @@ from rq import Worker
 
 from worker.dispatch import ALL_QUEUES
 from worker.reaper import Maintenance
-from worker.settings import FarmSettings, get_settings
+from worker.settings import FarmSettings, get_settings, without_password
 
 log = logging.getLogger("hiviz.worker")
 HARD_LIMIT_GRACE_S = 5.0
@@ -296,8 +296,9 @@ def wait_for_redis(conn: redis.Redis, timeout: float | None = None) -> None:
         try:
             conn.ping()
             return
-        except redis.exceptions.ConnectionError:  # refused, or still loading its AOF
-            if deadline is not None and time.monotonic() > deadline:
+        except redis.exceptions.ConnectionError as exc:  # refused, or still loading its AOF
+            if deadline is not None and time.monotonic() > deadline or isinstance(
+                    exc, redis.exceptions.AuthenticationError):
                 raise
             time.sleep(0.5)
 
@@ -333,9 +334,20 @@ def run_worker(queues: list[str] | None = None, redis_url: str | None = None, na
     settings = get_settings()
     conn = redis.Redis.from_url(url)
     try:
+        # A farm's processes start in any order (Redis may still be loading its AOF): wait a
+        # while rather than exit into a restart loop. A refused password fails at once.
+        if settings.redis_start_wait:
+            try:
+                conn.ping()
+            except redis.exceptions.ConnectionError as exc:
+                if isinstance(exc, redis.exceptions.AuthenticationError):
+                    raise
+                log.warning("waiting up to %.0f s for Redis at %s (%s)", settings.redis_start_wait,
+                            without_password(url), exc)
+                wait_for_redis(conn, settings.redis_start_wait)
         check_redis_policy(conn)
     except redis.exceptions.RedisError as exc:
-        raise WorkerStartError(f"Redis at {url} is not reachable: {exc}") from None
+        raise WorkerStartError(f"Redis at {without_password(url)} is not reachable: {exc}") from None
     if "HIVIZ_STORAGE_URL" in os.environ:
         from worker.dispatch import Farm
 

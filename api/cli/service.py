@@ -19,6 +19,7 @@ from typing import Annotated
 import typer
 
 from api.client import TERMINAL, ApiProblem, HivizClient
+from worker.settings import without_password
 
 token_app = typer.Typer(no_args_is_help=True, help="API tokens (stored hashed; shown once)")
 BUNDLE_SUFFIXES = (".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz", ".zip")
@@ -149,7 +150,7 @@ def serve(
                        "HIVIZ_NO_AUTH": "true" if settings.no_auth else "false"})
     mode = " in SINGLE-USER MODE (no authentication, loopback only)" if settings.no_auth else ""
     typer.echo(f"hiviz API on http://{settings.host}:{settings.port}/{mode}; "
-               f"Redis {_without_password(settings.redis)}", err=True)
+               f"Redis {without_password(settings.redis)}", err=True)
     uvicorn.run("api.app:app", host=settings.host, port=settings.port, workers=workers,
                 log_level="info", proxy_headers=False, http=HTTP_PROTOCOL,
                 h11_max_incomplete_event_size=MAX_REQUEST_HEAD_BYTES)
@@ -159,19 +160,6 @@ def serve(
 # token) and in time (api/app/http_protocol.py). deploy/docker/Dockerfile and `hiviz up` run the same.
 HTTP_PROTOCOL = "api.app.http_protocol:H11HeadTimeoutProtocol"
 MAX_REQUEST_HEAD_BYTES = 64 << 10  # the request line and headers
-
-
-def _without_password(url: str) -> str:
-    """`url` with its password (a Redis URL's, for logs) replaced by ***."""
-    from urllib.parse import urlsplit, urlunsplit
-
-    parts = urlsplit(url)
-    if parts.password is None:
-        return url
-    user = parts.username or ""
-    host = parts.hostname or ""
-    netloc = f"{user}:***@{host}" + (f":{parts.port}" if parts.port else "")
-    return urlunsplit(parts._replace(netloc=netloc))
 
 
 def _size(text: str) -> tuple[int, int]:

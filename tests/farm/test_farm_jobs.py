@@ -320,10 +320,43 @@ def test_worker_refuses_an_unusable_storage_or_an_unreachable_redis_in_one_line(
     text = bad_storage.log.read_text()
     assert "storage 'bogus:///tmp/nowhere' is not usable" in text and "Traceback" not in text, text
     assert redis.Redis.from_url(redis_url).get("hiviz:config:storage_url") is None  # not registered
-    no_redis = subprocess.run([sys.executable, "-m", "worker.workerproc", "--url", "redis://127.0.0.1:1/0"],
-                              check=False, capture_output=True, text=True, timeout=60, env=harness.env)
+    no_redis = subprocess.run([sys.executable, "-m", "worker.workerproc", "--url", "redis://:pw-s3cr3t@127.0.0.1:1/0"],
+                              check=False, capture_output=True, text=True, timeout=60,
+                              env={**harness.env, "HIVIZ_REDIS_START_WAIT": "1"})
     assert no_redis.returncode == 2 and "Traceback" not in no_redis.stderr, no_redis.stderr
-    assert "Redis at redis://127.0.0.1:1/0 is not reachable" in no_redis.stderr
+    # Without its password (it was printed with it, found by the deployment helper).
+    assert "Redis at redis://:***@127.0.0.1:1/0 is not reachable" in no_redis.stderr, no_redis.stderr
+    assert "pw-s3cr3t" not in no_redis.stderr
+
+
+def test_a_worker_started_before_redis_waits_for_it_and_then_serves(tmp_path, harness):
+    """A worker whose Redis was not up yet exited at once: on Kubernetes, where the farm's pods
+    start in any order, that was a restart loop with growing back-off on every first deploy
+    (found by the deployment helper). It now waits up to HIVIZ_REDIS_START_WAIT seconds."""
+    from worker.dispatch import Farm
+    from worker.redis_server import RedisServer, free_port
+    from worker.state import FarmState
+
+    port = free_port()
+    log = tmp_path / "early.log"
+    proc = subprocess.Popen([sys.executable, "-m", "worker.workerproc", "--url", f"redis://127.0.0.1:{port}/0",
+                             "--name", "early", "--burst"],
+                            env=harness.env, stdout=log.open("w"), stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        wait_for(lambda: "waiting up to 60 s for Redis" in log.read_text(), 60, "the worker to wait")
+        assert proc.poll() is None, log.read_text()
+        server = RedisServer(tmp_path / "late-redis", port=port).start()
+        try:
+            state = FarmState(redis.Redis.from_url(server.url))
+            spec = JobSpec(scene="office:1", frames=(0, 1), width=64, height=64, window=32)
+            job_id = Farm(server.url, harness.settings(redis_url=server.url)).submit(spec)
+            assert proc.wait(120) == 0, log.read_text()  # --burst: it served the job, then left
+            assert state.job(job_id)["state"] == "finished", log.read_text()
+        finally:
+            server.stop()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
 
 
 def test_invalid_specs_are_refused_before_anything_is_queued(redis_url):
