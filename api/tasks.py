@@ -61,6 +61,12 @@ def ingest_scene(*, sha: str, suffix: str, storage_url: str, storage_options: di
     records = _records()
     job = get_current_job()
     rq_id = job.id if job is not None else None
+    # The worker's own options (credentials are not sent through Redis); an ingest queued by an
+    # API from before that change may still carry them.
+    if storage_options is None:
+        from worker.settings import get_settings
+
+        storage_options = get_settings().storage_options
     storage = Storage(storage_url, storage_options)
     # A private folder: a single-file bundle's references resolve inside its own folder only,
     # so it must not sit beside other people's uploads.

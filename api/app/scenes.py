@@ -135,8 +135,9 @@ def enqueue_ingest(ctx: Context, sha: str, suffix: str, filename: str | None = N
         INGEST_TASK, job_id=rq_id, job_timeout=ctx.settings.ingest_timeout + 60,
         retry=Retry(max=1), result_ttl=3600, failure_ttl=24 * 3600,
         description=f"hiviz ingest {sha[:12]}",
+        # No storage options: they hold the store's credentials, and a job's arguments are kept
+        # in Redis and its AOF. The worker has its own (HIVIZ_STORAGE_OPTIONS), as for renders.
         kwargs={"sha": sha, "suffix": suffix, "storage_url": ctx.storage_url,
-                "storage_options": ctx.farm.settings.storage_options,
                 "timeout": ctx.settings.ingest_timeout, "filename": filename})
 
 

@@ -371,3 +371,33 @@ def test_a_scene_deleted_while_its_ingest_waits_can_be_uploaded_again(redis_serv
     mended = upload("carol")
     SimpleWorker([INGEST_QUEUE], connection=ctx.rq).work(burst=True)
     assert scene_out(ctx, mended).state == "ready"
+
+
+def test_an_ingest_task_carries_no_storage_credentials(redis_server, tmp_path):
+    """The API put its storage options (an S3 key and secret) into every ingest task's
+    arguments, which RQ keeps in Redis and its AOF for a day (found by the deployment helper).
+    The worker reads its own options, as it does for renders."""
+    import hashlib
+
+    from rq import SimpleWorker
+    from rq.job import Job
+
+    from api.app.context import Context
+    from api.app.scenes import INGEST_QUEUE, add_upload, scene_out
+    from api.app.settings import ApiSettings
+    from api.app.uploads import Upload
+
+    ctx = Context(ApiSettings(redis_url=redis_server.url.rsplit("/", 1)[0] + "/4",
+                              storage_url=(tmp_path / "storage").as_uri(),
+                              storage_options={"auto_mkdir": True, "x_marks": "s3cr3t-key"}))
+    ctx.r.flushdb()
+    data = bundles.cube_glb(size=1.3)
+    sha = hashlib.sha256(data).hexdigest()
+    path = tmp_path / "cube.glb"
+    path.write_bytes(data)
+    scene, _ = add_upload(ctx, "t", Upload(path, "cube.glb", ".glb", sha, len(data)))
+    job = Job.fetch(ctx.records.blob(sha)["rq_id"], connection=ctx.rq)
+    assert "storage_options" not in job.kwargs
+    assert not [k for k in ctx.r.keys("*") if b"s3cr3t-key" in (ctx.r.dump(k) or b"")]
+    SimpleWorker([INGEST_QUEUE], connection=ctx.rq).work(burst=True)
+    assert scene_out(ctx, scene).state == "ready"
