@@ -63,6 +63,11 @@ class Farm:
         limits = [int(w["task_memory_mb"]) for w in live.values() if w.get("task_memory_mb")]
         return (min(limits) if limits else self.settings.task_memory_mb) * 2**20
 
+    def planned_workers(self, live: dict[str, dict]) -> int:
+        """How many workers a job's `auto` windows are cut for: the `live` ones, or the
+        autoscaler's ceiling (HIVIZ_PLAN_WORKERS) when that is more."""
+        return max(1, len(live), self.settings.plan_workers)
+
     # -- submit ----------------------------------------------------------------------------
     def submit(self, spec: JobSpec, *, job_id: str | None = None, tenant: str = "",
                workers: int | None = None) -> str:
@@ -70,7 +75,7 @@ class Farm:
         job_id = job_id or uuid.uuid4().hex
         live = self.state.live_workers()
         if workers is None:
-            workers = max(1, len(live))
+            workers = self.planned_workers(live)
         plan = plan_job(spec, workers=workers, memory_bytes=self.task_memory_bytes(live))
         store = self.store(job_id)
         queue = QUEUES[spec.priority]

@@ -41,6 +41,10 @@ class FarmSettings(BaseSettings):
     # Per-task caps enforced by the worker on its work horse.
     task_timeout: int = Field(default=1800, description="wall-clock seconds per task")
     task_memory_mb: int = Field(default=4096, description="private memory per work horse, MiB")
+    plan_workers: int = Field(
+        default=0, ge=0, description="workers a submit cuts `auto` windows for, at least (the live "
+        "ones if more): under an autoscaler its ceiling, or a job sent to an idle farm is cut "
+        "for the one worker that is up and cannot use the ones that scale in")
     redis_start_wait: float = Field(
         default=60.0, ge=0, description="seconds a starting worker waits for an unreachable Redis "
         "(a farm's pods start in any order) before it gives up")

@@ -102,7 +102,7 @@ def check_size(ctx: Context, spec: JobSpec) -> None:
     chunks = -(-frames // spec.chunk)  # in integers: no float to overflow
     live = ctx.live_workers()
     try:  # as the farm's plan will (worker/planner.py), without planning a million frames
-        size = window_size(spec, chunks, max(1, len(live)), ctx.farm.task_memory_bytes(live))
+        size = window_size(spec, chunks, ctx.farm.planned_workers(live), ctx.farm.task_memory_bytes(live))
     except DoesNotFit as exc:
         raise _invalid(exc.field, str(exc)) from None
     # Every task the farm records at submit, in one transaction: a render task per window and

@@ -204,9 +204,15 @@ def test_autoscaling_counts_queued_and_running_tasks(k8s_base):
         Queue(name, connection=redis.Redis()).key for name in ALL_QUEUES
     }
     env_names = set(env_of(container(worker, scaled.scaleTargetRef.envSourceContainerName)))
+    namespace = worker["metadata"]["namespace"]  # kustomization.yaml's
     for t in by_type["redis"]:
         assert t.metadata["passwordFromEnv"] in env_names
-        assert t.metadata["address"].split(".")[0] == "hiviz-redis"
+        # KEDA's operator runs in a namespace of its own: the addresses name the farm's.
+        assert t.metadata["address"] == f"hiviz-redis.{namespace}.svc:6379"
+    assert outstanding["url"] == f"http://hiviz-api.{namespace}.svc:8000/metrics"
+    # Jobs are cut for the workers the autoscaler may add, not only the one up when they come.
+    api = one(k8s_base, "Deployment", "hiviz-api")
+    assert int(container_env(k8s_base, api, "api")["HIVIZ_PLAN_WORKERS"]) == scaled.maxReplicaCount
 
 
 def test_disruption_budgets_and_network_policy_select_real_pods(k8s_base):

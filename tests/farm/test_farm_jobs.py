@@ -359,6 +359,23 @@ def test_a_worker_started_before_redis_waits_for_it_and_then_serves(tmp_path, ha
             proc.kill()
 
 
+def test_an_idle_autoscaled_farm_cuts_auto_windows_for_the_workers_it_will_have(harness):
+    """A job sent to a farm with one worker up was cut for that one worker (4 tasks a worker),
+    so the workers an autoscaler then added had nothing to take: a 1920 x 1080 shot of 48
+    frames made 6 tasks for a farm that scales to 32 (found by the deployment helper).
+    HIVIZ_PLAN_WORKERS, the autoscaler's ceiling, is the least a job is cut for."""
+    from worker.state import FarmState
+
+    spec = JobSpec(scene="office:1", frames=(0, 47), width=1920, height=1080, chunk=8)
+    alone = harness.farm().submit(spec)
+    scaled = harness.farm(plan_workers=32).submit(spec)
+    state = FarmState(redis.Redis.from_url(harness.redis_url))
+    tasks = {job: len([t for t in state.tasks(job) if t.startswith("r")]) for job in (alone, scaled)}
+    assert tasks[alone] < 32 <= 4 * 32 <= tasks[scaled], tasks
+    for job in (alone, scaled):
+        harness.farm().cancel(job)
+
+
 def test_invalid_specs_are_refused_before_anything_is_queued(redis_url):
     from pydantic import ValidationError
 

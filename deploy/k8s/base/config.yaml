@@ -12,3 +12,7 @@ data:
   # Per-task memory cap of a work horse, under the worker container's memory limit, so a task
   # past it fails with that reason instead of the kernel killing the whole worker.
   HIVIZ_TASK_MEMORY_MB: "2048"
+  # `auto` windows are cut for at least this many workers: the autoscaler's ceiling
+  # (worker-autoscaling.yaml, maxReplicaCount). Cut for the one worker up when a job arrives,
+  # a job would make too few tasks for the workers that scale in to share.
+  HIVIZ_PLAN_WORKERS: "32"
