@@ -220,6 +220,10 @@ class FarmWorker(Worker):
         from worker import tasks
 
         signal.signal(signal.SIGUSR1, lambda *_: tasks.STOP_REQUESTED.set())
+        if self._stop_requested:
+            # SIGTERM came before the fork, while the worker loaded the task's scene (rq raised
+            # StopRequested into _warm_scene, which went on): hand the task back before a frame.
+            tasks.STOP_REQUESTED.set()
         super().main_work_horse(job, queue)
 
     def maintain_heartbeats(self, job, execution):

@@ -137,6 +137,31 @@ def test_sigterm_hands_the_task_back_and_the_worker_exits(harness, tmp_path):
     assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
 
 
+def test_sigterm_while_the_worker_loads_the_tasks_scene_hands_the_task_back(harness, tmp_path):
+    """A SIGTERM while the worker loaded a task's scene, before it forked the work horse, was
+    lost (rq raised it into the scene's preload, which went on): the horse rendered the whole
+    chunk, past a compose stop_grace_period (found by the deployment helper). The flat office
+    takes seconds to build, time enough to be caught loading."""
+    import json
+
+    spec = JobSpec(scene="office-flat:3", frames=(0, 3), width=64, height=64, window=64, chunk=4)
+    leaving = harness.start_worker()
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    job_id = farm.submit(spec)
+    wait_for(lambda: f"hiviz {job_id} r0000-0000" in leaving.log.read_text(), 60, "the task taken",
+             harness, interval=0.01)
+    leaving.proc.send_signal(signal.SIGTERM)
+    assert leaving.proc.wait(60) == 0
+    state = farm.state
+    assert not state.frames_stored(job_id, 0), "the leaving worker rendered its task"
+    assert state.task(job_id, "r0000-0000")["state"] == "queued"
+    staying = harness.start_worker()
+    assert wait_job(state, job_id, 120, harness) == "finished"
+    windows = json.loads((job_dir(harness, job_id) / "windows.json").read_text())
+    assert {w["worker"] for w in windows["windows"]} == {staying.name}, windows
+
+
 def test_a_frame_redis_forgot_assembling_is_not_assembled_again_from_dropped_parts(harness, tmp_path):
     """Redis can lose its last second of writes (appendfsync everysec and a crash, or a lagging
     replica): here, that frame 0 was assembled. Its files are stored, its timing file last, and
