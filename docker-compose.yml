@@ -7,9 +7,10 @@
 # Configuration is only through HIVIZ_* variables (pydantic-settings in the containers), taken
 # from the shell or an .env file next to this one; README.md ("Running a farm", "Settings") says
 # what each does.
-# A variable listed without a value is passed through when set and otherwise left to the farm's
-# default. No secret has a default: S3 credentials come only from HIVIZ_STORAGE_OPTIONS, and
-# MinIO's root login only from MINIO_ROOT_USER / MINIO_ROOT_PASSWORD (MinIO refuses to start
+# Every setting is listed (tests/deploy checks it): one without a value is passed through when
+# set and otherwise left to the farm's default. (HIVIZ_HOST, _PORT and _NO_AUTH are not: the API
+# image binds 0.0.0.0:8000, and single-user mode is for loopback only.) No secret has a default:
+# S3 credentials come only from HIVIZ_STORAGE_OPTIONS, and MinIO's root login only from MINIO_ROOT_USER / MINIO_ROOT_PASSWORD (MinIO refuses to start
 # without them). Redis has no published port: only the farm's own containers reach it.
 
 x-hiviz-env: &hiviz-env
@@ -17,10 +18,43 @@ x-hiviz-env: &hiviz-env
   HIVIZ_STORAGE_URL: ${HIVIZ_STORAGE_URL:-file:///data}
   HIVIZ_STORAGE_OPTIONS:
   HIVIZ_CACHE_DIR: /cache
-  HIVIZ_TASK_TIMEOUT:
-  HIVIZ_TASK_MEMORY_MB:
-  HIVIZ_MAX_ATTEMPTS:
+  HIVIZ_HEARTBEAT_INTERVAL:
   HIVIZ_HEARTBEAT_TTL:
+  HIVIZ_REAPER_INTERVAL:
+  HIVIZ_RECONCILE_INTERVAL:
+  HIVIZ_HORSE_NICE:
+  HIVIZ_TASK_TIMEOUT:
+  # Under the worker's memory limit (3g, below) with room for the worker itself, so a task
+  # past it fails with that reason instead of the kernel killing the whole container.
+  HIVIZ_TASK_MEMORY_MB: ${HIVIZ_TASK_MEMORY_MB:-2048}
+  HIVIZ_PLAN_WORKERS:
+  HIVIZ_REDIS_START_WAIT:
+  HIVIZ_MAX_ATTEMPTS:
+  HIVIZ_RETRY_BACKOFF:
+  HIVIZ_WORKER_FAILURE_LIMIT:
+  HIVIZ_MAX_UPLOAD_BYTES:
+  HIVIZ_MAX_JSON_BYTES:
+  HIVIZ_TENANT_MAX_INFLIGHT:
+  HIVIZ_CORS_ORIGINS:
+  HIVIZ_MAX_TASKS_PER_JOB:
+  HIVIZ_INGEST_TIMEOUT:
+  HIVIZ_IDEMPOTENCY_TTL:
+  HIVIZ_SSE_POLL_MS:
+  HIVIZ_MAX_STREAMS_PER_TENANT:
+  HIVIZ_MAX_STREAMS:
+  HIVIZ_REQUEST_HEAD_TIMEOUT:
+  HIVIZ_INGEST_MAX_BUNDLE_BYTES:
+  HIVIZ_INGEST_MAX_ZIP_ENTRIES:
+  HIVIZ_INGEST_MAX_ZIP_RATIO:
+  HIVIZ_INGEST_MAX_TRIANGLES:
+  HIVIZ_INGEST_MAX_PROTOTYPE_TRIANGLES:
+  HIVIZ_INGEST_MAX_INSTANCES:
+  HIVIZ_INGEST_MAX_PROTOTYPES:
+  HIVIZ_INGEST_MAX_NODE_DEPTH:
+  HIVIZ_INGEST_MAX_DATA_URI_BYTES:
+  HIVIZ_INGEST_MAX_CAMERA_FRAMES:
+  HIVIZ_INGEST_MEMORY_BYTES:
+  HIVIZ_INGEST_TIME_SECONDS:
 
 x-hiviz-build: &hiviz-build
   context: .
@@ -97,8 +131,10 @@ services:
     init: true
     # SIGTERM is the worker's warm shutdown: it takes no new task and hands the current one back
     # at its next frame boundary (rendered frames are kept), then exits.
+    # The grace period is above the longest task (HIVIZ_TASK_TIMEOUT, 1800 s), as on Kubernetes, so
+    # a stop never kills a render; it usually takes seconds (the next frame boundary).
     stop_signal: SIGTERM
-    stop_grace_period: 2m
+    stop_grace_period: 31m
     restart: unless-stopped
     deploy:
       resources:

@@ -64,9 +64,10 @@ def kustomize(path: Path) -> list[dict]:
 
 def settings_env_names() -> set[str]:
     """Every HIVIZ_* variable some settings model of the project reads."""
+    from renderer.ingest.limits import IngestLimits
     from worker.settings import FarmSettings
 
-    models = [FarmSettings]
+    models = [FarmSettings, IngestLimits]
     try:
         from api.app.settings import ApiSettings
     except ImportError:  # the API is optional for the farm's own images

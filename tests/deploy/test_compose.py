@@ -96,6 +96,26 @@ def test_env_names_are_settings_fields_and_values_parse(compose_default, hiviz_e
     assert interpolated <= hiviz_env_names
 
 
+def test_every_setting_reaches_the_farm_containers_and_the_memory_cap_fits(compose_default, hiviz_env_names):
+    """Only 8 settings were listed, so the rest (HIVIZ_RETRY_BACKOFF, which must match on the API
+    and the workers; HIVIZ_MAX_UPLOAD_BYTES; ...) set in the shell or .env reached no container,
+    and the work horse's memory cap was left at its 4096 MiB default in a 3g container, so jobs
+    the workers could not hold were accepted (found by the deployment helper)."""
+    not_for_containers = {"HIVIZ_HOST", "HIVIZ_PORT", "HIVIZ_NO_AUTH"}
+    for name in ("api", "worker"):
+        env = compose_default["services"][name]["environment"]
+        assert set(env) >= hiviz_env_names - not_for_containers, name
+        assert not set(env) & not_for_containers
+    worker = compose_default["services"]["worker"]
+    cap = settings_from_env(worker["environment"]).task_memory_mb * 2**20
+    limit = int(worker["deploy"]["resources"]["limits"]["memory"])
+    assert cap + 512 * 2**20 <= limit, (cap, limit)  # room for the worker beside its horse
+    # The grace period outlasts the longest task: a stop hands the task back, it never kills it.
+    grace = worker["stop_grace_period"]
+    seconds = sum(int(n) * {"h": 3600, "m": 60, "s": 1}[u] for n, u in re.findall(r"(\d+)([hms])", grace))
+    assert seconds > settings_from_env(worker["environment"]).task_timeout, grace
+
+
 def test_settings_from_the_shell_reach_every_farm_container():
     options = '{"client_kwargs": {"endpoint_url": "http://minio:9000"}, "key": "k", "secret": "s"}'
     config = compose_config(
