@@ -240,3 +240,48 @@ def test_s3_overlay_drops_the_shared_volume(k8s_s3):
         assert ref["name"] == "hiviz-s3"
         volumes = {v["name"]: v for v in pod_spec(doc)["volumes"]}
         assert "persistentVolumeClaim" not in volumes["results"]
+
+
+def test_every_reference_between_the_manifests_resolves(k8s_base, k8s_s3):
+    """A probe on a port the container does not open, a Service to a port no pod has, a Redis
+    URL or a claim naming nothing, an image no build makes, a pod with the cluster's API token,
+    a TLS ingress's scheme dropped: each passed the earlier checks (found by the deployment
+    helper, who mutated the manifests one way at a time)."""
+    from tests.deploy.test_dockerfile import stages
+
+    targets = set(stages())  # the Dockerfile's build targets: images are named hiviz-<target>
+    for docs in (k8s_base, k8s_s3):
+        claims = {d["metadata"]["name"] for d in by_kind(docs, "PersistentVolumeClaim")}
+        services = {d["metadata"]["name"]: d for d in by_kind(docs, "Service")}
+        for doc in by_kind(docs, "Deployment") + by_kind(docs, "StatefulSet"):
+            spec, labels = pod_spec(doc), doc["spec"]["template"]["metadata"]["labels"]
+            assert spec["automountServiceAccountToken"] is False, doc["metadata"]["name"]
+            templates = {t["metadata"]["name"] for t in doc["spec"].get("volumeClaimTemplates", [])}
+            for v in spec.get("volumes", []):
+                if "persistentVolumeClaim" in v:
+                    assert v["persistentVolumeClaim"]["claimName"] in claims, v
+            for c in spec["containers"]:
+                ports = {p.get("name") for p in c.get("ports", [])} | {p["containerPort"] for p in c.get("ports", [])}
+                for probe in ("readinessProbe", "livenessProbe", "startupProbe"):
+                    if probe in c:
+                        check = c[probe].get("httpGet") or c[probe].get("tcpSocket")
+                        if check:
+                            assert check["port"] in ports, (doc["metadata"]["name"], probe, check["port"])
+                mounts = {m["name"] for m in c.get("volumeMounts", [])}
+                assert mounts <= {v["name"] for v in spec.get("volumes", [])} | templates, c["name"]
+                image = c["image"].rsplit(":", 1)[0]
+                if image.startswith("hiviz-"):
+                    assert image.removeprefix("hiviz-") in targets, c["image"]
+                for s in services.values():
+                    if s["spec"].get("selector", {}).items() <= labels.items():
+                        for p in s["spec"]["ports"]:
+                            assert p.get("targetPort", p["port"]) in ports, (s["metadata"]["name"], p)
+                url = container_env(docs, doc, c["name"]).get("HIVIZ_REDIS_URL")
+                if url:
+                    host, port = re.fullmatch(r"redis://:\$\(\w+\)@([\w.-]+):(\d+)/\d+", url).groups()
+                    redis_svc = services[host.split(".")[0]]
+                    redis_sts = one(docs, "StatefulSet", "hiviz-redis")
+                    assert redis_svc["spec"]["selector"].items() <= redis_sts["spec"]["template"]["metadata"]["labels"].items()
+                    assert int(port) in {p["port"] for p in redis_svc["spec"]["ports"]}
+        api = container(one(docs, "Deployment", "hiviz-api"), "api")
+        assert env_of(api)["FORWARDED_ALLOW_IPS"]["value"], "the ingress's X-Forwarded-Proto is dropped"

@@ -33,6 +33,8 @@ spec:
       labels:
         app.kubernetes.io/name: hiviz-api
     spec:
+      # The farm never talks to the Kubernetes API: no service-account token in its pods.
+      automountServiceAccountToken: false
       securityContext:
         runAsNonRoot: true
         runAsUser: 10001
@@ -55,6 +57,12 @@ spec:
                   key: password
             - name: HIVIZ_REDIS_URL
               value: redis://:$(REDIS_PASSWORD)@hiviz-redis:6379/0
+            # The image runs uvicorn with --proxy-headers, which trusts X-Forwarded-Proto only
+            # from these addresses (loopback by default). Behind a TLS ingress the scheme must
+            # come through, or the dashboard's login cookie is not marked Secure. The Service is
+            # cluster-internal: narrow this to the ingress's pod range if other pods are not trusted.
+            - name: FORWARDED_ALLOW_IPS
+              value: "*"
           ports:
             - name: http
               containerPort: 8000

@@ -34,6 +34,8 @@ spec:
       labels:
         app.kubernetes.io/name: hiviz-redis
     spec:
+      # The farm never talks to the Kubernetes API: no service-account token in its pods.
+      automountServiceAccountToken: false
       securityContext:
         runAsNonRoot: true
         runAsUser: 999

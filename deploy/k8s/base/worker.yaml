@@ -21,6 +21,8 @@ spec:
       labels:
         app.kubernetes.io/name: hiviz-worker
     spec:
+      # The farm never talks to the Kubernetes API: no service-account token in its pods.
+      automountServiceAccountToken: false
       securityContext:
         runAsNonRoot: true
         runAsUser: 10001
