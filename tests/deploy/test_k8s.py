@@ -285,3 +285,18 @@ def test_every_reference_between_the_manifests_resolves(k8s_base, k8s_s3):
                     assert int(port) in {p["port"] for p in redis_svc["spec"]["ports"]}
         api = container(one(docs, "Deployment", "hiviz-api"), "api")
         assert env_of(api)["FORWARDED_ALLOW_IPS"]["value"], "the ingress's X-Forwarded-Proto is dropped"
+
+
+def test_readme_builds_the_images_the_kustomization_deploys():
+    """README's Kubernetes steps applied manifests naming hiviz-api:0.1.0, an image no step
+    built or pushed (found by the deployment helper)."""
+    import yaml
+
+    from tests.deploy.conftest import ROOT
+
+    readme = (ROOT / "README.md").read_text()
+    images = yaml.safe_load((K8S / "base" / "kustomization.yaml").read_text())["images"]
+    for image in images:
+        target, name, tag = image["name"].removeprefix("hiviz-"), image["name"], image["newTag"]
+        assert re.search(rf"--target {target} +-t \S+/{name}:{re.escape(tag)} ", readme), image
+        assert re.search(rf"docker push \S+/{name}:{re.escape(tag)}\b", readme), image
