@@ -159,6 +159,8 @@ def test_workers_outlive_their_longest_task(k8s_base):
     limit = container(worker, "worker")["resources"]["limits"]["memory"]
     limit_mib = int(re.fullmatch(r"(\d+)Gi", limit)[1]) * 1024
     assert settings.task_memory_mb + 512 <= limit_mib
+    # and a node is not promised less than its workers may take (the planner fills every cap).
+    assert container(worker, "worker")["resources"]["requests"]["memory"] == limit
 
 
 def test_env_names_are_settings_fields(k8s_base, k8s_s3, hiviz_env_names):

@@ -65,10 +65,12 @@ spec:
                 command: ["/bin/sh", "-c", "kill -TERM 1; while kill -0 1 2>/dev/null; do sleep 1; done"]
           resources:
             # Sized in README.md ("Sizing workers"): one worker process plus one work horse, a 512x512
-            # frame in 64-pixel windows of a ~10 MB scene pack, with room for larger scenes.
+            # frame in 64-pixel windows of a ~10 MB scene pack, with room for larger scenes. The
+            # request is the limit: a node is never promised more memory than its workers may use
+            # (the planner admits jobs that fill HIVIZ_TASK_MEMORY_MB on every worker at once).
             requests:
               cpu: "1"
-              memory: 1536Mi
+              memory: 3Gi
             limits:
               cpu: "2"
               memory: 3Gi
