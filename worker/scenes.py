@@ -13,6 +13,7 @@ import fcntl
 import hashlib
 import os
 import threading
+import time
 import uuid
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -129,6 +130,7 @@ def _cached_pack(cache_dir: str | os.PathLike, name: str, make) -> Path:
     cache.mkdir(parents=True, exist_ok=True)
     target = cache / f"{name}.hvpack"
     if target.exists():
+        _mark_used(target)
         return target
     with open(cache / f"{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -139,4 +141,50 @@ def _cached_pack(cache_dir: str | os.PathLike, name: str, make) -> Path:
                 os.replace(tmp, target)
             finally:
                 tmp.unlink(missing_ok=True)
+            evict_packs(cache, keep=target)
     return target
+
+
+# A pack used this recently is never evicted: a worker of the host may be about to open it.
+EVICT_IDLE_S = 600
+
+
+def _mark_used(pack: Path) -> None:
+    """A pack's mtime is its last use (eviction deletes the least recently used first)."""
+    try:
+        os.utime(pack)
+    except OSError:  # a read-only cache: eviction is then not ours to do either
+        pass
+
+
+def evict_packs(cache: Path, keep: Path, limit: int | None = None) -> list[Path]:
+    """Keep the host's pack cache under `limit` bytes (HIVIZ_CACHE_MAX_BYTES): delete the packs
+    used least recently, never `keep` nor one used in the last EVICT_IDLE_S seconds (the cache
+    then stays over its limit until they go idle). A process that still maps a deleted pack
+    keeps reading it: the file lives until it is unmapped. Returns the packs deleted."""
+    if limit is None:
+        from worker.settings import get_settings
+
+        limit = get_settings().cache_max_bytes
+    if not limit:
+        return []
+    packs = []
+    for path in cache.glob("*.hvpack"):
+        if path.name.startswith("."):  # one being written
+            continue
+        try:
+            st = path.stat()
+        except FileNotFoundError:  # evicted by another worker meanwhile
+            continue
+        packs.append((st.st_mtime, st.st_size, path))
+    total = sum(size for _, size, _ in packs)
+    deleted, now = [], time.time()
+    for mtime, size, path in sorted(packs):
+        if total <= limit:
+            break
+        if path == keep or now - mtime < EVICT_IDLE_S:
+            continue
+        path.unlink(missing_ok=True)
+        total -= size
+        deleted.append(path)
+    return deleted

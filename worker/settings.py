@@ -29,6 +29,9 @@ class FarmSettings(BaseSettings):
         default_factory=dict, description="fsspec options as JSON, e.g. {\"endpoint_url\": ...}")
     cache_dir: str = Field(
         default_factory=_default_cache, description="per-host cache of scene packs")
+    cache_max_bytes: int = Field(
+        default=20 << 30, ge=0, description="size the host's pack cache is kept under, by deleting "
+        "the packs used least recently (none used in the last 10 minutes); 0: no limit")
     # Reliability timings. A dead worker's lease runs out after heartbeat_ttl; the reaper, run by
     # every live worker every reaper_interval, re-enqueues its task: worst case ttl + interval.
     heartbeat_interval: float = 2.0

@@ -159,6 +159,11 @@ def test_workers_outlive_their_longest_task(k8s_base):
     limit = container(worker, "worker")["resources"]["limits"]["memory"]
     limit_mib = int(re.fullmatch(r"(\d+)Gi", limit)[1]) * 1024
     assert settings.task_memory_mb + 512 <= limit_mib
+    # The pack cache stays under its volume's size (past it the kubelet evicts the pod).
+    volumes = {v["name"]: v for v in pod_spec(worker)["volumes"]}
+    mount = next(m for m in container(worker, "worker")["volumeMounts"] if m["mountPath"] == settings.cache_dir)
+    size_gib = int(re.fullmatch(r"(\d+)Gi", volumes[mount["name"]]["emptyDir"]["sizeLimit"])[1])
+    assert 0 < settings.cache_max_bytes <= (size_gib - 2) * 2**30
     # and a node is not promised less than its workers may take (the planner fills every cap).
     assert container(worker, "worker")["resources"]["requests"]["memory"] == limit
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 from renderer.camera_path import camera_of
 from renderer.outputs import FrameImages, write_outputs
 from renderer.render import render_frame
@@ -52,3 +54,42 @@ def test_a_builtin_pack_is_rebuilt_for_another_core_structure_recipe(tmp_path, m
     monkeypatch.setattr(_core, "TILING_STRUCTURES_VERSION", _core.TILING_STRUCTURES_VERSION + 1, raising=True)
     other = builtin_pack("office:1", tmp_path)
     assert other != first and other.exists() and first.exists()
+
+
+def test_the_hosts_pack_cache_stays_under_its_limit_without_deleting_packs_in_use(tmp_path, monkeypatch):
+    """The pack cache never deleted anything: a long-lived worker fetching one pack per job
+    filled its volume and was evicted (a 20 GiB emptyDir on Kubernetes; found by the deployment
+    helper). Past HIVIZ_CACHE_MAX_BYTES the packs used least recently go, but none used in the
+    last minutes (a worker may be opening it), and a mapped pack stays readable once deleted."""
+    import os
+    import time
+
+    from renderer.pack import open_pack
+    from worker.scenes import builtin_pack, fetch_pack
+    from worker.settings import get_settings
+    from worker.storage import Storage
+
+    # An object store (fsspec's memory one): its packs are fetched into the cache, as from S3.
+    storage = Storage(f"memory://cache-test-{tmp_path.name}", None)
+    builtin_pack_path = builtin_pack("office:1", tmp_path / "build")
+    size = builtin_pack_path.stat().st_size
+    for name in ("a", "b", "c"):
+        storage.put_file(builtin_pack_path, f"scenes/{name}.hvpack")
+    monkeypatch.setenv("HIVIZ_CACHE_MAX_BYTES", str(int(2.5 * size)))
+    get_settings.cache_clear()
+    cache = tmp_path / "cache"
+    try:
+        a = fetch_pack("scenes/a.hvpack", storage, cache)
+        mapped, _ = open_pack(a)  # a worker renders from it
+        b = fetch_pack("scenes/b.hvpack", storage, cache)
+        hour_ago = time.time() - 3600
+        os.utime(a, (hour_ago, hour_ago))
+        c = fetch_pack("scenes/c.hvpack", storage, cache)
+        assert not a.exists() and b.exists() and c.exists()  # a: idle for an hour, the oldest
+        assert np.isfinite(mapped.prototypes[0].positions).all()  # still readable through its mapping
+        # Recently used packs stay, over the limit, until they go idle.
+        d = fetch_pack("scenes/a.hvpack", storage, cache)
+        assert b.exists() and c.exists() and d.exists()
+        assert fetch_pack("scenes/b.hvpack", storage, cache) == b  # a hit marks it used
+    finally:
+        get_settings.cache_clear()

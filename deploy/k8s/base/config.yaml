@@ -7,6 +7,9 @@ metadata:
 data:
   HIVIZ_STORAGE_URL: file:///data
   HIVIZ_CACHE_DIR: /cache
+  # Under the worker's cache volume (an emptyDir of 20Gi, worker.yaml): past its sizeLimit the
+  # kubelet evicts the pod. 16 GiB, with room for the pack being fetched.
+  HIVIZ_CACHE_MAX_BYTES: "17179869184"
   # The longest a task may run; the worker Deployment's terminationGracePeriodSeconds is above it.
   HIVIZ_TASK_TIMEOUT: "1800"
   # Per-task memory cap of a work horse, under the worker container's memory limit, so a task
