@@ -14,8 +14,8 @@ spec:
     # The Redis triggers read REDIS_PASSWORD from this container's environment.
     envSourceContainerName: worker
   pollingInterval: 10
-  # A worker keeps its scene-pack cache warm between jobs; wait before giving it up.
-  cooldownPeriod: 300
+  # (cooldownPeriod only delays a scale to zero, which minReplicaCount 1 rules out; scale-down
+  # waits are the HPA's stabilization window below.)
   # One warm worker: it also runs the farm's heartbeat reaper and reconciler.
   minReplicaCount: 1
   maxReplicaCount: 32
