@@ -30,7 +30,7 @@ import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import fsspec
 import numpy as np
@@ -153,6 +153,31 @@ class Storage:
         with self._removed_on_failure(tmp):
             shutil.copyfile(local_path, tmp)
             return self._publish(tmp, final, once)
+
+    @contextlib.contextmanager
+    def open_write(self, rel: str) -> Iterator[BinaryIO]:
+        """A file written in pieces that appears at `rel` only whole: on a local store under a
+        temporary name, renamed into place; on an object store as an upload in parts that is
+        completed only when the writer finished, and aborted otherwise. Nothing is staged on
+        local disk, however large the file."""
+        final = self.path(rel)
+        if self.local:
+            parent = final.rsplit("/", 1)[0]
+            self.fs.makedirs(parent, exist_ok=True)
+            tmp = f"{parent}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[-1]}"
+            with self._removed_on_failure(tmp):
+                with open(tmp, "wb") as f:
+                    yield f
+                os.replace(tmp, final)
+            return
+        f = self.fs.open(final, "wb", autocommit=False)
+        try:
+            yield f
+            f.close()
+            f.commit()
+        except BaseException:
+            f.discard()
+            raise
 
     @staticmethod
     @contextlib.contextmanager
@@ -280,18 +305,17 @@ class JobStore:
 
     # -- job files -------------------------------------------------------------------------
     def write_archive(self) -> None:
-        """`archive.zip` of every result (not parts or scratch), built locally then published
-        (renamed into place on a local store, not copied). Members compressed already (EXR,
-        PNG, zips) are stored, the rest (JSON, HTML) deflated."""
-        with self.storage.staging_dir() as tmp:
-            zpath = tmp / "archive.zip"
-            with zipfile.ZipFile(zpath, "w", zipfile.ZIP_DEFLATED) as zf:
-                for rel in self.storage.list():
-                    top = rel.split("/", 1)[0]
-                    if top in ("parts", ".staging") or rel == "archive.zip" or "/.tmp-" in f"/{rel}":
-                        continue
-                    packed = zipfile.ZIP_STORED if rel.endswith(COMPRESSED_SUFFIXES) else None
-                    # Whole reads: ZipFile.write streams in 8 KiB pieces, twice the CPU here.
-                    zf.writestr(rel, self.storage.read_bytes(rel), compress_type=packed)
-            self.storage.publish_tree(tmp)
-        self.storage.drop_staging()  # the job's last staging: its scratch folder goes with it
+        """`archive.zip` of every result (not parts or scratch), written straight to its place
+        (Storage.open_write: whole or not at all, with no local copy, which on an object store
+        had to fit the worker's scratch disk). Members compressed already (EXR, PNG, zips) are
+        stored, the rest (JSON, HTML) deflated."""
+        with (self.storage.open_write("archive.zip") as out,
+              zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zf):
+            for rel in self.storage.list():
+                top = rel.split("/", 1)[0]
+                if top in ("parts", ".staging") or rel == "archive.zip" or "/.tmp-" in f"/{rel}":
+                    continue
+                packed = zipfile.ZIP_STORED if rel.endswith(COMPRESSED_SUFFIXES) else None
+                # Whole reads: ZipFile.write streams in 8 KiB pieces, twice the CPU here.
+                zf.writestr(rel, self.storage.read_bytes(rel), compress_type=packed)
+        self.storage.drop_staging()  # the job's last result: the scratch folder goes

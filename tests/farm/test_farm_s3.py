@@ -76,3 +76,38 @@ def test_job_on_s3_storage_equals_local_render(s3, harness, tmp_path):
     assert_same_frames(out, reference(spec.model_copy(update={"scene": str(pack)}), tmp_path), range(4))
     cache = Path(harness.env["HIVIZ_CACHE_DIR"]) / "packs"
     assert [p for p in cache.glob("*.hvpack") if not p.name.startswith("builtin-")]  # fetched once
+
+
+def test_an_archive_on_s3_is_written_with_no_local_copy_and_whole_or_not_at_all(s3, monkeypatch):
+    """On an object store the archive was built in the worker's temporary folder, then
+    uploaded: a long shot's archive (about 6 MB a 1080p frame) outgrew the worker's scratch
+    disk and the finish task failed (the pod evicted, on Kubernetes; found by the deployment
+    helper). It is now streamed as a multipart upload, completed only when whole."""
+    import io
+    import tempfile
+    import zipfile
+
+    url, options = s3
+    store = JobStore.at(url, options)
+    members = {f"frames/{i:04d}.exr": np.random.default_rng(i).bytes(3 << 20) for i in range(4)}
+    members["stats/0000.json"] = b'{"frame": 0}'
+    for rel, data in members.items():
+        store.storage.write_bytes(rel, data)
+    monkeypatch.setattr(tempfile, "tempdir", "/nonexistent-scratch")  # no local scratch at all
+    store.write_archive()
+    with zipfile.ZipFile(io.BytesIO(store.storage.read_bytes("archive.zip"))) as zf:
+        assert {n: zf.read(n) for n in zf.namelist()} == members
+    # A write that fails part-way publishes nothing: the old archive stays as it was.
+    before = store.storage.read_bytes("archive.zip")
+    real_read = store.storage.read_bytes
+
+    def failing_read(rel):
+        if rel == "frames/0003.exr":
+            raise OSError("storage went away")
+        return real_read(rel)
+
+    monkeypatch.setattr(store.storage, "read_bytes", failing_read)
+    with pytest.raises(OSError, match="went away"):
+        store.write_archive()
+    monkeypatch.undo()
+    assert store.storage.read_bytes("archive.zip") == before
