@@ -94,7 +94,10 @@ def _write_png(path: str | os.PathLike, pixels: np.ndarray, names: tuple[str, ..
             if not ok:
                 raise OSError(f"cannot write {path}: {out.geterror()}")
         finally:
-            out.close()
+            closed = out.close()  # the last rows reach the disk here, or fail to
+        if not closed:
+            raise OSError(f"cannot write {path}: {out.geterror() or 'closing the file failed'}")
+        _check_whole(temporary, path)
 
 
 def _exr_header(extra: Mapping[str, str | int | float] | None = None) -> dict:
@@ -104,8 +107,33 @@ def _exr_header(extra: Mapping[str, str | int | float] | None = None) -> dict:
 def _write_exr_parts(path: str | os.PathLike, parts: list[OpenEXR.Part]) -> None:
     """Write one EXR of one or more parts, atomically. Channel arrays must be C-contiguous: the
     binding reads them as packed rows whatever their strides."""
-    with atomic_path(path) as temporary, OpenEXR.File(parts, num_threads=EXR_THREADS) as exr:
-        exr.write(str(temporary))
+    with atomic_path(path) as temporary:
+        with OpenEXR.File(parts, num_threads=EXR_THREADS) as exr:
+            exr.write(str(temporary))
+        _check_whole(temporary, path)
+
+
+def _check_whole(temporary: Path, shown: str | os.PathLike) -> None:
+    """OSError unless every part of an image just written reads back to its last row, so that
+    a truncated file is never renamed into place. A write that runs out of disk space can fail
+    silently in the libraries: OpenEXR flushes its last buffered bytes in a destructor that
+    cannot report, and the file lost its tail (found by the reliability helper: a full disk
+    left a "finished" job with a frame whose id part was garbage). The tail is what goes
+    missing, and a scanline file ends with its last rows: reading the last row of each part
+    finds it (a PNG is decoded whole to get there)."""
+    inp = oiio.ImageInput.open(str(temporary))
+    if inp is None:
+        raise OSError(f"cannot write {shown}: what was written does not read back ({oiio.geterror()})")
+    try:
+        subimage = 0
+        while inp.seek_subimage(subimage, 0):
+            spec = inp.spec()
+            if inp.read_scanline(spec.y + spec.height - 1, spec.z, oiio.FLOAT) is None:
+                raise OSError(f"cannot write {shown}: what was written is incomplete ({inp.geterror()}); "
+                              "is the disk full?")
+            subimage += 1
+    finally:
+        inp.close()
 
 
 def _channel(array: np.ndarray, dtype) -> np.ndarray:

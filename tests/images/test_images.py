@@ -1,6 +1,7 @@
 """Image files round-trip through real files and OpenImageIO."""
 
 import os
+from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
@@ -150,3 +151,50 @@ def test_srgb8_table_matches_the_transfer_function():
     mismatches = np.count_nonzero(images.srgb8(linear) != expected)
     assert mismatches == 0
     assert images.srgb8(np.array([0.0, 1.0, 0.5], np.float32)).tolist() == [0, 255, 188]
+
+
+SHORT_WRITE = """
+import resource, signal, sys
+import numpy as np
+from renderer import images
+from tests.images.test_images import frame_arrays
+kind, target, limit = sys.argv[1], sys.argv[2], int(sys.argv[3])
+rgba, z, prim, inst = frame_arrays()
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails (EFBIG), as on a full disk
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+try:
+    if kind == "exr":
+        images.write_exr(target, rgba, z, prim, inst)
+    else:
+        images.write_png_preview(target, rgba)
+except OSError as exc:
+    print("OSError", exc)
+"""
+
+
+@pytest.mark.parametrize("kind", ["exr", "png"])
+def test_a_write_that_runs_out_of_disk_raises_and_publishes_nothing(tmp_path, kind):
+    """A full disk made the EXR writer lose the file's last buffered bytes without a word (and
+    the PNG writer report the failure only when closing, which was not checked): a truncated
+    frame was renamed into place, and the farm marked the frame done (found by the reliability
+    helper). Each process here may write files of at most `limit` bytes, a little less than the
+    image needs: the writer raises and the target is never created."""
+    import subprocess
+    import sys
+
+    whole = tmp_path / f"whole.{kind}"
+    rgba, z, prim, inst = frame_arrays()
+    if kind == "exr":
+        images.write_exr(whole, rgba, z, prim, inst)
+    else:
+        images.write_png_preview(whole, rgba)
+    size = whole.stat().st_size
+    root = Path(__file__).resolve().parents[2]
+    for short in (100, 3000, 20000):
+        target = tmp_path / f"short{short}.{kind}"
+        out = subprocess.run([sys.executable, "-c", SHORT_WRITE, kind, str(target), str(size - short)],
+                             check=False, capture_output=True, text=True, timeout=120, cwd=root)
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.startswith("OSError"), (short, out.stdout, out.stderr[-500:])
+        assert not target.exists(), short
+        assert os.listdir(tmp_path) == [whole.name]  # no temporary left either
