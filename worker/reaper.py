@@ -242,7 +242,8 @@ def _waiting_in_queue(farm: Farm, job: Job) -> bool:
 class Maintenance(threading.Thread):
     """The heartbeat / reaper / reconciler thread of one worker process."""
 
-    def __init__(self, worker_name: str, redis_url: str, current_task=lambda: None):
+    def __init__(self, worker_name: str, redis_url: str, current_task=lambda: None,
+                 queues: list[str] | None = None):
         super().__init__(name="hiviz-maintenance", daemon=True)
         self.worker_name = worker_name
         # Own connections: nothing this thread holds is touched by a forked work horse.
@@ -254,8 +255,10 @@ class Maintenance(threading.Thread):
         from renderer.render import core_build
 
         # task_memory_mb: submitters size jobs by the workers' own limit (Farm.task_memory_bytes).
+        # queues: a task is left to another worker only if that one serves the task's queue.
         self.info = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time(),
-                     "core": core_build(), "task_memory_mb": self.farm.settings.task_memory_mb}
+                     "core": core_build(), "task_memory_mb": self.farm.settings.task_memory_mb,
+                     "queues": list(queues or ALL_QUEUES)}
 
     def beat(self) -> None:
         current = self.current_task() or {}

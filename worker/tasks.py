@@ -98,13 +98,23 @@ def describe_failure(exc: BaseException, farm: Farm) -> tuple[str, bool]:
 
 
 def _may_work_on(farm: Farm, job_id: str, worker: str) -> bool:
-    """False when this worker failed this job too often and a better worker is alive."""
+    """False when this worker failed this job too often and a better worker is alive that
+    takes the job's tasks (serves its queue: a worker of the high queue only never would, and
+    the task went round this one for ever)."""
     limit = farm.settings.worker_failure_limit
     fails = farm.state.worker_failures(job_id)
     if fails.get(worker, 0) < limit:
         return True
-    others = [w for w in farm.state.live_workers() if w != worker and fails.get(w, 0) < limit]
+    others = [w for w in _takers(farm, job_id, worker) if fails.get(w, 0) < limit]
     return not others
+
+
+def _takers(farm: Farm, job_id: str, worker: str) -> dict[str, dict]:
+    """The live workers other than `worker` that take tasks from the job's queue (a heartbeat
+    without its queues, from an older worker, served them all)."""
+    queue = farm.state.r.hget(farm.state.job_key(job_id), "queue")
+    return {name: info for name, info in farm.state.live_workers().items()
+            if name != worker and (not queue or queue in info.get("queues", [queue]))}
 
 
 def _core_mismatch(farm: Farm, job_id: str, task_id: str, worker: str) -> str:
@@ -120,7 +130,7 @@ def _core_mismatch(farm: Farm, job_id: str, task_id: str, worker: str) -> str:
     pinned = farm.state.pin_core(job_id, mine)
     if pinned == mine:
         return ""
-    if any(info.get("core") == pinned for name, info in farm.state.live_workers().items() if name != worker):
+    if any(info.get("core") == pinned for info in _takers(farm, job_id, worker).values()):
         return "another worker has it"
     return (f"the job's windows so far were rendered by core build {pinned}, which no live worker "
             f"runs (this worker runs {mine}); a frame is stitched from one build only: resubmit the job")

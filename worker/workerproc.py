@@ -117,7 +117,8 @@ class FarmWorker(Worker):
     def work(self, *args, **kwargs):
         check_redis_policy(self.connection)
         url = self.settings.redis_url
-        self.maintenance = Maintenance(self.name, url, current_task=lambda: self._current)
+        self.maintenance = Maintenance(self.name, url, current_task=lambda: self._current,
+                                       queues=[q.name for q in self.queues])
         self.maintenance.beat()
         self.maintenance.start()
         try:

@@ -98,11 +98,12 @@ class FarmHarness:
 
         return Farm(self.redis_url, self.settings(**overrides))
 
-    def start_worker(self, **env) -> WorkerProc:
+    def start_worker(self, *args: str, **env) -> WorkerProc:
+        """A worker process named w1, w2, ...; `args` go to its command line (`--queues ...`)."""
         name = f"w{len(self.workers) + 1}"
         log = self.tmp / f"{name}.log"
         proc = subprocess.Popen(
-            [sys.executable, "-m", "worker.workerproc", "--url", self.redis_url, "--name", name],
+            [sys.executable, "-m", "worker.workerproc", "--url", self.redis_url, "--name", name, *args],
             env={**self.env, **env}, stdout=open(log, "w"), stderr=subprocess.STDOUT,  # noqa: SIM115
             start_new_session=True)
         worker = WorkerProc(proc, name, log)

@@ -162,6 +162,24 @@ def test_sigterm_while_the_worker_loads_the_tasks_scene_hands_the_task_back(harn
     assert {w["worker"] for w in windows["windows"]} == {staying.name}, windows
 
 
+def test_a_worker_over_its_failure_limit_still_works_when_no_other_takes_the_jobs_queue(harness, tmp_path):
+    """A worker that failed a job twice leaves its tasks to a healthier one. When the only other
+    live worker served the high queue alone, the normal job's tasks went round the first worker
+    for ever, handed back every second, and the job never moved (found by the reliability
+    helper). Workers now say their queues in their heartbeats."""
+    farm = harness.farm()
+    job_id = farm.submit(SLOW)
+    high_only = harness.start_worker("--queues", "hiviz-high")  # w1
+    harness.wait_workers_alive()
+    farm.state.r.hset(farm.state._k(job_id, "worker-fails"), "w2", 2)  # w2 failed it twice before
+    failing = harness.start_worker()  # w2: every queue
+    harness.wait_workers_alive()
+    assert wait_job(farm.state, job_id, 120, harness) == "finished", harness.logs()
+    assert "banned" not in failing.log.read_text()
+    assert high_only.proc.poll() is None
+    assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
+
+
 def test_a_frame_redis_forgot_assembling_is_not_assembled_again_from_dropped_parts(harness, tmp_path):
     """Redis can lose its last second of writes (appendfsync everysec and a crash, or a lagging
     replica): here, that frame 0 was assembled. Its files are stored, its timing file last, and
