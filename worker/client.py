@@ -11,12 +11,17 @@ import sys
 import time
 from pathlib import Path
 
+import redis
+
 from worker.dispatch import Farm
 from worker.spec import JobSpec
 from worker.state import TERMINAL
 from worker.storage import JobStore
 
 SKIP_TOP = ("parts", ".staging")  # (plan.json comes too, as a local render writes it)
+# How long following a job rides out its Redis being unreachable (a restart, a failover): the
+# job goes on meanwhile (the workers wait for Redis too), so giving up would only strand it.
+REDIS_OUTAGE_S = 120.0
 
 
 class FarmJobError(RuntimeError):
@@ -54,16 +59,27 @@ def follow(farm: Farm, job_id: str, progress: bool = True, timeout: float | None
                        TimeElapsedColumn())
         bar.start()
         task = bar.add_task(f"job {job_id[:8]} frames", total=total)
-    last_event = "0-0"
+    last_event, state, lost_since = "0-0", None, None
     try:
         while True:
-            # Block on the job's event stream rather than polling Redis in a tight loop.
-            events = farm.state.events(job_id, after=last_event, block_ms=1000)
-            if events:
-                last_event = events[-1][0]
-            state = farm.state.job_state(job_id)
-            if bar:
-                bar.update(task, completed=len(farm.state.assembled(job_id)))
+            try:
+                # Block on the job's event stream rather than polling Redis in a tight loop.
+                events = farm.state.events(job_id, after=last_event, block_ms=1000)
+                if events:
+                    last_event = events[-1][0]
+                state = farm.state.job_state(job_id)
+                if bar:
+                    bar.update(task, completed=len(farm.state.assembled(job_id)))
+                lost_since = None
+            except redis.exceptions.ConnectionError as exc:  # BusyLoadingError too: a restart
+                now = time.monotonic()
+                if lost_since is None:
+                    lost_since = now
+                    print(f"lost the farm's Redis ({exc}); waiting up to {REDIS_OUTAGE_S:.0f} s for it",
+                          file=sys.stderr, flush=True)
+                elif now - lost_since > REDIS_OUTAGE_S:
+                    raise
+                time.sleep(0.5)
             if state in TERMINAL:
                 break
             if deadline is not None and time.monotonic() > deadline:

@@ -96,11 +96,29 @@ def test_killed_work_horse_is_retried_at_once(harness, tmp_path):
     assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
 
 
-def test_redis_restart_mid_job_loses_nothing(harness, redis_server, tmp_path):
+def test_redis_restart_mid_job_loses_nothing_and_its_follower_waits(harness, redis_server, tmp_path):
+    """The job always came through; `hiviz render --farm`, which follows it in Redis, exited
+    with "Connection closed by server" and left it behind (found by the reliability helper)."""
+    import threading
+
+    from worker.client import follow
+
     _, state, job_id = start_slow_job(harness)
+    followed: dict = {}
+
+    def follow_it():
+        try:
+            followed["state"] = follow(harness.farm(), job_id, progress=False, timeout=180)
+        except Exception as exc:  # noqa: BLE001 (reported by the assertion below)
+            followed["error"] = repr(exc)
+
+    follower = threading.Thread(target=follow_it, daemon=True)
+    follower.start()
     wait_for(lambda: windows_done(state, job_id) >= 3, 60, "first windows", harness)
     redis_server.restart()  # SIGTERM: the append-only file is flushed; then read back
     assert wait_job(state, job_id, 120, harness) == "finished"
+    follower.join(60)
+    assert followed == {"state": "finished"}
     assert_same_frames(job_dir(harness, job_id), reference(SLOW, tmp_path), SLOW.frame_list())
 
 
