@@ -22,6 +22,17 @@ import httpx
 
 DEFAULT_URL = "http://127.0.0.1:8000"
 TERMINAL = ("finished", "failed", "cancelled")
+# Following a job (its event stream, its record at the end) rides out the API or its Redis
+# restarting, for this long:
+# the job goes on meanwhile, and a client that gave up would only leave it behind.
+OUTAGE_S = 120.0
+UNAVAILABLE = (502, 503, 504)  # a proxy without its API, an API without its Redis
+
+
+def _passing(exc: Exception) -> bool:
+    """Whether a failed request may be tried again: the API could not be reached or answered
+    that it cannot serve for now (not a refusal of the request)."""
+    return isinstance(exc, httpx.TransportError) or (isinstance(exc, ApiProblem) and exc.status in UNAVAILABLE)
 
 
 class ApiProblem(Exception):
@@ -70,9 +81,18 @@ class HivizClient:
             raise ApiProblem(response.status_code, problem)
         return response
 
-    def _json(self, method: str, path: str, **kwargs) -> Any:
-        response = self._check(self.http.request(method, path, **kwargs))
-        return response.json() if response.content else None
+    def _json(self, method: str, path: str, patient: bool = False, **kwargs) -> Any:
+        """The answer's JSON. `patient` (reads of a job being followed): an unreachable or
+        unavailable API is asked again for up to OUTAGE_S. A one-off command fails at once."""
+        give_up = time.monotonic() + (OUTAGE_S if patient and method == "GET" else 0.0)
+        while True:
+            try:
+                response = self._check(self.http.request(method, path, **kwargs))
+                return response.json() if response.content else None
+            except (httpx.TransportError, ApiProblem) as exc:
+                if not _passing(exc) or time.monotonic() > give_up:
+                    raise
+                time.sleep(1.0)
 
     # -- scenes ------------------------------------------------------------------------------
     def upload_scene(self, path: str | os.PathLike, wait: float = 0.0) -> dict[str, Any]:
@@ -99,8 +119,8 @@ class HivizClient:
         headers = {"Idempotency-Key": idempotency_key} if idempotency_key else {}
         return self._json("POST", "/v1/jobs", json=spec, headers=headers)
 
-    def job(self, job_id: str) -> dict[str, Any]:
-        return self._json("GET", f"/v1/jobs/{job_id}")
+    def job(self, job_id: str, patient: bool = False) -> dict[str, Any]:
+        return self._json("GET", f"/v1/jobs/{job_id}", patient=patient)
 
     def jobs(self, state: str | None = None, limit: int = 100) -> list[dict[str, Any]]:
         params = {"limit": limit, **({"state": state} if state else {})}
@@ -131,7 +151,7 @@ class HivizClient:
     def events(self, job_id: str, after: str | None = None,
                timeout: float | None = None) -> Iterator[Event]:
         """The job's events, history first, until its terminal state (reconnecting if cut)."""
-        last = after
+        last, lost_since = after, None
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             headers = {"Accept": "text/event-stream", **({"Last-Event-ID": last} if last else {})}
@@ -139,14 +159,20 @@ class HivizClient:
                 with self.http.stream("GET", f"/v1/jobs/{job_id}/events", headers=headers,
                                       timeout=httpx.Timeout(30.0, read=60.0)) as response:
                     self._check_stream(response)
+                    lost_since = None
                     for event in parse_sse(response.iter_lines()):
                         last = event.id or last
                         yield event
                         if deadline is not None and time.monotonic() > deadline:
                             raise TimeoutError(f"job {job_id} not done after {timeout} s")
                 return  # the server ends the stream after the terminal state
-            except (httpx.ReadTimeout, httpx.RemoteProtocolError, httpx.ReadError):
-                if deadline is not None and time.monotonic() > deadline:
+            except (httpx.TransportError, ApiProblem) as exc:
+                # Cut, or the API (or its Redis) restarting: reconnect from the last event seen.
+                now = time.monotonic()
+                lost_since = now if lost_since is None else lost_since
+                if not _passing(exc) or now - lost_since > OUTAGE_S:
+                    raise
+                if deadline is not None and now > deadline:
                     raise TimeoutError(f"job {job_id} not done after {timeout} s") from None
                 time.sleep(1.0)
 
@@ -161,7 +187,7 @@ class HivizClient:
         for event in self.events(job_id, timeout=timeout):
             if on_event:
                 on_event(event)
-        return self.job(job_id)
+        return self.job(job_id, patient=True)
 
     # -- results -----------------------------------------------------------------------------
     def download_file(self, job_id: str, rel: str, target: str | os.PathLike) -> Path:

@@ -286,7 +286,7 @@ def _follow(client: HivizClient, job: dict) -> dict:
                 bar.update(task, completed=len(seen))
             elif event.type == "job" and event.data.get("state") in TERMINAL:
                 break
-    return client.job(job["id"])
+    return client.job(job["id"], patient=True)
 
 
 def status(

@@ -291,14 +291,14 @@ def test_a_silent_worker_is_shown_as_such(tenant, workers, farm_env):
 
 
 @contextmanager
-def hiviz_serve(env: dict[str, str], log: Path | None = None):
+def hiviz_serve(env: dict[str, str], log: Path | None = None, port: int | None = None):
     """`hiviz serve` in a process of its own, answering on the port it yields."""
     import signal
 
     from tests.waiting import wait_for
     from worker.redis_server import free_port
 
-    port = free_port()
+    port = port or free_port()
     out = log.open("w") if log else subprocess.DEVNULL
     proc = subprocess.Popen([sys.executable, "-c", "from api.cli import main; main()", "serve", "--port", str(port)],
                             env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
@@ -389,3 +389,45 @@ def test_hiviz_serve_closes_connections_that_send_no_whole_request_head_in_time(
                 while len(body) < length:
                     body += kept.recv(4096)
         assert httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=5).status_code == 200
+
+
+def test_following_a_job_rides_out_the_api_restarting(redis_server, tmp_path):
+    """`hiviz submit --wait` gave up with "cannot reach the API" when the API restarted (or its
+    Redis did) while it followed the job, which went on without it (found by the reliability
+    helper). Following now waits for the API to come back; a one-off command still fails at
+    once."""
+    import threading
+
+    from api.client import OUTAGE_S, HivizClient
+    from worker.redis_server import free_port
+
+    port = free_port()
+    env = {**os.environ, "HIVIZ_REDIS_URL": redis_server.url, "HIVIZ_STORAGE_URL": (tmp_path / "s").as_uri()}
+    token = subprocess.run([sys.executable, "-c", "from api.cli import main; main()", "token", "create",
+                            "--tenant", "restarts"], env=env, check=True, capture_output=True,
+                           text=True).stdout.strip().splitlines()[-1]
+    client = HivizClient(f"http://127.0.0.1:{port}", token)
+    with hiviz_serve(env, port=port):
+        job_id = client.submit(SMALL_JOB)["id"]
+        client.cancel(job_id)  # it ends without a worker
+    started = time.monotonic()
+    with pytest.raises(httpx.ConnectError):
+        client.job(job_id)
+    assert time.monotonic() - started < OUTAGE_S / 4
+    followed: dict = {}
+
+    def follow():
+        try:
+            followed["events"] = [e.type for e in client.events(job_id)]
+            followed["job"] = client.job(job_id, patient=True)
+        except Exception as exc:  # noqa: BLE001 (reported by the assertion below)
+            followed["error"] = repr(exc)
+
+    follower = threading.Thread(target=follow, daemon=True)
+    follower.start()
+    time.sleep(2)  # it finds no API for a while
+    assert follower.is_alive() and not followed
+    with hiviz_serve(env, port=port):
+        follower.join(60)
+    assert "error" not in followed, followed
+    assert followed["job"]["state"] == "cancelled" and "job" in followed["events"]
