@@ -14,6 +14,10 @@ from typing import Annotated
 import typer
 
 WORKER_STOP_GRACE_S = 30.0
+# A process of the farm that dies is started again, up to MAX_RESTARTS times in RESTART_WINDOW_S
+# (a crash loop, a bad setting: then the whole farm stops and says so).
+MAX_RESTARTS = 3
+RESTART_WINDOW_S = 60.0
 
 
 def register(app: typer.Typer) -> None:
@@ -73,7 +77,30 @@ def up(
     Farm(server.url).register_storage(overwrite=True)
 
     children: list[tuple[str, subprocess.Popen]] = []
+    commands: dict[str, list[str]] = {}
+    exits: dict[str, list[float]] = {}
     stopping = {"now": False}
+
+    def launch(label: str, argv: list[str]) -> None:
+        # Own sessions: Ctrl-C reaches only us, and we stop everything in order.
+        commands[label] = argv
+        children.append((label, subprocess.Popen(argv, env=env, start_new_session=True)))
+
+    def restart_or_stop(label: str, code: int | None) -> None:
+        """A process of the farm that died is started again (a killed worker's task is re-queued
+        by the others' reaper meanwhile), unless it keeps dying: then everything stops."""
+        now = time.monotonic()
+        recent = exits[label] = [t for t in exits.get(label, []) if now - t < RESTART_WINDOW_S] + [now]
+        if len(recent) > MAX_RESTARTS:
+            typer.echo(f"hiviz up: {label} exited with {code}, {len(recent)} times in "
+                       f"{RESTART_WINDOW_S:.0f} s; stopping", err=True)
+            stopping["now"] = True
+            return
+        typer.echo(f"hiviz up: {label} exited with {code}; starting it again", err=True)
+        if label == "redis":
+            server.start()
+        else:
+            launch(label, commands[label])
 
     def on_signal(signum, frame):
         stopping["now"] = True
@@ -82,29 +109,27 @@ def up(
     signal.signal(signal.SIGTERM, on_signal)
     try:
         for i in range(workers):
-            # Own sessions: Ctrl-C reaches only us, and we stop everything in order.
-            proc = subprocess.Popen([sys.executable, "-m", "worker.workerproc", "--url", server.url],
-                                    env=env, start_new_session=True)
-            children.append((f"worker {i + 1}", proc))
+            launch(f"worker {i + 1}", [sys.executable, "-m", "worker.workerproc", "--url", server.url])
         api_line = "API: not installed"
         if importlib.util.find_spec("api.app") is not None:
-            from api.cli.service import HTTP_PROTOCOL, MAX_REQUEST_HEAD_BYTES
+            from api.cli.service import GRACEFUL_SHUTDOWN_S, HTTP_PROTOCOL, MAX_REQUEST_HEAD_BYTES
 
-            proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "api.app:app", "--host", "127.0.0.1",
-                                     "--port", str(port), "--http", HTTP_PROTOCOL,
-                                     "--h11-max-incomplete-event-size", str(MAX_REQUEST_HEAD_BYTES)],
-                                    env=env, start_new_session=True)
-            children.append(("api", proc))
+            launch("api", [sys.executable, "-m", "uvicorn", "api.app:app", "--host", "127.0.0.1",
+                           "--port", str(port), "--http", HTTP_PROTOCOL,
+                           "--h11-max-incomplete-event-size", str(MAX_REQUEST_HEAD_BYTES),
+                           "--timeout-graceful-shutdown", str(GRACEFUL_SHUTDOWN_S)])
             api_line = f"API: http://127.0.0.1:{port}/"
             if no_auth:
                 api_line += " (NO AUTH: single-user mode, loopback only)"
         typer.echo(f"hiviz farm up: Redis {server.url} (data {server.data_dir}), {workers} workers, "
                    f"storage {storage_url}; {api_line}. Ctrl-C stops it.")
         while not stopping["now"]:
-            for label, proc in children:
-                if proc.poll() is not None:
-                    typer.echo(f"hiviz up: {label} exited with {proc.returncode}; stopping", err=True)
-                    stopping["now"] = True
+            for label, proc in list(children):
+                if proc.poll() is not None and not stopping["now"]:
+                    children.remove((label, proc))
+                    restart_or_stop(label, proc.returncode)
+            if server.proc.poll() is not None and not stopping["now"]:
+                restart_or_stop("redis", server.proc.returncode)
             time.sleep(0.3)
     finally:
         # Stop everything even when stdout is gone (`hiviz up | head`): a failed echo must not

@@ -153,13 +153,17 @@ def serve(
                f"Redis {without_password(settings.redis)}", err=True)
     uvicorn.run("api.app:app", host=settings.host, port=settings.port, workers=workers,
                 log_level="info", proxy_headers=False, http=HTTP_PROTOCOL,
-                h11_max_incomplete_event_size=MAX_REQUEST_HEAD_BYTES)
+                h11_max_incomplete_event_size=MAX_REQUEST_HEAD_BYTES,
+                timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
 
 
 # h11 with caps on a request's head, in bytes (httptools accepted 256 MiB of headers, without a
 # token) and in time (api/app/http_protocol.py). deploy/docker/Dockerfile and `hiviz up` run the same.
 HTTP_PROTOCOL = "api.app.http_protocol:H11HeadTimeoutProtocol"
 MAX_REQUEST_HEAD_BYTES = 64 << 10  # the request line and headers
+# A stopping API waits this long for its requests, then closes what is left: the live pages' and
+# followers' event streams never end on their own (they reconnect, to another replica if any).
+GRACEFUL_SHUTDOWN_S = 5
 
 
 def _size(text: str) -> tuple[int, int]:

@@ -57,4 +57,5 @@ HEALTHCHECK --interval=10s --timeout=4s --start-period=20s --retries=3 \
 # h11 with caps on a request's head in bytes (httptools has none: 256 MiB of headers were
 # accepted) and in time (HIVIZ_REQUEST_HEAD_TIMEOUT: api/app/http_protocol.py), as `hiviz serve`.
 CMD ["uvicorn", "--factory", "api.app:create_app", "--host", "0.0.0.0", "--port", "8000", "--proxy-headers", \
-     "--http", "api.app.http_protocol:H11HeadTimeoutProtocol", "--h11-max-incomplete-event-size", "65536"]
+     "--http", "api.app.http_protocol:H11HeadTimeoutProtocol", "--h11-max-incomplete-event-size", "65536", \
+     "--timeout-graceful-shutdown", "5"]

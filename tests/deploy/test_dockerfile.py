@@ -105,10 +105,11 @@ def test_targets_run_real_commands():
     api_cmd = exec_form(steps(s["api"], "CMD")[-1])
     assert api_cmd[0] == "uvicorn" and "8000" in api_cmd
     # The same caps on a request's head as `hiviz serve` (bytes, and time: api/app/http_protocol.py).
-    from api.cli.service import HTTP_PROTOCOL, MAX_REQUEST_HEAD_BYTES
+    from api.cli.service import GRACEFUL_SHUTDOWN_S, HTTP_PROTOCOL, MAX_REQUEST_HEAD_BYTES
 
     assert api_cmd[api_cmd.index("--http") + 1] == HTTP_PROTOCOL
     assert api_cmd[api_cmd.index("--h11-max-incomplete-event-size") + 1] == str(MAX_REQUEST_HEAD_BYTES)
+    assert api_cmd[api_cmd.index("--timeout-graceful-shutdown") + 1] == str(GRACEFUL_SHUTDOWN_S)
     assert steps(s["api"], "EXPOSE") == ["8000"]
 
 

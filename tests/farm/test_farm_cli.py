@@ -44,6 +44,40 @@ def test_hiviz_up_runs_a_farm_and_ctrl_c_stops_all_of_it(tmp_path):
     assert (tmp_path / "farm" / "redis" / "appendonlydir").exists()  # AOF on
 
 
+def test_hiviz_up_starts_a_dead_worker_again_instead_of_stopping_the_farm(tmp_path):
+    """One worker killed (as the kernel's OOM killer does) stopped the whole farm: the API,
+    Redis and the healthy worker, with the job half done (found by the reliability helper).
+    The dead one is started again; a job then runs to its end; Ctrl-C still stops everything."""
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("HIVIZ_")}
+    log_path = tmp_path / "up.log"
+    up = subprocess.Popen([sys.executable, "-c", "from api.cli import main; main()", "up", "--workers", "2",
+                           "--redis-port", str(port), "--data", str(tmp_path / "farm"), "--port", str(free_port())],
+                          env=env, stdout=log_path.open("w"), stderr=subprocess.STDOUT, start_new_session=True)
+
+    def workers():
+        return [c for c in psutil.Process(up.pid).children(recursive=True)
+                if "workerproc" in " ".join(c.cmdline()) and c.status() != psutil.STATUS_ZOMBIE
+                and c.ppid() == up.pid]
+
+    try:
+        wait_for(lambda: "farm up" in log_path.read_text() and len(workers()) == 2, 60, "the farm")
+        victim = workers()[0]
+        victim.kill()
+        wait_for(lambda: "starting it again" in log_path.read_text(), 30, "the restart")
+        wait_for(lambda: len(workers()) == 2 and victim.pid not in [w.pid for w in workers()], 30,
+                 "two workers again")
+        spec = JobSpec(scene="office:1", frames=(0, 3), width=64, height=64, window=32)
+        job = submit_and_follow(spec, f"redis://127.0.0.1:{port}/0", tmp_path / "out", progress=False,
+                                timeout=120)
+        assert job["state"] == "finished"
+        assert up.poll() is None
+    finally:
+        os.killpg(up.pid, signal.SIGINT)
+        code = up.wait(60)
+    assert code == 0, log_path.read_text()
+
+
 def test_hiviz_up_refuses_a_redis_port_another_server_holds(tmp_path):
     """With its port taken, `hiviz up` said it had started its own Redis, then joined the other
     farm and re-pointed that farm's storage at its own folder (found by the docs helper)."""
