@@ -295,6 +295,30 @@ def record_horse_death(state, job_id: str, task_id: str, token: str, worker: str
                                 max_attempts=max_attempts)
 
 
+def claim_worker_name(conn: redis.Redis, name: str, settings: FarmSettings) -> None:
+    """A fixed --name (a service that restarts its worker under one name) is free once the
+    farm's lease on it ran out: its last holder is dead, and RQ's record of it, which RQ keeps
+    for minutes and which made RQ refuse the name with a traceback, is dropped. While the lease
+    lives, a worker of that name is alive: WorkerStartError, in one line."""
+    from worker.state import FarmState
+
+    state = FarmState(conn)
+    deadline = time.monotonic() + settings.heartbeat_ttl + 2
+    while name in state.live_workers():
+        if time.monotonic() > deadline:
+            raise WorkerStartError(f"a live worker is named {name!r} already (its heartbeat is "
+                                   "fresh): give this one another --name")
+        time.sleep(0.5)
+    _forget_rq_worker(conn, name)
+
+
+def _forget_rq_worker(conn: redis.Redis, name: str) -> None:
+    """Mark RQ's record of a worker of this name dead, so that a worker may register under it."""
+    key = Worker.redis_worker_namespace_prefix + name
+    if conn.exists(key) and not conn.hexists(key, "death"):
+        conn.hset(key, "death", "superseded by a worker of the same name")
+
+
 def wait_for_redis(conn: redis.Redis, timeout: float | None = None) -> None:
     deadline = None if timeout is None else time.monotonic() + timeout
     while True:
@@ -359,8 +383,11 @@ def run_worker(queues: list[str] | None = None, redis_url: str | None = None, na
         check_storage(settings)  # before telling every client of the farm about it
         Farm(url, settings).register_storage()
     preload()
+    if name:
+        claim_worker_name(conn, name, settings)
     name = name or f"{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:4]}"
     while True:
+        _forget_rq_worker(conn, name)  # ours: from this process's previous loop, if any
         worker = FarmWorker(queues, connection=conn, settings=settings, name=name)
         worked = worker.work(burst=burst, logging_level=log_level, with_scheduler=False)
         if burst or worker._stop_requested:

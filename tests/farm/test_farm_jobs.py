@@ -395,3 +395,34 @@ def test_a_scene_cameras_path_gives_the_workers_its_fps():
     at_24 = JobSpec(scene="office:1", width=48, height=32, frames=(12, 12),
                     camera={"version": 1, "scene_camera": "walkthrough"})
     assert camera_of(camera_path_of(spec, scene), 6, 48, 32) == camera_of(camera_path_of(at_24, scene), 12, 48, 32)
+
+
+def test_a_worker_restarted_under_its_name_serves_and_a_second_of_that_name_is_refused(harness, tmp_path):
+    """A worker killed and started again under the same --name (a service manager's restart)
+    died with RQ's "There exists an active worker named ... already" for up to 8 minutes, RQ's
+    record of the dead one (found by the reliability helper). Once the farm's lease on the name
+    runs out the name is free; while it lives, a second worker of that name is refused."""
+    from worker.state import FarmState
+
+    first = harness.start_worker()  # named w1
+    harness.wait_workers_alive()
+
+    def another_w1(log_name: str) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-m", "worker.workerproc", "--url", harness.redis_url, "--name", "w1"],
+                                env=harness.env, stdout=(tmp_path / log_name).open("w"), stderr=subprocess.STDOUT,
+                                start_new_session=True)
+
+    twin = another_w1("twin.log")
+    assert twin.wait(60) == 2
+    assert "a live worker is named 'w1' already" in (tmp_path / "twin.log").read_text()
+    first.proc.kill()
+    first.proc.wait()
+    again = another_w1("again.log")
+    try:
+        state = FarmState(redis.Redis.from_url(harness.redis_url))
+        job_id = harness.farm().submit(JobSpec(scene="office:1", frames=(0, 1), width=64, height=64, window=32))
+        assert wait_job(state, job_id, 120, harness) == "finished", (tmp_path / "again.log").read_text()[-2000:]
+        assert again.poll() is None
+    finally:
+        again.terminate()
+        again.wait(30)
