@@ -366,7 +366,8 @@ def list_jobs(ctx: Context, tenant: str, state: str | None, limit: int, offset: 
         total = n * int(per_frame or 0)
         # Windows stored of all windows, as a job's own progress says (jobs older than the
         # counter: frames assembled of all frames).
-        fraction = (int(stored or 0) / total if total and stored is not None
+        fraction = (1.0 if st == "finished"  # whatever a counter lost in a Redis crash
+                    else int(stored or 0) / total if total and stored is not None
                     else int(assembled) / n if n else 1.0)
         rows.append(JobSummary(id=job_id, state=st, reason=reason or "", scene=scene or "",
                                created_at=float(created), frames=n, fraction=min(1.0, fraction)))

@@ -88,3 +88,23 @@ def test_a_job_being_submitted_is_never_rebuilt_by_a_reconciler(harness):
     tasks = state.tasks(job_id)
     assert tasks and all(t["state"] == "queued" for t in tasks.values() if t.get("kind") == "render")
     assert reconcile(farm)["rebuilt"] == 0
+
+
+def test_windows_redis_forgot_are_noted_again_and_counted(harness):
+    """Windows in storage whose notes Redis lost (its last second, in a crash) were noted again
+    for their frames but not counted: a job that then finished showed 95 % in the job list (its
+    windows-stored counter, found by the reliability helper)."""
+    import numpy as np
+
+    farm = harness.farm()
+    job_id = farm.submit(SPEC)
+    state = farm.state
+    plan = state.plan(job_id)
+    key = plan.windows[0].key
+    farm.store(job_id).write_part(0, key, {"z": np.zeros((2, 2), np.float32)}, {"worker": "lost"})
+    assert int(state.job(job_id)["windows_stored"]) == 0
+    requeue_lost(farm, job_id)
+    assert key in state.frames_stored(job_id, 0)
+    assert int(state.job(job_id)["windows_stored"]) == 1
+    requeue_lost(farm, job_id)  # noted once, counted once
+    assert int(state.job(job_id)["windows_stored"]) == 1
