@@ -230,10 +230,11 @@ class Storage:
             shutil.rmtree(tmp, ignore_errors=True)
 
     def drop_staging(self) -> None:
-        """Remove the empty `.staging` folder once no staging is left to run (a finished job)."""
+        """Remove the `.staging` folder once no staging is left to run (a finished job), with
+        what killed writers left in it (an assembly's horse killed mid-write left its scratch
+        files there for good)."""
         if self.local:
-            with contextlib.suppress(OSError):
-                (Path(self.root) / ".staging").rmdir()
+            shutil.rmtree(Path(self.root) / ".staging", ignore_errors=True)
 
     def publish_tree(self, local_dir: Path, *, once: bool = False) -> list[str]:
         """Publish every file under a local folder at the same relative paths."""

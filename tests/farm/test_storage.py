@@ -31,9 +31,13 @@ def test_plain_writes_replace_and_archive_skips_parts(tmp_path):
     store = JobStore(storage)
     store.write_part(0, "w0000", {"z": np.zeros((1, 1), np.float32)}, {})
     storage.write_bytes("frames/0000.png", b"png")
+    # What an assembly's horse killed mid-write leaves (found by the reliability helper).
+    (tmp_path / ".staging" / "tmpk1lled" / "frames").mkdir(parents=True)
+    (tmp_path / ".staging" / "tmpk1lled" / "frames" / ".0000.1234.tmp.exr").write_bytes(b"half")
     store.write_archive()
     names = zipfile.ZipFile(tmp_path / "archive.zip").namelist()
     assert sorted(names) == ["frames/0000.png", "job.json"]
+    assert not (tmp_path / ".staging").exists()  # the job's last result: its scratch goes
 
 
 def test_a_failed_write_leaves_no_temporary_file(tmp_path):
