@@ -84,13 +84,14 @@ class HivizClient:
     def _json(self, method: str, path: str, patient: bool = False, **kwargs) -> Any:
         """The answer's JSON. `patient` (reads of a job being followed): an unreachable or
         unavailable API is asked again for up to OUTAGE_S. A one-off command fails at once."""
-        give_up = time.monotonic() + (OUTAGE_S if patient and method == "GET" else 0.0)
+        patient = patient and method == "GET"  # a write may have been done before its answer was lost
+        give_up = time.monotonic() + OUTAGE_S
         while True:
             try:
                 response = self._check(self.http.request(method, path, **kwargs))
                 return response.json() if response.content else None
             except (httpx.TransportError, ApiProblem) as exc:
-                if not _passing(exc) or time.monotonic() > give_up:
+                if not patient or not _passing(exc) or time.monotonic() > give_up:
                     raise
                 time.sleep(1.0)
 

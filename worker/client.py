@@ -14,6 +14,7 @@ from pathlib import Path
 import redis
 
 from worker.dispatch import Farm
+from worker.settings import without_password
 from worker.spec import JobSpec
 from worker.state import TERMINAL
 from worker.storage import JobStore
@@ -51,7 +52,7 @@ def follow(farm: Farm, job_id: str, progress: bool = True, timeout: float | None
     bar = None
     if progress and not farm.state.live_workers():
         print(f"no worker of this farm is alive: job {job_id} waits for one (start one with "
-              f"`hiviz worker --url {farm.redis_url}`)", file=sys.stderr, flush=True)
+              f"`hiviz worker --url {without_password(farm.redis_url)}`)", file=sys.stderr, flush=True)
     if progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 

@@ -157,14 +157,16 @@ class Storage:
     @contextlib.contextmanager
     def open_write(self, rel: str) -> Iterator[BinaryIO]:
         """A file written in pieces that appears at `rel` only whole: on a local store under a
-        temporary name, renamed into place; on an object store as an upload in parts that is
-        completed only when the writer finished, and aborted otherwise. Nothing is staged on
-        local disk, however large the file."""
+        temporary name in `.staging` (where a killed writer's leftovers are swept at the job's
+        end), renamed into place; on an object store as an upload in parts that is completed
+        only when the writer finished, and aborted otherwise. Nothing is staged on local disk
+        for an object store, however large the file."""
         final = self.path(rel)
         if self.local:
-            parent = final.rsplit("/", 1)[0]
-            self.fs.makedirs(parent, exist_ok=True)
-            tmp = f"{parent}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[-1]}"
+            scratch = f"{self.root}/.staging"
+            self.fs.makedirs(scratch, exist_ok=True)
+            self.fs.makedirs(final.rsplit("/", 1)[0], exist_ok=True)
+            tmp = f"{scratch}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[-1]}"
             with self._removed_on_failure(tmp):
                 with open(tmp, "wb") as f:
                     yield f
@@ -176,8 +178,13 @@ class Storage:
             f.close()
             f.commit()
         except BaseException:
-            f.discard()
+            f.discard()  # aborts the upload in parts; closed, or a later close() would start one
+            f.closed = True
             raise
+        finally:
+            # fsspec keeps every file opened without autocommit for a transaction that never comes
+            with contextlib.suppress(ValueError):
+                self.fs.transaction.files.remove(f)
 
     @staticmethod
     @contextlib.contextmanager
@@ -217,7 +224,8 @@ class Storage:
     def staging_dir(self) -> Iterator[Path]:
         """A local scratch folder; on a local store it is on the same disk, so renames stay cheap.
         The shared `.staging` folder stays while stagings may run (removing it when empty raced
-        with another process's next staging); the archive, a job's last result, removes it."""
+        with another process's next staging); the archive, a job's last result, removes it with
+        whatever is in it (a staging still running then is a stale duplicate's: it fails)."""
         if self.local:
             scratch = Path(self.root) / ".staging"
             scratch.mkdir(parents=True, exist_ok=True)

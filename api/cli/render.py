@@ -31,6 +31,7 @@ from renderer.camera_path import (
     parse_camera_path,
 )
 from renderer.scenes import is_procedural, load_scene_spec
+from worker.settings import without_password
 
 SAMPLES = (1, 4, 16, 64)
 console = Console(stderr=True)
@@ -200,7 +201,7 @@ def render(
         if redis_url:
             from worker.client import submit_and_follow
 
-            console.print(f"submitting to the farm at {redis_url}")
+            console.print(f"submitting to the farm at {without_password(redis_url)}")
             if submit_as is None:
                 submit_and_follow(spec, redis_url, out, progress=True)
             else:
@@ -213,7 +214,7 @@ def render(
         console.print(f"[red]error:[/] {exc}")
         raise typer.Exit(1) from None
     except RedisError as exc:
-        console.print(f"[red]error:[/] the farm's Redis at {redis_url}: {exc}")
+        console.print(f"[red]error:[/] the farm's Redis at {without_password(redis_url)}: {exc}")
         raise typer.Exit(1) from None
     elapsed = time.perf_counter() - started
     n = len(frame_numbers)
@@ -239,7 +240,7 @@ def _tenant_submitter(redis_url: str, tenant: str):
     try:
         known = tenant == LOCAL_TENANT or ctx.records.tenant_has_tokens(tenant)
     except RedisError as exc:
-        console.print(f"[red]error:[/] the farm's Redis at {redis_url}: {exc}")
+        console.print(f"[red]error:[/] the farm's Redis at {without_password(redis_url)}: {exc}")
         raise typer.Exit(1) from None
     if not known:
         raise typer.BadParameter(f"no token acts for tenant {tenant!r} on this farm (make one with "

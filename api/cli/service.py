@@ -84,7 +84,7 @@ def _records(redis_url: str | None):
     try:
         yield Records(redis.Redis.from_url(url, decode_responses=True))
     except redis.exceptions.ConnectionError as exc:
-        _fail(f"cannot reach Redis at {url}: {exc}")
+        _fail(f"cannot reach Redis at {without_password(url)}: {exc}")
 
 
 @token_app.command("create")

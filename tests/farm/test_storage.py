@@ -88,3 +88,38 @@ def test_a_staging_folder_name_taken_by_a_file_is_an_error_not_a_hang(tmp_path):
     (tmp_path / ".staging").write_text("not a folder")
     with pytest.raises(FileExistsError), Storage(tmp_path.as_uri()).staging_dir():
         pass
+
+
+KILLED_ARCHIVE = """
+import os, signal, sys
+from worker.storage import JobStore
+store = JobStore.at(sys.argv[1])
+real = store.storage.read_bytes
+def dying(rel):
+    if rel == "frames/0001.exr":
+        os.kill(os.getpid(), signal.SIGKILL)  # a finish task's horse OOM-killed mid-archive
+    return real(rel)
+store.storage.read_bytes = dying
+store.write_archive()
+"""
+
+
+def test_an_archive_write_killed_mid_way_leaves_nothing_once_the_job_ends(tmp_path):
+    """A killed archive write left its temporary file, as big as the job's results, in the job
+    folder for good (found by the review helper). It is written in .staging, which the job's
+    end sweeps."""
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    storage = Storage(str(tmp_path))
+    for i in range(3):
+        storage.write_bytes(f"frames/{i:04d}.exr", bytes(200_000))
+    root = Path(__file__).resolve().parents[2]
+    killed = subprocess.run([sys.executable, "-c", KILLED_ARCHIVE, str(tmp_path)], check=False, cwd=root)
+    assert killed.returncode == -signal.SIGKILL
+    assert [p for p in tmp_path.rglob("*") if ".tmp-" in p.name]  # what the killed write left
+    JobStore(storage).write_archive()  # the finish task, retried
+    assert sorted(zipfile.ZipFile(tmp_path / "archive.zip").namelist()) == [f"frames/{i:04d}.exr" for i in range(3)]
+    assert not [p for p in tmp_path.rglob("*") if ".tmp-" in p.name or ".staging" in p.parts]
