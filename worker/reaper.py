@@ -201,10 +201,7 @@ def _sync_stored_windows(farm: Farm, job_id: str) -> None:
             continue
         missing = store.parts_done(f) - noted
         if missing:
-            added = state.r.sadd(state._k(job_id, f"frame:{f}"), *missing)
-            # and counted, as a window's own note counts it (the job list's progress)
-            if added and state.r.hexists(state.job_key(job_id), "windows_stored"):
-                state.r.hincrby(state.job_key(job_id), "windows_stored", added)
+            state.note_windows(job_id, f, missing)  # and counted, for the job list's progress
 
 
 def _rq_job_alive(farm: Farm, token: str, live_workers: set[str]) -> tuple[bool, str]:

@@ -37,6 +37,7 @@ class LoadedScene:
     scene: Any  # renderer.scene.Scene
     core: Any  # the compiled scene
     ref: str
+    pack: Path | None = None  # the host cache's file it maps, if any
 
 
 class SceneCache:
@@ -51,7 +52,10 @@ class SceneCache:
         with self._lock:
             if ref in self._items:
                 self._items.move_to_end(ref)
-                return self._items[ref]
+                loaded = self._items[ref]
+                if loaded.pack is not None:
+                    _mark_used(loaded.pack)  # in use here: not to be evicted from the host cache
+                return loaded
         loaded = load_scene(ref, storage, cache_dir)
         with self._lock:
             self._items[ref] = loaded
@@ -76,7 +80,8 @@ def load_scene(ref: str, storage: Storage | None, cache_dir: str | os.PathLike) 
     else:
         local = fetch_pack(ref, storage, cache_dir)
     scene, octrees = open_pack(local)
-    return LoadedScene(scene, scene.to_core(octrees=octrees), ref)
+    cached = local if local.parent == Path(cache_dir) / "packs" else None  # not a user's own file
+    return LoadedScene(scene, scene.to_core(octrees=octrees), ref, cached)
 
 
 def builtin_pack(ref: str, cache_dir: str | os.PathLike) -> Path | None:
@@ -131,10 +136,12 @@ def _cached_pack(cache_dir: str | os.PathLike, name: str, make) -> Path:
     target = cache / f"{name}.hvpack"
     if target.exists():
         _mark_used(target)
-        return target
+        if target.exists():  # (not evicted between the two: else fetched again below)
+            return target
     with open(cache / f"{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not target.exists():
+            evict_packs(cache, keep=target)  # room first, as far as idle packs allow
             tmp = cache / f".{name}.{uuid.uuid4().hex}.hvpack"
             try:
                 make(tmp)
@@ -160,8 +167,9 @@ def _mark_used(pack: Path) -> None:
 def evict_packs(cache: Path, keep: Path, limit: int | None = None) -> list[Path]:
     """Keep the host's pack cache under `limit` bytes (HIVIZ_CACHE_MAX_BYTES): delete the packs
     used least recently, never `keep` nor one used in the last EVICT_IDLE_S seconds (the cache
-    then stays over its limit until they go idle). A process that still maps a deleted pack
-    keeps reading it: the file lives until it is unmapped. Returns the packs deleted."""
+    then stays over its limit until they go idle; a worker marks the pack of every task it
+    runs). A process that still maps a deleted pack keeps reading it: the file lives until it
+    is unmapped (its blocks with it). Returns the packs deleted."""
     if limit is None:
         from worker.settings import get_settings
 
@@ -179,10 +187,14 @@ def evict_packs(cache: Path, keep: Path, limit: int | None = None) -> list[Path]
         packs.append((st.st_mtime, st.st_size, path))
     total = sum(size for _, size, _ in packs)
     deleted, now = [], time.time()
-    for mtime, size, path in sorted(packs):
+    for _, size, path in sorted(packs):
         if total <= limit:
             break
-        if path == keep or now - mtime < EVICT_IDLE_S:
+        try:  # as of now: a worker may have marked it used since the listing
+            idle = now - path.stat().st_mtime >= EVICT_IDLE_S
+        except FileNotFoundError:
+            idle = False
+        if path == keep or not idle:
             continue
         path.unlink(missing_ok=True)
         total -= size

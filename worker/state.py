@@ -35,9 +35,10 @@ PREFIX = "hiviz"
 TERMINAL = frozenset({"finished", "failed", "cancelled"})
 # Only a counter the job was created with is counted on: a job from before the counter (the
 # list then counts its frames assembled) or deleted meanwhile (no hash to recreate) has none.
-_WINDOW_STORED = """
-if redis.call('SADD', KEYS[1], ARGV[1]) == 1 and redis.call('HEXISTS', KEYS[2], 'windows_stored') == 1 then
-  redis.call('HINCRBY', KEYS[2], 'windows_stored', 1)
+_WINDOWS_STORED = """
+local added = redis.call('SADD', KEYS[1], unpack(ARGV))
+if added > 0 and redis.call('HEXISTS', KEYS[2], 'windows_stored') == 1 then
+  redis.call('HINCRBY', KEYS[2], 'windows_stored', added)
 end
 return redis.call('SCARD', KEYS[1])
 """
@@ -377,6 +378,11 @@ class FarmState:
         return {k: int(v) for k, v in self.r.hgetall(self._k(job_id, "worker-fails")).items()}
 
     # -- frames ----------------------------------------------------------------------------
+    def note_windows(self, job_id: str, frame: int, window_keys: set[str]) -> None:
+        """Note windows of a frame as stored, and count the new ones (the reconciler's mend for
+        notes Redis lost; a task's own note is window_stored)."""
+        self.r.eval(_WINDOWS_STORED, 2, self._k(job_id, f"frame:{frame}"), self.job_key(job_id), *sorted(window_keys))
+
     def window_stored(self, job_id: str, frame: int, window_key: str,
                       record: dict) -> tuple[bool, str | None]:
         """Note a stored window (one round trip). Returns whether this call completed the frame
@@ -386,7 +392,7 @@ class FarmState:
         p = self.r.pipeline(transaction=True)
         # The job counts its distinct windows stored (`windows_stored`), so a list of jobs shows
         # the same progress as a job's page without counting every frame's set.
-        p.eval(_WINDOW_STORED, 2, fkey, jkey, window_key)
+        p.eval(_WINDOWS_STORED, 2, fkey, jkey, window_key)
         p.hmget(jkey, ["windows_per_frame", "state"])
         p.xadd(self._k(job_id, "events"), {"type": "window", "data": json.dumps({
             "frame": frame, "window": window_key, "worker": record.get("worker", ""),

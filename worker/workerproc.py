@@ -299,7 +299,9 @@ def claim_worker_name(conn: redis.Redis, name: str, settings: FarmSettings) -> N
     """A fixed --name (a service that restarts its worker under one name) is free once the
     farm's lease on it ran out: its last holder is dead, and RQ's record of it, which RQ keeps
     for minutes and which made RQ refuse the name with a traceback, is dropped. While the lease
-    lives, a worker of that name is alive: WorkerStartError, in one line."""
+    lives, a worker of that name is alive: WorkerStartError, in one line. (The lease is the one
+    proof of life: a worker cut off from Redis longer than its TTL, or two started under one
+    name at the same instant, could share it. Names are the operator's to keep apart.)"""
     from worker.state import FarmState
 
     state = FarmState(conn)

@@ -18,6 +18,7 @@ WORKER_STOP_GRACE_S = 30.0
 # (a crash loop, a bad setting: then the whole farm stops and says so).
 MAX_RESTARTS = 3
 RESTART_WINDOW_S = 60.0
+REDIS_START_S = 120.0
 
 
 def register(app: typer.Typer) -> None:
@@ -97,10 +98,14 @@ def up(
             stopping["now"] = True
             return
         typer.echo(f"hiviz up: {label} exited with {code}; starting it again", err=True)
-        if label == "redis":
-            server.start()
-        else:
+        if label != "redis":
             launch(label, commands[label])
+            return
+        try:
+            server.start(timeout=REDIS_START_S)  # reading a large append-only file back takes a while
+        except RuntimeError as exc:
+            typer.echo(f"hiviz up: {exc}; stopping", err=True)
+            stopping["now"] = True
 
     def on_signal(signum, frame):
         stopping["now"] = True

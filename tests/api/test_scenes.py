@@ -398,6 +398,9 @@ def test_an_ingest_task_carries_no_storage_credentials(redis_server, tmp_path):
     scene, _ = add_upload(ctx, "t", Upload(path, "cube.glb", ".glb", sha, len(data)))
     job = Job.fetch(ctx.records.blob(sha)["rq_id"], connection=ctx.rq)
     assert "storage_options" not in job.kwargs
-    assert not [k for k in ctx.r.keys("*") if b"s3cr3t-key" in (ctx.r.dump(k) or b"")]
+    # Nor anywhere else in any task RQ holds (their arguments are stored compressed).
+    tasks = [Job.fetch(k.decode().removeprefix("rq:job:"), connection=ctx.rq) for k in ctx.rq.keys("rq:job:*")
+             if ctx.rq.type(k) == b"hash"]
+    assert tasks and not [t for t in tasks if "s3cr3t-key" in repr((t.args, t.kwargs))]
     SimpleWorker([INGEST_QUEUE], connection=ctx.rq).work(burst=True)
     assert scene_out(ctx, scene).state == "ready"

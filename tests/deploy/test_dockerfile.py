@@ -109,7 +109,13 @@ def test_targets_run_real_commands():
 
     assert api_cmd[api_cmd.index("--http") + 1] == HTTP_PROTOCOL
     assert api_cmd[api_cmd.index("--h11-max-incomplete-event-size") + 1] == str(MAX_REQUEST_HEAD_BYTES)
-    assert api_cmd[api_cmd.index("--timeout-graceful-shutdown") + 1] == str(GRACEFUL_SHUTDOWN_S)
+    # Requests get a while to end (uploads during a rollout), within the API pod's grace period.
+    import yaml
+
+    graceful = int(api_cmd[api_cmd.index("--timeout-graceful-shutdown") + 1])
+    api_pod = next(d for d in yaml.safe_load_all((ROOT / "deploy" / "k8s" / "base" / "api.yaml").read_text())
+                   if d and d["kind"] == "Deployment")
+    assert GRACEFUL_SHUTDOWN_S <= graceful < api_pod["spec"]["template"]["spec"]["terminationGracePeriodSeconds"]
     assert steps(s["api"], "EXPOSE") == ["8000"]
 
 

@@ -93,3 +93,30 @@ def test_the_hosts_pack_cache_stays_under_its_limit_without_deleting_packs_in_us
         assert fetch_pack("scenes/b.hvpack", storage, cache) == b  # a hit marks it used
     finally:
         get_settings.cache_clear()
+
+
+def test_a_pack_a_worker_keeps_rendering_from_is_kept_in_the_hosts_cache(tmp_path, monkeypatch):
+    """Only a fetch marked a pack used: one a worker had rendered from for an hour, its scene
+    held in the worker's own cache, was the first evicted when another scene came (found by the
+    review helper). Every task's scene lookup marks it."""
+    import os
+    import time
+
+    from worker.scenes import SceneCache, evict_packs
+    from worker.storage import Storage
+
+    storage = Storage(f"memory://keep-test-{tmp_path.name}", None)
+    from worker.scenes import builtin_pack
+
+    built = builtin_pack("office:1", tmp_path / "build")
+    for name in ("hot", "cold"):
+        storage.put_file(built, f"scenes/{name}.hvpack")
+    cache_dir, scenes = tmp_path / "cache", SceneCache()
+    hot = scenes.get("scenes/hot.hvpack", storage, cache_dir).pack
+    cold = scenes.get("scenes/cold.hvpack", storage, cache_dir).pack
+    hour_ago = time.time() - 3600
+    for pack in (hot, cold):
+        os.utime(pack, (hour_ago, hour_ago))
+    scenes.get("scenes/hot.hvpack", storage, cache_dir)  # the next task of the hot scene's job
+    assert evict_packs(cache_dir / "packs", keep=cache_dir / "packs" / "none", limit=hot.stat().st_size) == [cold]
+    assert hot.exists()
