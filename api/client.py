@@ -166,7 +166,11 @@ class HivizClient:
                         yield event
                         if deadline is not None and time.monotonic() > deadline:
                             raise TimeoutError(f"job {job_id} not done after {timeout} s")
-                return  # the server ends the stream after the terminal state
+                # The server ends the stream after the terminal state, and also when it lost its
+                # Redis mid-stream: only the job's own state tells the two apart.
+                if self.job(job_id, patient=True)["state"] in TERMINAL:
+                    return
+                time.sleep(1.0)
             except (httpx.TransportError, ApiProblem) as exc:
                 # Cut, or the API (or its Redis) restarting: reconnect from the last event seen.
                 now = time.monotonic()

@@ -431,3 +431,40 @@ def test_following_a_job_rides_out_the_api_restarting(redis_server, tmp_path):
         follower.join(60)
     assert "error" not in followed, followed
     assert followed["job"]["state"] == "cancelled" and "job" in followed["events"]
+
+
+def test_following_a_job_rides_out_the_apis_redis_restarting(redis_server, tmp_path):
+    """When the API lost its Redis, the job's event stream ended as if the job had: `hiviz
+    submit --wait` then read the job's record (once Redis was back), found it still running
+    and exited 1 (found by the reliability helper's second round). A stream that ends before
+    the job did is now followed again."""
+    import threading
+
+    from api.client import HivizClient
+
+    env = {**os.environ, "HIVIZ_REDIS_URL": redis_server.url, "HIVIZ_STORAGE_URL": (tmp_path / "s").as_uri()}
+    token = subprocess.run([sys.executable, "-c", "from api.cli import main; main()", "token", "create",
+                            "--tenant", "redis-restarts"], env=env, check=True, capture_output=True,
+                           text=True).stdout.strip().splitlines()[-1]
+    with hiviz_serve(env) as port:
+        client = HivizClient(f"http://127.0.0.1:{port}", token)
+        job_id = client.submit(SMALL_JOB)["id"]
+        client.pause(job_id)  # it stays unfinished, whatever workers are up
+        followed: dict = {}
+
+        def follow():
+            try:
+                followed["job"] = client.wait(job_id, timeout=120)
+            except Exception as exc:  # noqa: BLE001 (reported by the assertion below)
+                followed["error"] = repr(exc)
+
+        follower = threading.Thread(target=follow, daemon=True)
+        follower.start()
+        time.sleep(1)  # the follower is on the stream
+        redis_server.restart()
+        time.sleep(2)
+        assert follower.is_alive(), followed
+        client.cancel(job_id)
+        follower.join(60)
+    assert "error" not in followed, followed
+    assert followed["job"]["state"] == "cancelled"
