@@ -306,6 +306,9 @@ def claim_worker_name(conn: redis.Redis, name: str, settings: FarmSettings) -> N
 
     state = FarmState(conn)
     deadline = time.monotonic() + settings.heartbeat_ttl + 2
+    if name in state.live_workers():
+        log.warning("the name %r has a live lease (a worker of that name, or the last one's, up to "
+                    "%.0f s after it died): waiting for it to run out", name, settings.heartbeat_ttl)
     while name in state.live_workers():
         if time.monotonic() > deadline:
             raise WorkerStartError(f"a live worker is named {name!r} already (its heartbeat is "

@@ -80,7 +80,7 @@ def up(
     children: list[tuple[str, subprocess.Popen]] = []
     commands: dict[str, list[str]] = {}
     exits: dict[str, list[float]] = {}
-    stopping = {"now": False}
+    stopping = {"now": False, "failed": False}  # failed: the farm stops because a process kept dying
 
     def launch(label: str, argv: list[str]) -> None:
         # Own sessions: Ctrl-C reaches only us, and we stop everything in order.
@@ -95,7 +95,7 @@ def up(
         if len(recent) > MAX_RESTARTS:
             typer.echo(f"hiviz up: {label} exited with {code}, {len(recent)} times in "
                        f"{RESTART_WINDOW_S:.0f} s; stopping", err=True)
-            stopping["now"] = True
+            stopping["now"] = stopping["failed"] = True
             return
         typer.echo(f"hiviz up: {label} exited with {code}; starting it again", err=True)
         if label != "redis":
@@ -105,7 +105,7 @@ def up(
             server.start(timeout=REDIS_START_S)  # reading a large append-only file back takes a while
         except RuntimeError as exc:
             typer.echo(f"hiviz up: {exc}; stopping", err=True)
-            stopping["now"] = True
+            stopping["now"] = stopping["failed"] = True
 
     def on_signal(signum, frame):
         stopping["now"] = True
@@ -143,6 +143,8 @@ def up(
         _stop_all(children)
         server.stop()
         _say("hiviz up: stopped")
+    if stopping["failed"]:
+        raise typer.Exit(1)
 
 
 def _say(message: str) -> None:

@@ -78,6 +78,30 @@ def test_hiviz_up_starts_a_dead_worker_again_instead_of_stopping_the_farm(tmp_pa
     assert code == 0, log_path.read_text()
 
 
+def test_hiviz_up_stops_with_an_error_when_a_worker_keeps_dying(tmp_path):
+    """A crash loop (a worker killed again and again) stops the farm, saying so, and `hiviz up`
+    exits 1: it exited 0, as after a Ctrl-C (found by the reliability helper's second round)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("HIVIZ_")}
+    log_path = tmp_path / "up.log"
+    up = subprocess.Popen([sys.executable, "-c", "from api.cli import main; main()", "up", "--workers", "1",
+                           "--redis-port", str(free_port()), "--data", str(tmp_path / "farm"),
+                           "--port", str(free_port())],
+                          env=env, stdout=log_path.open("w"), stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        wait_for(lambda: "farm up" in log_path.read_text(), 60, "the farm")
+        deadline = time.monotonic() + 50
+        while up.poll() is None and time.monotonic() < deadline:
+            for c in psutil.Process(up.pid).children():
+                if "workerproc" in " ".join(c.cmdline()):
+                    c.kill()
+            time.sleep(0.5)
+        assert up.wait(60) == 1, log_path.read_text()
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGKILL)
+    assert "times in 60 s; stopping" in log_path.read_text()
+
+
 def test_hiviz_up_refuses_a_redis_port_another_server_holds(tmp_path):
     """With its port taken, `hiviz up` said it had started its own Redis, then joined the other
     farm and re-pointed that farm's storage at its own folder (found by the docs helper)."""
