@@ -127,6 +127,10 @@ def test_redis_statefulset_runs_with_the_farm_policy(k8s_base, tmp_path):
         )
         check_redis_policy(client)
     assert env_of(c)["REDIS_PASSWORD"]["valueFrom"]["secretKeyRef"]["name"] == "hiviz-redis"
+    # Room for the fork that rewrites the append-only file: up to a second copy of the data.
+    maxmemory_gb = int(re.fullmatch(r"(\d+)gb", c["args"][c["args"].index("--maxmemory") + 1])[1])
+    limit_gib = int(re.fullmatch(r"(\d+)Gi", c["resources"]["limits"]["memory"])[1])
+    assert 2 * maxmemory_gb <= limit_gib
     claim = sts["spec"]["volumeClaimTemplates"][0]
     assert any(
         m["name"] == claim["metadata"]["name"] and m["mountPath"] == "/data"

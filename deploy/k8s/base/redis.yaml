@@ -82,12 +82,15 @@ spec:
               port: redis
             initialDelaySeconds: 20
             periodSeconds: 10
+          # Twice maxmemory: rewriting the append-only file forks Redis, and the pages written
+          # meanwhile are copied, up to the whole data set under load. At 1.5x the kernel could
+          # kill Redis in the middle of a rewrite.
           resources:
             requests:
               cpu: 250m
-              memory: 1280Mi
+              memory: 2Gi
             limits:
-              memory: 1536Mi
+              memory: 2Gi
           securityContext:
             allowPrivilegeEscalation: false
             readOnlyRootFilesystem: true
