@@ -16,7 +16,7 @@ import redis
 from worker.dispatch import Farm
 from worker.settings import without_password
 from worker.spec import JobSpec
-from worker.state import TERMINAL
+from worker.state import TERMINAL, wait_for_redis
 from worker.storage import JobStore
 
 SKIP_TOP = ("parts", ".staging")  # (plan.json comes too, as a local render writes it)
@@ -60,7 +60,7 @@ def follow(farm: Farm, job_id: str, progress: bool = True, timeout: float | None
                        TimeElapsedColumn())
         bar.start()
         task = bar.add_task(f"job {job_id[:8]} frames", total=total)
-    last_event, state, lost_since = "0-0", None, None
+    last_event, state = "0-0", None
     try:
         while True:
             try:
@@ -71,16 +71,11 @@ def follow(farm: Farm, job_id: str, progress: bool = True, timeout: float | None
                 state = farm.state.job_state(job_id)
                 if bar:
                     bar.update(task, completed=len(farm.state.assembled(job_id)))
-                lost_since = None
             except redis.exceptions.ConnectionError as exc:  # BusyLoadingError too: a restart
-                now = time.monotonic()
-                if lost_since is None:
-                    lost_since = now
-                    print(f"lost the farm's Redis ({exc}); waiting up to {REDIS_OUTAGE_S:.0f} s for it",
-                          file=sys.stderr, flush=True)
-                elif now - lost_since > REDIS_OUTAGE_S:
-                    raise
-                time.sleep(0.5)
+                print(f"lost the farm's Redis ({exc}); waiting up to {REDIS_OUTAGE_S:.0f} s for it",
+                      file=sys.stderr, flush=True)
+                wait_for_redis(farm.state.r, REDIS_OUTAGE_S)
+                continue
             if state in TERMINAL:
                 break
             if deadline is not None and time.monotonic() > deadline:

@@ -141,7 +141,6 @@ def _cached_pack(cache_dir: str | os.PathLike, name: str, make) -> Path:
     with open(cache / f"{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not target.exists():
-            evict_packs(cache, keep=target)  # room first, as far as idle packs allow
             tmp = cache / f".{name}.{uuid.uuid4().hex}.hvpack"
             try:
                 make(tmp)

@@ -48,6 +48,21 @@ EVENTS_MAXLEN = 20_000
 # paused or retried), queued, running, done, failed, cancelled.
 
 
+def wait_for_redis(conn: redis.Redis, timeout: float | None = None) -> None:
+    """Until Redis answers (refused, or still loading its append-only file: a restart), at most
+    `timeout` seconds; a refused password raises at once."""
+    deadline = None if timeout is None else time.monotonic() + timeout
+    while True:
+        try:
+            conn.ping()
+            return
+        except redis.exceptions.ConnectionError as exc:  # BusyLoadingError too
+            if deadline is not None and time.monotonic() > deadline or isinstance(
+                    exc, redis.exceptions.AuthenticationError):
+                raise
+            time.sleep(0.5)
+
+
 def new_token(job_id: str, task_id: str) -> str:
     return f"hiviz_{job_id}_{task_id}_{uuid.uuid4().hex[:8]}"  # RQ ids: letters, digits, _ and -
 

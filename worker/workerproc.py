@@ -38,6 +38,7 @@ from rq import Worker
 from worker.dispatch import ALL_QUEUES
 from worker.reaper import Maintenance
 from worker.settings import FarmSettings, get_settings, without_password
+from worker.state import wait_for_redis
 
 log = logging.getLogger("hiviz.worker")
 HARD_LIMIT_GRACE_S = 5.0
@@ -298,7 +299,8 @@ def record_horse_death(state, job_id: str, task_id: str, token: str, worker: str
 def claim_worker_name(conn: redis.Redis, name: str, settings: FarmSettings) -> None:
     """A fixed --name (a service that restarts its worker under one name) is free once the
     farm's lease on it ran out: its last holder is dead, and RQ's record of it, which RQ keeps
-    for minutes and which made RQ refuse the name with a traceback, is dropped. While the lease
+    for minutes and which made RQ refuse the name with a traceback, may go (run_worker's
+    _forget_rq_worker, before each registration). While the lease
     lives, a worker of that name is alive: WorkerStartError, in one line. (The lease is the one
     proof of life: a worker cut off from Redis longer than its TTL, or two started under one
     name at the same instant, could share it. Names are the operator's to keep apart.)"""
@@ -314,7 +316,6 @@ def claim_worker_name(conn: redis.Redis, name: str, settings: FarmSettings) -> N
             raise WorkerStartError(f"a live worker is named {name!r} already (its heartbeat is "
                                    "fresh): give this one another --name")
         time.sleep(0.5)
-    _forget_rq_worker(conn, name)
 
 
 def _forget_rq_worker(conn: redis.Redis, name: str) -> None:
@@ -322,19 +323,6 @@ def _forget_rq_worker(conn: redis.Redis, name: str) -> None:
     key = Worker.redis_worker_namespace_prefix + name
     if conn.exists(key) and not conn.hexists(key, "death"):
         conn.hset(key, "death", "superseded by a worker of the same name")
-
-
-def wait_for_redis(conn: redis.Redis, timeout: float | None = None) -> None:
-    deadline = None if timeout is None else time.monotonic() + timeout
-    while True:
-        try:
-            conn.ping()
-            return
-        except redis.exceptions.ConnectionError as exc:  # refused, or still loading its AOF
-            if deadline is not None and time.monotonic() > deadline or isinstance(
-                    exc, redis.exceptions.AuthenticationError):
-                raise
-            time.sleep(0.5)
 
 
 def _die_with_parent() -> None:
