@@ -25,6 +25,7 @@ import json
 import time
 import uuid
 from collections.abc import Iterable
+from dataclasses import dataclass
 from typing import Any
 
 import redis
@@ -72,6 +73,27 @@ def assemble_task_id(frame: int) -> str:
 
 
 FINISH_TASK = "finish"
+
+
+@dataclass(frozen=True)
+class Failure:
+    """Why an attempt failed, and how the farm state should count it (FarmState.record_failure)."""
+
+    reason: str
+    permanent: bool = False  # fails the task at once: a memory cap would be hit again
+    # One more try, by another worker while one takes the job's tasks: a task over its wall-clock
+    # limit may be too long for any worker, or stuck on a sick host (a hung mount, a starved
+    # core); a second time, anywhere, fails it.
+    once: bool = False
+
+    def counting(self, settings) -> dict:
+        """record_failure's keywords for this failure."""
+        return {"permanent": self.permanent, "once": self.once, "max_attempts": settings.max_attempts,
+                "worker_fails": settings.worker_failure_limit if self.once else 1}
+
+
+def wall_clock_failure(settings) -> Failure:
+    return Failure(f"wall-clock limit of {settings.task_timeout} s exceeded", once=True)
 
 
 class FarmState:
@@ -334,14 +356,16 @@ class FarmState:
         return self._task_cas(job_id, task_id, decide)
 
     def record_failure(self, job_id: str, task_id: str, token: str, worker: str, reason: str, *,
-                       max_attempts: int, permanent: bool = False, lost: bool = False,
-                       requeue_token: str = "") -> str:
+                       max_attempts: int, permanent: bool = False, once: bool = False,
+                       lost: bool = False, requeue_token: str = "", worker_fails: int = 1) -> str:
         """Count a failed attempt and decide: 'retry' (same token, RQ retries it), 'requeued'
         (under `requeue_token`), 'failed' (the job fails with the reason) or 'stale'.
 
-        A task fails for good when the reason is permanent, attempts are used up, or the same
-        reason was seen on two different workers (the scene, not the host, is broken). A lost
-        worker says nothing about the task, so it only counts towards a looser bound.
+        A task fails for good when the reason is permanent, attempts are used up, the same
+        reason was seen on two different workers (the scene, not the host, is broken), or, for a
+        reason that gets one more try (`once`), a second time on any worker. A lost worker says
+        nothing about the task, so it only counts towards a looser bound. The failure counts
+        `worker_fails` against the worker on this job (worker_failure_limit keeps it off).
         """
         fails_key = self._k(job_id, f"failures:{task_id}")
         running_key = self._k(job_id, "running")
@@ -356,8 +380,9 @@ class FarmState:
             real = [f for f in previous if not f["lost"]] + ([] if lost else [{"worker": worker, "reason": reason}])
             same_reason_workers = {f["worker"] for f in real if f["reason"] == reason}
             attempts = len(real)
+            seen_before = any(f["reason"] == reason for f in previous if not f["lost"])
             give_up = (permanent or attempts >= max_attempts or len(same_reason_workers) >= 2
-                       or len(previous) + 1 >= 3 * max_attempts)
+                       or (once and seen_before) or len(previous) + 1 >= 3 * max_attempts)
             if job_state in TERMINAL:
                 give_up = True
 
@@ -371,7 +396,7 @@ class FarmState:
                 p.rpush(fails_key, entry)
                 p.srem(running_key, task_id)
                 if not lost:
-                    p.hincrby(wf_key, worker, 1)
+                    p.hincrby(wf_key, worker, worker_fails)
                 if job_end:
                     self._end_job(p, job_id, job_end)
 

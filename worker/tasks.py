@@ -22,7 +22,7 @@ from worker.dispatch import Farm
 from worker.planner import Plan
 from worker.scenes import SCENES
 from worker.spec import JobSpec
-from worker.state import FINISH_TASK, assemble_task_id, new_token
+from worker.state import FINISH_TASK, Failure, assemble_task_id, new_token, wall_clock_failure
 from worker.storage import Storage
 from worker.windows import WindowPart, render_window_frames
 
@@ -34,7 +34,7 @@ STOP_REQUESTED = threading.Event()
 
 
 class ResourceLimitExceeded(Exception):
-    """A per-task cap (memory, wall clock) was exceeded: the task fails for good with the reason."""
+    """A per-task cap (memory) was exceeded: the task fails for good with the reason."""
 
 
 def worker_name() -> str:
@@ -67,15 +67,15 @@ def run_task(job_id: str, task_id: str, token: str) -> str:
             return _assemble(farm, context, job_id, task_id, token)
         return _finish(farm, context, job_id, token)
     except Exception as exc:
-        reason, permanent = describe_failure(exc, farm)
-        outcome = state.record_failure(job_id, task_id, token, worker, reason, permanent=permanent,
-                                       max_attempts=farm.settings.max_attempts)
-        log.warning("task %s/%s failed (%s): %s", job_id, task_id, outcome, reason)
+        failure = describe_failure(exc, farm)
+        outcome = state.record_failure(job_id, task_id, token, worker, failure.reason,
+                                       **failure.counting(farm.settings))
+        log.warning("task %s/%s failed (%s): %s", job_id, task_id, outcome, failure.reason)
         if outcome == "retry":
             raise  # RQ retries it, with backoff
         if outcome == "failed":
             farm.job_failed(job_id)
-        return f"failed: {reason}"
+        return f"failed: {failure.reason}"
 
 
 def limit_memory(cap_mb: int) -> None:
@@ -85,16 +85,16 @@ def limit_memory(cap_mb: int) -> None:
     cap_private_memory(cap_mb * 2**20)
 
 
-def describe_failure(exc: BaseException, farm: Farm) -> tuple[str, bool]:
+def describe_failure(exc: BaseException, farm: Farm) -> Failure:
     from rq.timeouts import JobTimeoutException
 
     if isinstance(exc, JobTimeoutException):  # this worker's limit (FarmWorker.execute_job)
-        return f"wall-clock limit of {farm.settings.task_timeout} s exceeded", True
+        return wall_clock_failure(farm.settings)
     if isinstance(exc, MemoryError):
-        return f"memory limit of {farm.settings.task_memory_mb} MiB exceeded", True
+        return Failure(f"memory limit of {farm.settings.task_memory_mb} MiB exceeded", permanent=True)
     if isinstance(exc, ResourceLimitExceeded):
-        return str(exc), True
-    return f"{type(exc).__name__}: {exc}", False
+        return Failure(str(exc), permanent=True)
+    return Failure(f"{type(exc).__name__}: {exc}")
 
 
 def _may_work_on(farm: Farm, job_id: str, worker: str) -> bool:
@@ -232,11 +232,11 @@ def _assemble_here(farm: Farm, context, job_id: str, frame: int, worker: str) ->
     try:
         _assemble(farm, context, job_id, task_id, token)
     except Exception as exc:  # noqa: BLE001 (counted with its reason and re-queued, or the job fails)
-        reason, permanent = describe_failure(exc, farm)
+        failure = describe_failure(exc, farm)
         fresh = new_token(job_id, task_id)
-        outcome = state.record_failure(job_id, task_id, token, worker, reason, permanent=permanent,
-                                       max_attempts=farm.settings.max_attempts, requeue_token=fresh)
-        log.warning("assembly %s/%s failed (%s): %s", job_id, task_id, outcome, reason)
+        outcome = state.record_failure(job_id, task_id, token, worker, failure.reason, requeue_token=fresh,
+                                       **failure.counting(farm.settings))
+        log.warning("assembly %s/%s failed (%s): %s", job_id, task_id, outcome, failure.reason)
         if outcome == "requeued":
             farm.push(job_id, task_id, fresh, at_front=True)
         elif outcome == "failed":

@@ -10,7 +10,9 @@ What it adds to rq's forking Worker:
   RLIMIT_DATA of its current data size plus `task_memory_mb` (allocations past it raise
   MemoryError) and is killed if its private memory passes the cap anyway; a horse still running
   `task_timeout` + 5 s after it started is killed (rq's own hard limit is timeout + 60 s, and its
-  in-horse alarm cannot interrupt a long call into the core). Either fails the task with the reason;
+  in-horse alarm cannot interrupt a long call into the core). The memory cap fails the task with
+  the reason; the wall clock gives it one more try, by another worker while one is alive (the
+  host may be the one at fault), and fails it the second time;
 - a horse killed from outside (the OOM killer) fails its attempt with that reason and is retried
   at once;
 - SIGTERM (warm shutdown): the horse is told to hand back its task at the next frame boundary
@@ -38,7 +40,7 @@ from rq import Worker
 from worker.dispatch import ALL_QUEUES
 from worker.reaper import Maintenance
 from worker.settings import FarmSettings, get_settings, without_password
-from worker.state import wait_for_redis
+from worker.state import Failure, wait_for_redis, wall_clock_failure
 
 log = logging.getLogger("hiviz.worker")
 HARD_LIMIT_GRACE_S = 5.0
@@ -108,7 +110,7 @@ class FarmWorker(Worker):
         kwargs.setdefault("job_monitoring_interval", 1)
         super().__init__(*args, **kwargs)
         self.settings = settings or get_settings()
-        self._kill_reason: str | None = None
+        self._kill: Failure | None = None  # why _enforce_limits killed the horse
         self._current: dict | None = None
         self._horse_started = 0.0
         self._plan: tuple[str, object] = ("", None)  # the last job's plan, for its tasks' cameras
@@ -150,7 +152,7 @@ class FarmWorker(Worker):
 
     # -- one task --------------------------------------------------------------------------
     def execute_job(self, job, queue):
-        self._kill_reason = None
+        self._kill = None
         job_id, task_id = (job.args + ("", ""))[:2] if job.args else ("", "")
         self._current = {"job": job_id, "task": task_id, "since": time.time()}
         self._warm_scene(job_id, task_id)
@@ -238,7 +240,7 @@ class FarmWorker(Worker):
         elapsed = time.monotonic() - self._horse_started
         timeout = self.settings.task_timeout  # (also job.timeout: execute_job set it)
         if elapsed > timeout + HARD_LIMIT_GRACE_S:
-            self._kill_reason = f"wall-clock limit of {timeout} s exceeded"
+            self._kill = wall_clock_failure(self.settings)
         else:
             try:
                 uss = psutil.Process(self.horse_pid).memory_full_info().uss
@@ -248,27 +250,27 @@ class FarmWorker(Worker):
             # memory it does not count, with slack for pages copied-on-write from the parent.
             cap = self.settings.task_memory_mb * 2**20 * 1.5 + BACKSTOP_SLACK_MB * 2**20
             if uss > cap:
-                self._kill_reason = (f"memory limit of {self.settings.task_memory_mb} MiB exceeded "
-                                     f"({uss / 2**20:.0f} MiB private)")
-        if self._kill_reason:
-            log.warning("killing work horse %s: %s", self.horse_pid, self._kill_reason)
+                self._kill = Failure(f"memory limit of {self.settings.task_memory_mb} MiB exceeded "
+                                     f"({uss / 2**20:.0f} MiB private)", permanent=True)
+        if self._kill:
+            log.warning("killing work horse %s: %s", self.horse_pid, self._kill.reason)
             self.kill_horse(signal.SIGKILL)
 
     def handle_work_horse_killed(self, job, retpid, ret_val, rusage):
-        """Record why the horse died; retry at once unless a cap was exceeded."""
+        """Record why the horse died; retry at once unless a cap was exceeded (a memory cap fails
+        the task, the wall clock gets one more try by another worker)."""
         from worker.state import FarmState
 
         if ret_val is not None and os.WIFSIGNALED(ret_val):
             how = f"signal {signal.Signals(os.WTERMSIG(ret_val)).name}"
         else:
             how = f"exit status {os.waitstatus_to_exitcode(ret_val) if ret_val is not None else '?'}"
-        permanent = self._kill_reason is not None
-        reason = self._kill_reason or f"work horse died ({how}; out of memory?)"
+        failure = self._kill or Failure(f"work horse died ({how}; out of memory?)")
         if len(job.args) >= 3:
             job_id, task_id, token = job.args[:3]
             outcome = record_horse_death(FarmState(self.connection), job_id, task_id, token, self.name,
-                                         reason, permanent=permanent, max_attempts=self.settings.max_attempts)
-            log.warning("task %s/%s: %s -> %s", job_id, task_id, reason, outcome)
+                                         failure.reason, **failure.counting(self.settings))
+            log.warning("task %s/%s: %s -> %s", job_id, task_id, failure.reason, outcome)
             if outcome == "recorded":
                 pass  # the horse counted this attempt itself; RQ retries it as the horse said
             elif outcome != "retry":
@@ -283,8 +285,8 @@ class FarmWorker(Worker):
         super().handle_work_horse_killed(job, retpid, ret_val, rusage)
 
 
-def record_horse_death(state, job_id: str, task_id: str, token: str, worker: str, reason: str, *,
-                       permanent: bool, max_attempts: int) -> str:
+def record_horse_death(state, job_id: str, task_id: str, token: str, worker: str, reason: str,
+                       **counting) -> str:
     """Count a dead horse's attempt: record_failure's outcome, or 'recorded' when the horse had
     already counted this attempt (its task code filed a failure for a retry under the same
     token, then the horse was killed before it exited): counting it again would make one
@@ -292,8 +294,7 @@ def record_horse_death(state, job_id: str, task_id: str, token: str, worker: str
     task = state.task(job_id, task_id)
     if task.get("token") == token and task.get("state") == "queued":
         return "recorded"
-    return state.record_failure(job_id, task_id, token, worker, reason, permanent=permanent,
-                                max_attempts=max_attempts)
+    return state.record_failure(job_id, task_id, token, worker, reason, **counting)
 
 
 def claim_worker_name(conn: redis.Redis, name: str, settings: FarmSettings) -> None:

@@ -7,7 +7,9 @@ cancel, pause, resume and retry do what they say; broken jobs fail with the reas
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -287,15 +289,42 @@ def test_following_a_job_on_a_farm_without_workers_says_so(harness, capsys):
     assert f"no worker of this farm is alive: job {job_id} waits" in capsys.readouterr().err
 
 
-def test_wall_clock_cap_fails_the_task_with_the_reason(harness):
+def test_wall_clock_cap_fails_the_task_with_the_reason_the_second_time(harness):
     """The limit is the worker's own HIVIZ_TASK_TIMEOUT; it was the submitter's (found by the
-    docs helper): a worker's setting did nothing."""
+    docs helper): a worker's setting did nothing. Alone, the worker tries it once more."""
     harness.start_worker(HIVIZ_TASK_TIMEOUT="1")
     harness.wait_workers_alive()
     farm = harness.farm(task_timeout=3600)  # the submitter's setting does not apply
-    job_id = farm.submit(JobSpec(**SLOW, frames=(0, 47), chunk=48))
+    # One task, far over the limit even as a retry that resumes from the frames stored before.
+    job_id = farm.submit(JobSpec(**{**SLOW, "width": 256, "height": 256, "window": 256}, frames=(0, 47), chunk=48))
     assert wait_job(farm.state, job_id, 60, harness) == "failed"
     assert "wall-clock limit of 1 s exceeded" in farm.state.job(job_id)["reason"]
+    (task_id,) = [t.id for t in farm.state.plan(job_id).tasks if t.id.startswith("r")]
+    assert [f["reason"] for f in farm.state.failures(job_id, task_id)] == ["wall-clock limit of 1 s exceeded"] * 2
+
+
+def test_a_hung_work_horse_is_killed_and_its_task_finished_by_another_worker(harness, tmp_path):
+    """A horse stuck past the wall clock (here SIGSTOPped: a hung mount, a call into the core that
+    never returns) failed its whole job, though another worker was idle (noted in session 14):
+    the task now gets one more try, and the worker it hung on hands it on."""
+    slow = harness.start_worker(HIVIZ_TASK_TIMEOUT="2")
+    harness.wait_workers_alive()
+    farm = harness.farm()
+    spec = JobSpec(**{**SLOW, "width": 64, "height": 64}, frames=(0, 23), chunk=24)
+    job_id = farm.submit(spec)
+    state = farm.state
+    wait_for(lambda: state.running(job_id) and slow.horse_pids(), 30, "the task running on w1", harness)
+    os.kill(slow.horse_pids()[0], signal.SIGSTOP)
+    harness.start_worker()
+    harness.wait_workers_alive()
+    assert wait_job(state, job_id, 90, harness) == "finished", state.job(job_id).get("reason")
+    (task_id,) = [t.id for t in state.plan(job_id).tasks if t.id.startswith("r")]
+    assert [(f["worker"], f["reason"]) for f in state.failures(job_id, task_id)] == [
+        ("w1", "wall-clock limit of 2 s exceeded")]
+    records = json.loads((storage_root(harness) / "jobs" / job_id / "windows.json").read_text())["windows"]
+    assert "w2" in {r["worker"] for r in records}  # w1 kept the frames it stored before it hung
+    assert_same_frames(storage_root(harness) / "jobs" / job_id, reference(spec, tmp_path), range(24))
+    assert slow.proc.poll() is None  # and the worker it hung on still serves
 
 
 def test_worker_refuses_a_redis_that_may_evict(redis_url, harness):
