@@ -110,6 +110,9 @@ services:
       timeout: 5s
       retries: 3
       start_period: 20s
+    # Above the 25 s the API gives requests in flight on a stop (Dockerfile); Docker's 10 s
+    # default killed uploads mid-drain.
+    stop_grace_period: 30s
     restart: unless-stopped
 
   worker:

@@ -39,7 +39,7 @@ class JobSpec(BaseModel):
         examples=["office:6"])
     camera: dict[str, Any] | None = Field(
         default=None,
-        description="a camera path (JSON schema version 1, see DESIGN.md); none: the scene's first camera")
+        description="a camera path (JSON schema version 1, see DESIGN.md); none: the scene's first camera, else an orbit around it")
     frames: tuple[int, int] | None = Field(
         default=None, description="first and last frame, inclusive; none: the camera path's range",
         examples=[[0, 47]])

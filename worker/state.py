@@ -16,7 +16,9 @@ Keys, under `hiviz:`:
   job:<id>:events          stream of events for followers (window, frame, job, task)
   jobs                     sorted set of job ids by creation time
   active                   set of jobs not finished, failed or cancelled
-  worker:<name>            heartbeat, expires unless refreshed: {host, pid, job, task, since}
+  worker:<name>            heartbeat, expires unless refreshed: {host, pid, job, task, since,
+                           started, core, task_memory_mb, queues, at}
+  workers                  sorted set of worker names by last heartbeat
 """
 
 from __future__ import annotations

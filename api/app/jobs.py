@@ -112,7 +112,7 @@ def check_size(ctx: Context, spec: JobSpec) -> None:
     limit = ctx.settings.max_tasks_per_job
     if tasks > limit:
         raise _invalid("frames", f"the job would make {tasks:,} tasks (windows x frame chunks, "
-                       f"and one assembly per frame); the limit is {limit:,}: use fewer frames, "
+                       f"one assembly per frame and the finish); the limit is {limit:,}: use fewer frames, "
                        f"a larger chunk or larger windows")
 
 

@@ -50,7 +50,8 @@ def scene_out(ctx: Context, scene: dict[str, str]) -> SceneOut:
 
 
 def _notice_lost_ingest(ctx: Context, sha: str, blob: dict[str, str]) -> str:
-    """An ingest task that RQ gave up on (its worker died twice) fails the scene with why."""
+    """An ingest task whose worker died is queued again, twice at most; the third loss, or RQ
+    giving up on it, fails the scene with why."""
     rq_id = blob.get("rq_id")
     if not rq_id:
         return "ingesting"

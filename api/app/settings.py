@@ -38,7 +38,7 @@ class ApiSettings(FarmSettings):
         default_factory=list, description="origins allowed by CORS; empty: CORS off")
     max_tasks_per_job: int = Field(
         default=20_000, ge=1, description="tasks of one job: windows x frame chunks, plus one "
-        "assembly per frame")
+        "assembly per frame and the finish")
     ingest_timeout: int = Field(default=900, gt=0, description="seconds per ingest task")
     idempotency_ttl: int = Field(default=24 * 3600, gt=0, description="seconds a key is kept")
     sse_poll_ms: int = Field(default=5000, ge=100, description="longest wait on the event stream")

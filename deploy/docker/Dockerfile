@@ -56,8 +56,9 @@ HEALTHCHECK --interval=10s --timeout=4s --start-period=20s --retries=3 \
   CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=3).status != 200)"]
 # h11 with caps on a request's head in bytes (httptools has none: 256 MiB of headers were
 # accepted) and in time (HIVIZ_REQUEST_HEAD_TIMEOUT: api/app/http_protocol.py), as `hiviz serve`.
-# A stopping API gives its requests 25 s (uploads in flight during a rollout), under the pod's
-# 30 s grace, then closes what is left: event streams never end on their own (they reconnect).
+# A stopping API gives its requests 25 s (uploads in flight during a rollout), within the pod's
+# 40 s grace after its 5 s preStop and compose's 30 s stop_grace_period, then closes what is
+# left: event streams never end on their own (they reconnect).
 CMD ["uvicorn", "--factory", "api.app:create_app", "--host", "0.0.0.0", "--port", "8000", "--proxy-headers", \
      "--http", "api.app.http_protocol:H11HeadTimeoutProtocol", "--h11-max-incomplete-event-size", "65536", \
      "--timeout-graceful-shutdown", "25"]

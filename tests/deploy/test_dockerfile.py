@@ -115,7 +115,14 @@ def test_targets_run_real_commands():
     graceful = int(api_cmd[api_cmd.index("--timeout-graceful-shutdown") + 1])
     api_pod = next(d for d in yaml.safe_load_all((ROOT / "deploy" / "k8s" / "base" / "api.yaml").read_text())
                    if d and d["kind"] == "Deployment")
-    assert GRACEFUL_SHUTDOWN_S <= graceful < api_pod["spec"]["template"]["spec"]["terminationGracePeriodSeconds"]
+    pod = api_pod["spec"]["template"]["spec"]
+    pre_stop = pod["containers"][0]["lifecycle"]["preStop"]["exec"]["command"]
+    pre_stop_s = int(pre_stop[1]) if pre_stop[0] == "sleep" else 0
+    # The pod's grace counts preStop's sleep too (it was 5 + 25 of 30 s: no margin).
+    assert GRACEFUL_SHUTDOWN_S <= graceful and pre_stop_s + graceful + 5 <= pod["terminationGracePeriodSeconds"]
+    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+    grace = compose["services"]["api"].get("stop_grace_period", "10s")  # Docker's default
+    assert graceful < int(grace.removesuffix("s")), grace  # compose gave the API Docker's 10 s
     assert steps(s["api"], "EXPOSE") == ["8000"]
 
 

@@ -42,7 +42,8 @@ spec:
         fsGroup: 10001
         seccompProfile:
           type: RuntimeDefault
-      terminationGracePeriodSeconds: 30
+      # preStop's 5 s, then uvicorn's 25 s for requests in flight (Dockerfile), with room to spare.
+      terminationGracePeriodSeconds: 40
       containers:
         - name: api
           image: hiviz-api
