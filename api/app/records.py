@@ -102,12 +102,12 @@ class Records:
     def blob(self, sha: str) -> dict[str, str]:
         return self.r.hgetall(f"{P}:blob:{sha}")
 
-    def claim_blob(self, sha: str, ext: str, size: int) -> bool:
+    def claim_blob(self, sha: str, ext: str, size: int, content_sha: str = "") -> bool:
         """True if this call created the blob's record (so it must store and ingest it)."""
         key = f"{P}:blob:{sha}"
         created = self.r.hsetnx(key, "state", "ingesting")
         if created:
-            self.r.hset(key, mapping={"sha": sha, "ext": ext, "bytes": size,
+            self.r.hset(key, mapping={"sha": sha, "content_sha": content_sha or sha, "ext": ext, "bytes": size,
                                       "created_at": time.time(), "code": "", "reason": ""})
         return bool(created)
 

@@ -2,13 +2,18 @@
 
 Storage layout (beside the farm's jobs/): `uploads/<sha>.<ext>` (the bundle as received),
 `scenes/<sha>.hvpack` (the scene pack a job renders) and `scenes/<sha>.json` (its summary). A
-tenant's scene is a record naming a blob; two tenants uploading the same bytes get two scene ids
-and one pack. (The key of a zip whose name picks one of its several scene files is of its
-content and that name, uploads.precheck: the same bytes under two names are two blobs.)
+tenant's scene is a record naming a blob. A blob is the tenant's own (`tenant_blob`): a tenant
+uploading the same bytes again gets its scene back, stored and ingested once; another tenant
+uploading them gets a blob, an ingest and a pack of its own, so that no answer (a scene ready at
+once, a quick reply) tells it what another tenant sent. (The key of a zip whose name picks one of
+its several scene files is of its content and that name, uploads.precheck: the same bytes under
+two names are two blobs.)
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import secrets
 
@@ -31,6 +36,11 @@ def pack_ref(sha: str) -> str:
     return f"scenes/{sha}.hvpack"
 
 
+def tenant_blob(tenant: str, key: str) -> str:
+    """The blob a tenant's upload of `key` (its content's SHA-256, uploads.precheck) is kept as."""
+    return hashlib.sha256(f"{tenant}\n{key}".encode()).hexdigest()
+
+
 def upload_ref(sha: str, suffix: str) -> str:
     return f"uploads/{sha}{suffix}"
 
@@ -44,7 +54,8 @@ def scene_out(ctx: Context, scene: dict[str, str]) -> SceneOut:
     summary = json.loads(blob["summary"]) if blob.get("summary") else None
     return SceneOut(
         id=scene["id"], filename=scene["filename"], state=state,
-        code=blob.get("code") or None, reason=blob.get("reason") or None, sha256=scene["sha"],
+        code=blob.get("code") or None, reason=blob.get("reason") or None,
+        sha256=blob.get("content_sha") or scene["sha"],  # (blobs before tenant_blob: the content's)
         bytes=int(blob.get("bytes") or 0), created_at=float(scene["created_at"]),
         summary=SceneSummary.model_validate(summary) if summary else None)
 
@@ -89,11 +100,13 @@ def _notice_lost_ingest(ctx: Context, sha: str, blob: dict[str, str]) -> str:
 
 
 def add_upload(ctx: Context, tenant: str, upload: Upload) -> tuple[dict[str, str], bool]:
-    """Store the bundle once and queue its ingest; returns the tenant's scene and whether it is
-    new to the tenant."""
+    """Store the bundle once for the tenant and queue its ingest; returns the tenant's scene and
+    whether it is new to the tenant."""
+    content = upload.sha256
+    upload = dataclasses.replace(upload, sha256=tenant_blob(tenant, content))
     existing = ctx.records.scene_for_sha(tenant, upload.sha256)
     scene = ctx.records.scene(tenant, existing) if existing else None
-    if ctx.records.claim_blob(upload.sha256, upload.suffix, upload.size):
+    if ctx.records.claim_blob(upload.sha256, upload.suffix, upload.size, content_sha=content):
         try:
             ctx.storage().put_file(upload.path, upload_ref(upload.sha256, upload.suffix), once=True)
             enqueue_ingest(ctx, upload.sha256, upload.suffix, upload.filename)

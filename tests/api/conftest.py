@@ -147,6 +147,14 @@ def make_tenant(api, farm_env):
 
 
 @pytest.fixture
+def blob_of(farm_env):
+    """The blob (its key in storage and in the records) of a scene as the API answered it: the
+    tenant's own (api.app.scenes.tenant_blob), not its `sha256`."""
+    client = redis.Redis.from_url(farm_env["HIVIZ_REDIS_URL"], decode_responses=True)
+    return lambda scene: client.hget(f"hiviz:api:scene:{scene['id']}", "sha")
+
+
+@pytest.fixture
 def tenant(make_tenant) -> httpx.Client:
     return make_tenant()[1]
 

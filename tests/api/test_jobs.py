@@ -252,11 +252,11 @@ def test_cancel_stops_the_job(tenant, workers):
     assert tenant.get(url).status_code == 404
 
 
-def test_retry_runs_failed_windows_again(tenant, workers, storage_root):
+def test_retry_runs_failed_windows_again(tenant, workers, storage_root, blob_of):
     scene = tenant.post("/v1/scenes", content=bundles.cube_glb(size=2.5),
                         params={"filename": "flaky.glb", "wait": 60},
                         headers={"Content-Type": "application/octet-stream"}).json()
-    pack = storage_root / "scenes" / f"{scene['sha256']}.hvpack"
+    pack = storage_root / "scenes" / f"{blob_of(scene)}.hvpack"
     hidden = pack.with_suffix(".away")
     shutil.move(pack, hidden)  # storage loses the pack: every render task fails
     job = tenant.post("/v1/jobs", json={"scene": scene["id"], "width": 64, "height": 64,

@@ -160,9 +160,9 @@ def test_a_multipart_upload_cut_off_before_its_closing_boundary_is_refused(tenan
     assert [s["id"] for s in tenant.get("/v1/scenes").json()["scenes"]] == [accepted.json()["id"]]
 
 
-def test_delete_scene(tenant, workers, storage_root):
+def test_delete_scene(tenant, workers, storage_root, blob_of):
     scene = _raw(tenant, bundles.cube_glb(size=1.75), "gone.glb", wait=60).json()
-    sha = scene["sha256"]
+    sha = blob_of(scene)
     assert (storage_root / "scenes" / f"{sha}.hvpack").exists()
     assert tenant.delete(f"/v1/scenes/{scene['id']}").status_code == 204
     assert tenant.get(f"/v1/scenes/{scene['id']}").status_code == 404
@@ -231,7 +231,7 @@ def test_warnings_name_files_inside_the_bundle_not_the_servers_folders(tenant, w
     assert "sub/missing.usda" in warnings and "hiviz-ingest-" not in warnings, warnings
 
 
-def test_the_same_bytes_again_retry_an_ingest_that_failed_for_a_reason_not_theirs(tenant, workers, farm_env):
+def test_the_same_bytes_again_retry_an_ingest_that_failed_for_a_reason_not_theirs(tenant, workers, farm_env, blob_of):
     """A parser crash (here: recorded as one, as when the parser's entry point vanished during an
     upgrade) was answered to every later upload of the same bytes until the scene was deleted.
     A refusal of the bytes themselves still stands."""
@@ -243,11 +243,11 @@ def test_the_same_bytes_again_retry_an_ingest_that_failed_for_a_reason_not_their
     data = bundles.cube_glb(size=1.75)
     first = _raw(tenant, data, "crash.glb", wait=60).json()
     assert first["state"] == "ready"
-    records.set_blob(first["sha256"], state="failed", code="parser_crashed", reason="the parser exited (code 1)")
+    records.set_blob(blob_of(first), state="failed", code="parser_crashed", reason="the parser exited (code 1)")
     assert tenant.get(f"/v1/scenes/{first['id']}").json()["state"] == "failed"
     again = _raw(tenant, data, "crash.glb", wait=60)
     assert again.json()["id"] == first["id"] and again.json()["state"] == "ready", again.text
-    records.set_blob(first["sha256"], state="failed", code="malformed", reason="bad bytes")
+    records.set_blob(blob_of(first), state="failed", code="malformed", reason="bad bytes")
     last = _raw(tenant, data, "crash.glb", wait=5)
     assert last.json().get("state") == "failed" or last.json().get("code") == "malformed", last.text
 
@@ -296,7 +296,7 @@ def test_an_ingest_whose_worker_died_is_queued_again_at_once(redis_server, tmp_p
     from rq.job import Job, JobStatus
 
     from api.app.context import Context
-    from api.app.scenes import INGEST_QUEUE, add_upload, scene_out
+    from api.app.scenes import INGEST_QUEUE, add_upload, scene_out, tenant_blob
     from api.app.settings import ApiSettings
     from api.app.uploads import Upload
 
@@ -307,6 +307,7 @@ def test_an_ingest_whose_worker_died_is_queued_again_at_once(redis_server, tmp_p
     path.write_bytes(data)
     sha = hashlib.sha256(data).hexdigest()
     scene, _ = add_upload(ctx, "t", Upload(path, "cube.glb", ".glb", sha, len(data)))
+    sha = tenant_blob("t", sha)  # the tenant's blob of those bytes
 
     def worker_dies_running_it():
         job = Job.fetch(ctx.records.blob(sha)["rq_id"], connection=ctx.rq)
@@ -336,7 +337,7 @@ def test_an_ingest_whose_worker_died_is_queued_again_at_once(redis_server, tmp_p
 def test_a_scene_deleted_while_its_ingest_waits_can_be_uploaded_again(redis_server, tmp_path):
     """Deleting a scene whose ingest was still queued removed its bytes and record; the ingest
     then failed without the bytes and wrote the record back as failed, and every later upload
-    of those bytes (by anyone) re-queued an ingest that could never find them (found by the
+    of those bytes re-queued an ingest that could never find them (found by the
     adversarial helper). The stale ingest now records nothing, and the next upload stores the
     bytes again. A database of its own keeps the session's workers off these ingests."""
     import hashlib
@@ -344,7 +345,7 @@ def test_a_scene_deleted_while_its_ingest_waits_can_be_uploaded_again(redis_serv
     from rq import SimpleWorker
 
     from api.app.context import Context
-    from api.app.scenes import INGEST_QUEUE, add_upload, delete_scene, scene_out
+    from api.app.scenes import INGEST_QUEUE, add_upload, delete_scene, scene_out, tenant_blob
     from api.app.settings import ApiSettings
     from api.app.uploads import Upload
 
@@ -352,23 +353,24 @@ def test_a_scene_deleted_while_its_ingest_waits_can_be_uploaded_again(redis_serv
                               storage_url=(tmp_path / "storage").as_uri()))
     data = bundles.cube_glb(size=1.2)
     sha = hashlib.sha256(data).hexdigest()
+    blob = tenant_blob("alice", sha)
 
-    def upload(tenant: str):
-        path = tmp_path / f"{tenant}.glb"
+    def upload():
+        path = tmp_path / "alice.glb"
         path.write_bytes(data)
-        return add_upload(ctx, tenant, Upload(path, "cube.glb", ".glb", sha, len(data)))[0]
+        return add_upload(ctx, "alice", Upload(path, "cube.glb", ".glb", sha, len(data)))[0]
 
-    delete_scene(ctx, "alice", upload("alice")["id"])  # its ingest still waits in the queue
+    delete_scene(ctx, "alice", upload()["id"])  # its ingest still waits in the queue
     SimpleWorker([INGEST_QUEUE], connection=ctx.rq).work(burst=True)
-    assert ctx.records.blob(sha) == {}
-    assert not (tmp_path / "storage" / "scenes" / f"{sha}.hvpack").exists()
-    again = upload("bob")
+    assert ctx.records.blob(blob) == {}
+    assert not (tmp_path / "storage" / "scenes" / f"{blob}.hvpack").exists()
+    again = upload()
     SimpleWorker([INGEST_QUEUE], connection=ctx.rq).work(burst=True)
     assert scene_out(ctx, again).state == "ready"
     # A record left failed without its bytes (by a version before this fix): an upload mends it.
-    ctx.records.set_blob(sha, state="failed", code="ingest_failed", reason="FileNotFoundError")
-    (tmp_path / "storage" / "uploads" / f"{sha}.glb").unlink()
-    mended = upload("carol")
+    ctx.records.set_blob(blob, state="failed", code="ingest_failed", reason="FileNotFoundError")
+    (tmp_path / "storage" / "uploads" / f"{blob}.glb").unlink()
+    mended = upload()
     SimpleWorker([INGEST_QUEUE], connection=ctx.rq).work(burst=True)
     assert scene_out(ctx, mended).state == "ready"
 
@@ -383,7 +385,7 @@ def test_an_ingest_task_carries_no_storage_credentials(redis_server, tmp_path):
     from rq.job import Job
 
     from api.app.context import Context
-    from api.app.scenes import INGEST_QUEUE, add_upload, scene_out
+    from api.app.scenes import INGEST_QUEUE, add_upload, scene_out, tenant_blob
     from api.app.settings import ApiSettings
     from api.app.uploads import Upload
 
@@ -396,7 +398,7 @@ def test_an_ingest_task_carries_no_storage_credentials(redis_server, tmp_path):
     path = tmp_path / "cube.glb"
     path.write_bytes(data)
     scene, _ = add_upload(ctx, "t", Upload(path, "cube.glb", ".glb", sha, len(data)))
-    job = Job.fetch(ctx.records.blob(sha)["rq_id"], connection=ctx.rq)
+    job = Job.fetch(ctx.records.blob(tenant_blob("t", sha))["rq_id"], connection=ctx.rq)
     assert "storage_options" not in job.kwargs
     # Nor anywhere else in any task RQ holds (their arguments are stored compressed).
     tasks = [Job.fetch(k.decode().removeprefix("rq:job:"), connection=ctx.rq) for k in ctx.rq.keys("rq:job:*")

@@ -89,11 +89,19 @@ def test_other_tenants_see_nothing(make_tenant, workers):
     # B cannot render A's scene by naming its id.
     response = b.post("/v1/jobs", json={"scene": sid, "frames": [0, 0]})
     assert response.status_code == 422 and f"no scene {sid}" in response.json()["detail"]
-    # The same bytes uploaded by B make B's own scene (ingested once, stored once).
-    mine = b.post("/v1/scenes", content=bundles.cube_glb(size=3.0),
-                  params={"filename": "same.glb", "wait": 60},
-                  headers={"Content-Type": "application/octet-stream"})
-    assert mine.status_code == 201 and mine.json()["id"] != sid
+    # The same bytes uploaded by B make B's own scene, ingested as if no one had sent them: it
+    # was ready at once, which told B that another tenant had (the existence oracle).
+    def upload_as_b(wait):
+        return b.post("/v1/scenes", content=bundles.cube_glb(size=3.0),
+                      params={"filename": "same.glb", "wait": wait},
+                      headers={"Content-Type": "application/octet-stream"})
+
+    first = upload_as_b(0)
+    assert first.status_code == 202 and first.json()["state"] == "ingesting", first.json()
+    mine = upload_as_b(60)  # B's own upload again: B's scene, once it is ready
+    assert mine.status_code == 200 and mine.json()["state"] == "ready", mine.json()
+    assert mine.json()["id"] == first.json()["id"] != sid
+    assert mine.json()["sha256"] == scene["sha256"]  # the bundle's own hash, for both
     # The dashboard, too.
     b.cookies.set("hiviz_token", b.token)
     page = httpx.get(f"{b.base_url}/jobs/{jid}", cookies={"hiviz_token": b.token})
