@@ -21,6 +21,7 @@ per result instead of four or five.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import shutil
@@ -266,6 +267,39 @@ class Storage:
         return written
 
 
+class _MemberWindow:
+    """A stream ZipFile may seek back in, over one it may not (an object store's multipart
+    upload): what was written since the last commit() is kept in memory, where ZipFile goes back
+    to put a member's sizes and CRC in its local header. Without it ZipFile wrote every member
+    to such a stream with a data descriptor after it instead, which Java's ZipInputStream
+    refuses on stored members (EXR, PNG). Commit after each member: it holds one at a time."""
+
+    def __init__(self, out: BinaryIO):
+        self._out, self._base, self._window = out, 0, io.BytesIO()
+
+    def write(self, data) -> int:
+        return self._window.write(data)
+
+    def tell(self) -> int:
+        return self._base + self._window.tell()
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        if whence != os.SEEK_SET or offset < self._base:
+            raise OSError("only within the current member")
+        self._window.seek(offset - self._base)
+        return offset
+
+    def flush(self) -> None:
+        pass
+
+    def commit(self) -> None:
+        data = self._window.getbuffer()
+        self._out.write(data)
+        self._base += len(data)
+        data.release()
+        self._window = io.BytesIO()
+
+
 class JobStore:
     """One job's folder, with the names of DESIGN.md's layout."""
 
@@ -318,13 +352,16 @@ class JobStore:
         (Storage.open_write: whole or not at all, with no local copy, which on an object store
         had to fit the worker's scratch disk). Members compressed already (EXR, PNG, zips) are
         stored, the rest (JSON, HTML) deflated."""
-        with (self.storage.open_write("archive.zip") as out,
-              zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zf):
-            for rel in self.storage.list():
-                top = rel.split("/", 1)[0]
-                if top in ("parts", ".staging") or rel == "archive.zip" or "/.tmp-" in f"/{rel}":
-                    continue
-                packed = zipfile.ZIP_STORED if rel.endswith(COMPRESSED_SUFFIXES) else None
-                # Whole reads: ZipFile.write streams in 8 KiB pieces, twice the CPU here.
-                zf.writestr(rel, self.storage.read_bytes(rel), compress_type=packed)
+        with self.storage.open_write("archive.zip") as out:
+            member = _MemberWindow(out)
+            with zipfile.ZipFile(member, "w", zipfile.ZIP_DEFLATED) as zf:
+                for rel in self.storage.list():
+                    top = rel.split("/", 1)[0]
+                    if top in ("parts", ".staging") or rel == "archive.zip" or "/.tmp-" in f"/{rel}":
+                        continue
+                    packed = zipfile.ZIP_STORED if rel.endswith(COMPRESSED_SUFFIXES) else None
+                    # Whole reads: ZipFile.write streams in 8 KiB pieces, twice the CPU here.
+                    zf.writestr(rel, self.storage.read_bytes(rel), compress_type=packed)
+                    member.commit()
+            member.commit()  # the central directory
         self.storage.drop_staging()  # the job's last result: the scratch folder goes

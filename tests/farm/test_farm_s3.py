@@ -97,6 +97,9 @@ def test_an_archive_on_s3_is_written_with_no_local_copy_and_whole_or_not_at_all(
     store.write_archive()
     with zipfile.ZipFile(io.BytesIO(store.storage.read_bytes("archive.zip"))) as zf:
         assert {n: zf.read(n) for n in zf.namelist()} == members
+        # Sizes and CRC in each local header, no data descriptor after the member: a stream
+        # reader (Java's ZipInputStream) refuses stored members with one.
+        assert [i.filename for i in zf.infolist() if i.flag_bits & 0x08] == []
     # A write that fails part-way publishes nothing: the old archive stays as it was.
     before = store.storage.read_bytes("archive.zip")
     real_read = store.storage.read_bytes
