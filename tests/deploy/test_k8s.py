@@ -157,8 +157,9 @@ def test_workers_outlive_their_longest_task(k8s_base):
     settings = settings_from_env(container_env(k8s_base, worker, "worker"))
     grace = pod_spec(worker)["terminationGracePeriodSeconds"]
     assert grace >= settings.task_timeout + 30
-    pre_stop = container(worker, "worker")["lifecycle"]["preStop"]["exec"]["command"]
-    assert pre_stop[:2] == ["/bin/sh", "-c"] and "kill -TERM 1" in pre_stop[2]
+    # The kubelet's SIGTERM is the worker's warm shutdown. A preStop hook that ended before the
+    # worker left would make it a second SIGTERM: a cold shutdown, the task killed.
+    assert "preStop" not in container(worker, "worker").get("lifecycle", {})
     # The per-task memory cap leaves room for the worker process under the container limit.
     limit = container(worker, "worker")["resources"]["limits"]["memory"]
     limit_mib = int(re.fullmatch(r"(\d+)Gi", limit)[1]) * 1024

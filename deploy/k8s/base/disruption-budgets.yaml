@@ -1,5 +1,5 @@
 # Voluntary disruptions (node drains, upgrades) take workers one at a time, each after its
-# preStop has handed back its task, and always leave one API pod serving.
+# warm shutdown has handed back its task, and always leave one API pod serving.
 apiVersion: policy/v1
 kind: PodDisruptionBudget
 metadata:

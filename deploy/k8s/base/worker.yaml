@@ -54,15 +54,12 @@ spec:
                   key: password
             - name: HIVIZ_REDIS_URL
               value: redis://:$(REDIS_PASSWORD)@hiviz-redis:6379/0
-          lifecycle:
-            # Stop taking tasks at once and wait, within the grace period, until the worker has
-            # left: SIGTERM to the worker (PID 1) is its warm shutdown, which takes no new task
-            # and hands the running one back at its next frame boundary with the frames rendered
-            # so far kept. The kubelet's own SIGTERM comes only after this returns, when the
-            # worker is gone, so it can never turn into a second (cold) shutdown signal.
-            preStop:
-              exec:
-                command: ["/bin/sh", "-c", "kill -TERM 1; while kill -0 1 2>/dev/null; do sleep 1; done"]
+          # No preStop hook: the kubelet's one SIGTERM to the worker (PID 1) is its warm
+          # shutdown, which takes no new task and hands the running one back at its next frame
+          # boundary with the frames rendered so far kept; the grace period above outlasts any
+          # task. (A hook that sent it and waited for the worker to leave did the same, and
+          # logged a FailedPreStopHook event on every clean stop; one that returned earlier
+          # would have made the kubelet's SIGTERM a second, cold, one.)
           resources:
             # Sized in README.md ("Sizing workers"): one worker process plus one work horse, a 512x512
             # frame in 64-pixel windows of a ~10 MB scene pack, with room for larger scenes. The
