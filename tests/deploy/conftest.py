@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -55,10 +56,12 @@ def compose_config(*args: str, env: dict[str, str] | None = None) -> dict:
 
 
 def kustomize(path: Path) -> list[dict]:
-    proc = subprocess.run(
-        ["kubectl", "kustomize", str(path)], check=False, capture_output=True, text=True, timeout=60
-    )
-    assert proc.returncode == 0, f"kubectl kustomize {path} failed:\n{proc.stderr}"
+    """The manifests at `path` as `kubectl kustomize` renders them, or `$KUSTOMIZE build` (.ci/run
+    builds kustomize where kubectl is missing or too old: Debian's 1.20 is)."""
+    command = [os.environ["KUSTOMIZE"], "build"] if os.environ.get("KUSTOMIZE") else ["kubectl", "kustomize"]
+    assert shutil.which(command[0]), "the deployment tests need kubectl 1.24+, or KUSTOMIZE naming kustomize"
+    proc = subprocess.run([*command, str(path)], check=False, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, f"{' '.join(command)} {path} failed:\n{proc.stderr}"
     return [doc for doc in yaml.safe_load_all(proc.stdout) if doc]
 
 

@@ -21,7 +21,8 @@ def test_hiviz_up_runs_a_farm_and_ctrl_c_stops_all_of_it(tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.startswith("HIVIZ_")}
     log = open(tmp_path / "up.log", "w")  # noqa: SIM115 (the child holds it)
     up = subprocess.Popen([sys.executable, "-c", "from api.cli import main; main()", "up", "--workers", "2",
-                           "--redis-port", str(port), "--data", str(tmp_path / "farm")],
+                           "--redis-port", str(port), "--port", str(free_port()),  # not a developer's :8000
+                           "--data", str(tmp_path / "farm")],
                           env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         wait_for(lambda: "farm up" in (tmp_path / "up.log").read_text(), 60, "the banner")
