@@ -34,7 +34,7 @@ from renderer.scenes import is_procedural, load_scene_spec
 from worker.settings import without_password
 
 SAMPLES = (1, 4, 16, 64)
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # messages name paths: never broken mid-line
 
 
 class Algorithm(StrEnum):

@@ -18,7 +18,7 @@ from rich.markup import escape
 
 from api.cli.scene_files import ROOT_OPTION, root_hint
 
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # messages name paths: never broken mid-line
 out = Console()
 
 
