@@ -8,7 +8,7 @@ reaped, a duplicate left in a queue after pause and resume) do nothing.
 Keys, under `hiviz:`:
   job:<id>                 hash: spec, plan, state, reason, times, counts
   job:<id>:task:<tid>      hash: kind, state, token, worker, attempts, reason, times
-  job:<id>:failures:<tid>  list of JSON failures {worker, reason, at, lost}
+  job:<id>:failures:<tid>  list of JSON failures {worker, reason, at, lost, once}
   job:<id>:running         set of task ids running now (what the reaper scans)
   job:<id>:frame:<f>       set of window keys stored for frame f
   job:<id>:assembled       set of frames assembled
@@ -365,14 +365,14 @@ class FarmState:
 
         A task fails for good when the reason is permanent, attempts are used up, the same
         reason was seen on two different workers (the scene, not the host, is broken), or, for a
-        reason that gets one more try (`once`), a second time on any worker. A lost worker says
+        failure that gets one more try (`once`), a second such failure on any worker. A lost worker says
         nothing about the task, so it only counts towards a looser bound. The failure counts
         `worker_fails` against the worker on this job (worker_failure_limit keeps it off).
         """
         fails_key = self._k(job_id, f"failures:{task_id}")
         running_key = self._k(job_id, "running")
         wf_key = self._k(job_id, "worker-fails")
-        entry = json.dumps({"worker": worker, "reason": reason, "at": time.time(), "lost": lost})
+        entry = json.dumps({"worker": worker, "reason": reason, "at": time.time(), "lost": lost, "once": once})
         previous = [json.loads(x) for x in self.r.lrange(fails_key, 0, -1)]
         job_end: dict[str, str] = {}  # the job's state and reason, if this failure ends it
 
@@ -382,7 +382,8 @@ class FarmState:
             real = [f for f in previous if not f["lost"]] + ([] if lost else [{"worker": worker, "reason": reason}])
             same_reason_workers = {f["worker"] for f in real if f["reason"] == reason}
             attempts = len(real)
-            seen_before = any(f["reason"] == reason for f in previous if not f["lost"])
+            # (By kind, not reason: each worker's wall clock is its own, and says so in its reason.)
+            seen_before = any(f.get("once") for f in previous if not f["lost"])
             give_up = (permanent or attempts >= max_attempts or len(same_reason_workers) >= 2
                        or (once and seen_before) or len(previous) + 1 >= 3 * max_attempts)
             if job_state in TERMINAL:

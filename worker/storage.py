@@ -293,10 +293,9 @@ class _MemberWindow:
         pass
 
     def commit(self) -> None:
-        data = self._window.getbuffer()
-        self._out.write(data)
-        self._base += len(data)
-        data.release()
+        with self._window.getbuffer() as data:  # released even if the write fails
+            self._out.write(data)
+            self._base += len(data)
         self._window = io.BytesIO()
 
 
@@ -353,8 +352,9 @@ class JobStore:
         had to fit the worker's scratch disk). Members compressed already (EXR, PNG, zips) are
         stored, the rest (JSON, HTML) deflated."""
         with self.storage.open_write("archive.zip") as out:
-            member = _MemberWindow(out)
-            with zipfile.ZipFile(member, "w", zipfile.ZIP_DEFLATED) as zf:
+            # A local file seeks itself: no window (which holds a member in memory once more).
+            window = None if self.storage.local else _MemberWindow(out)
+            with zipfile.ZipFile(window or out, "w", zipfile.ZIP_DEFLATED) as zf:
                 for rel in self.storage.list():
                     top = rel.split("/", 1)[0]
                     if top in ("parts", ".staging") or rel == "archive.zip" or "/.tmp-" in f"/{rel}":
@@ -362,6 +362,8 @@ class JobStore:
                     packed = zipfile.ZIP_STORED if rel.endswith(COMPRESSED_SUFFIXES) else None
                     # Whole reads: ZipFile.write streams in 8 KiB pieces, twice the CPU here.
                     zf.writestr(rel, self.storage.read_bytes(rel), compress_type=packed)
-                    member.commit()
-            member.commit()  # the central directory
+                    if window:
+                        window.commit()
+            if window:
+                window.commit()  # the central directory
         self.storage.drop_staging()  # the job's last result: the scratch folder goes

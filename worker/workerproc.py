@@ -276,7 +276,9 @@ class FarmWorker(Worker):
             elif outcome != "retry":
                 job.retries_left = 0  # failed for good, or stale: RQ must not run it again
             else:
-                job.retry_intervals = [0]  # at once, first in line: the task did nothing wrong
+                # At once, first in line: the task did nothing wrong (a worker lost it), or
+                # it hung here and gets its one more try, from another worker if one is alive.
+                job.retry_intervals = [0]
                 job.enqueue_at_front_on_retry = True
             if outcome == "failed":
                 from worker.dispatch import Farm

@@ -8,9 +8,11 @@ Keys, under `hiviz:api:`:
   tenants                      set of tenant names
   blob:<sha256>                hash: one uploaded bundle, stored and ingested once: state
                                (ingesting, ready, failed), code, reason, summary, ext, bytes,
-                               rq_id (its ingest's); keyed by content, or for a zip whose name
-                               picks its scene by content and name (uploads.precheck)
-  blob:<sha256>:refs           set of scene ids (of any tenant) that use the blob
+                               rq_id (its ingest's), content_sha (the bundle's key: of its
+                               content, or for a zip whose name picks its scene of content and
+                               name, uploads.precheck); keyed by tenant and that key
+                               (scenes.tenant_blob; blobs from before, by the key alone)
+  blob:<sha256>:refs           set of scene ids that use the blob
   scene:<id>                   hash: id, tenant, sha, filename, created_at
   tenant:<t>:scenes            sorted set of scene ids by creation time
   tenant:<t>:scene-by-sha      hash sha -> scene id (the same bundle twice is one scene)

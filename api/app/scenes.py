@@ -1,4 +1,4 @@
-"""Scenes: uploaded bundles, content-addressed by SHA-256, ingested once by an RQ task.
+"""Scenes: uploaded bundles, kept by their tenant and SHA-256, ingested once by an RQ task.
 
 Storage layout (beside the farm's jobs/): `uploads/<sha>.<ext>` (the bundle as received),
 `scenes/<sha>.hvpack` (the scene pack a job renders) and `scenes/<sha>.json` (its summary). A
@@ -103,7 +103,10 @@ def add_upload(ctx: Context, tenant: str, upload: Upload) -> tuple[dict[str, str
     """Store the bundle once for the tenant and queue its ingest; returns the tenant's scene and
     whether it is new to the tenant."""
     content = upload.sha256
-    upload = dataclasses.replace(upload, sha256=tenant_blob(tenant, content))
+    # The tenant's scene of these bytes from before blobs were per tenant keeps its blob (the
+    # tenant's own record: it says nothing of other tenants).
+    if not ctx.records.scene_for_sha(tenant, content):
+        upload = dataclasses.replace(upload, sha256=tenant_blob(tenant, content))
     existing = ctx.records.scene_for_sha(tenant, upload.sha256)
     scene = ctx.records.scene(tenant, existing) if existing else None
     if ctx.records.claim_blob(upload.sha256, upload.suffix, upload.size, content_sha=content):

@@ -375,6 +375,34 @@ def test_a_scene_deleted_while_its_ingest_waits_can_be_uploaded_again(redis_serv
     assert scene_out(ctx, mended).state == "ready"
 
 
+def test_a_scene_from_before_per_tenant_blobs_is_its_tenants_scene_again(redis_server, tmp_path):
+    """A tenant's scene recorded under the bundle's own key (before blobs were per tenant) is
+    what the tenant's upload of those bytes answers: not a second scene, stored and ingested
+    again (found by the reviewing helper)."""
+    import hashlib
+
+    from api.app.context import Context
+    from api.app.scenes import add_upload
+    from api.app.settings import ApiSettings
+    from api.app.uploads import Upload
+
+    ctx = Context(ApiSettings(redis_url=redis_server.url.rsplit("/", 1)[0] + "/5",
+                              storage_url=(tmp_path / "storage").as_uri()))
+    ctx.r.flushdb()
+    data = bundles.cube_glb(size=1.4)
+    sha = hashlib.sha256(data).hexdigest()
+    ctx.records.claim_blob(sha, ".glb", len(data))  # as the API before tenant_blob recorded it
+    ctx.records.set_blob(sha, state="ready")
+    old_id, _ = ctx.records.add_scene("t", sha, "cube.glb")
+    path = tmp_path / "cube.glb"
+    path.write_bytes(data)
+    scene, created = add_upload(ctx, "t", Upload(path, "cube.glb", ".glb", sha, len(data)))
+    assert (scene["id"], created) == (old_id, False)
+    assert [s["id"] for s in ctx.records.scenes("t")] == [old_id]
+    other, created = add_upload(ctx, "u", Upload(path, "cube.glb", ".glb", sha, len(data)))
+    assert created and other["sha"] != sha  # another tenant: a blob of its own
+
+
 def test_an_ingest_task_carries_no_storage_credentials(redis_server, tmp_path):
     """The API put its storage options (an S3 key and secret) into every ingest task's
     arguments, which RQ keeps in Redis and its AOF for a day (found by the deployment helper).

@@ -307,7 +307,8 @@ def test_a_hung_work_horse_is_killed_and_its_task_finished_by_another_worker(har
     """A horse stuck past the wall clock (here SIGSTOPped: a hung mount, a call into the core that
     never returns) failed its whole job, though another worker was idle (noted in session 14):
     the task now gets one more try, and the worker it hung on hands it on."""
-    slow = harness.start_worker(HIVIZ_TASK_TIMEOUT="2")
+    # The limit well after w2 is up: killed sooner, the horse's retry could find w1 alone.
+    slow = harness.start_worker(HIVIZ_TASK_TIMEOUT="8")
     harness.wait_workers_alive()
     farm = harness.farm()
     spec = JobSpec(**{**SLOW, "width": 64, "height": 64}, frames=(0, 23), chunk=24)
@@ -320,7 +321,7 @@ def test_a_hung_work_horse_is_killed_and_its_task_finished_by_another_worker(har
     assert wait_job(state, job_id, 90, harness) == "finished", state.job(job_id).get("reason")
     (task_id,) = [t.id for t in state.plan(job_id).tasks if t.id.startswith("r")]
     assert [(f["worker"], f["reason"]) for f in state.failures(job_id, task_id)] == [
-        ("w1", "wall-clock limit of 2 s exceeded")]
+        ("w1", "wall-clock limit of 8 s exceeded")]
     records = json.loads((storage_root(harness) / "jobs" / job_id / "windows.json").read_text())["windows"]
     assert "w2" in {r["worker"] for r in records}  # w1 kept the frames it stored before it hung
     assert_same_frames(storage_root(harness) / "jobs" / job_id, reference(spec, tmp_path), range(24))

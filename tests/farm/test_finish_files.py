@@ -26,6 +26,7 @@ def test_archive_stores_compressed_members_and_deflates_text(tmp_path):
         assert set(members) == set(files)
         for rel, data in files.items():
             assert zf.read(rel) == data
+        assert [i.filename for i in zf.infolist() if i.flag_bits & 0x08] == []  # no data descriptors
     stored = {rel for rel, info in members.items() if info.compress_type == zipfile.ZIP_STORED}
     assert stored == {"frames/0000.exr", "frames/0000.png", "extra/bundle.zip"}
     for rel in ("stats/0000.json", "report.html"):

@@ -83,7 +83,7 @@ def test_same_failure_on_two_workers_fails_the_job(redis_url):
     assert state.worker_failures("j1") == {"w-a": 1, "w-b": 1}
 
 
-def test_a_reason_that_gets_one_more_try_fails_the_second_time_on_any_worker(redis_url):
+def test_a_failure_that_gets_one_more_try_fails_the_second_time_on_any_worker(redis_url):
     """A task over its wall clock is tried once more (another worker may not hang on it), and
     counts enough against its worker to keep it off the job while another takes it."""
     state, plan = make_job(redis_url)
@@ -97,10 +97,11 @@ def test_a_reason_that_gets_one_more_try_fails_the_second_time_on_any_worker(red
     assert state.record_failure("j1", tid, token, "w-a", hung, max_attempts=5, once=True,
                                 worker_fails=2) == "retry"
     assert state.worker_failures("j1") == {"w-a": 3}
-    state.claim("j1", tid, token, "w-a")
-    assert state.record_failure("j1", tid, token, "w-a", hung, max_attempts=5, once=True,
-                                worker_fails=2) == "failed"
-    assert state.job("j1")["reason"].endswith(hung)
+    state.claim("j1", tid, token, "w-b")
+    # On another worker, whose own limit says another number: a second time over still.
+    assert state.record_failure("j1", tid, token, "w-b", "wall-clock limit of 3600 s exceeded",
+                                max_attempts=5, once=True, worker_fails=2) == "failed"
+    assert state.job("j1")["reason"].endswith("wall-clock limit of 3600 s exceeded")
 
 
 def test_lost_workers_requeue_under_a_new_token(redis_url):
