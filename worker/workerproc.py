@@ -40,7 +40,7 @@ from rq import Worker
 from worker.dispatch import ALL_QUEUES
 from worker.reaper import Maintenance
 from worker.settings import FarmSettings, get_settings, without_password
-from worker.state import Failure, wait_for_redis, wall_clock_failure
+from worker.state import Failure, FarmState, wait_for_redis, wall_clock_failure
 
 log = logging.getLogger("hiviz.worker")
 HARD_LIMIT_GRACE_S = 5.0
@@ -183,7 +183,6 @@ class FarmWorker(Worker):
         try:
             from worker.scenes import SCENES
             from worker.spec import JobSpec
-            from worker.state import FarmState
             from worker.storage import Storage
 
             state = FarmState(self.connection)
@@ -259,8 +258,6 @@ class FarmWorker(Worker):
     def handle_work_horse_killed(self, job, retpid, ret_val, rusage):
         """Record why the horse died; retry at once unless a cap was exceeded (a memory cap fails
         the task, the wall clock gets one more try by another worker)."""
-        from worker.state import FarmState
-
         if ret_val is not None and os.WIFSIGNALED(ret_val):
             how = f"signal {signal.Signals(os.WTERMSIG(ret_val)).name}"
         else:
@@ -307,8 +304,6 @@ def claim_worker_name(conn: redis.Redis, name: str, settings: FarmSettings) -> N
     lives, a worker of that name is alive: WorkerStartError, in one line. (The lease is the one
     proof of life: a worker cut off from Redis longer than its TTL, or two started under one
     name at the same instant, could share it. Names are the operator's to keep apart.)"""
-    from worker.state import FarmState
-
     state = FarmState(conn)
     deadline = time.monotonic() + settings.heartbeat_ttl + 2
     if name in state.live_workers():
