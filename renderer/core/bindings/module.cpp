@@ -18,6 +18,7 @@
 #include <optional>
 #include <string>
 
+#include "cell_masks.h"
 #include "coverage_masks.h"
 #include "filter.h"
 #include "painter.h"
@@ -326,6 +327,10 @@ NB_MODULE(_core, m) {
           "64 MiB, up to 256 MiB free) instead of giving them back and faulting them in again.");
     m.def("tables_built", [] { return mask_tables_built() + filter_tables_built(); },
           "How many of those tables this process has built (or inherited built) so far.");
+    m.def("cell_masks", [] { return std::string(cell_mask_path()); },
+          "How tiling computes its exact finest-level masks on this CPU: \"avx512\", \"avx2\" (vector "
+          "compares) or \"table\" (table, then the unsure samples one by one); HIVIZ_CELL_MASKS=table or "
+          "avx2 in the environment, read once, chooses a slower one.");
     m.def("painter", &painter_window, "scene"_a, "camera"_a, "window"_a, "samples"_a = 64, "cull_backfaces"_a = true,
           "ambient"_a = 0.2f, "background"_a = std::make_tuple(0.f, 0.f, 0.f, 0.f),
           "Benchmark baseline: the painter's algorithm (back to front, no depth test) on the same jittered "

@@ -21,6 +21,7 @@
 #include <vector>
 
 #include "bsp.h"
+#include "cell_masks.h"
 #include "coverage_masks.h"
 #include "coverage_pyramid.h"
 #include "faces.h"
@@ -61,6 +62,26 @@ enum class Mode { Tile, Probe, ZCollect };
 const SamplePattern& jittered_samples() {
     static const SamplePattern sp(kCellSide);
     return sp;
+}
+
+// The 64 samples of a level-0 cell as cell_masks.h takes them: each jitter pattern's (a pixel's),
+// then point sampling's pixel centers of an 8 x 8 block (4.5), made once.
+const CellSamples* cell_samples() {
+    static const auto table = [] {
+        static CellSamples t[kJitterPatterns + 1];
+        const SamplePattern& sp = jittered_samples();
+        for (int p = 0; p < kJitterPatterns; ++p)
+            for (int k = 0; k < 64; ++k) {
+                t[p].x[k] = double(sp.ox[p][k]);
+                t[p].y[k] = double(sp.oy[p][k]);
+            }
+        for (int k = 0; k < 64; ++k) {
+            t[kJitterPatterns].x[k] = double((k & 7) * kSubpixel + kSubpixel / 2);
+            t[kJitterPatterns].y[k] = double((k >> 3) * kSubpixel + kSubpixel / 2);
+        }
+        return t;
+    }();
+    return table;
 }
 
 // A face clips to at most its vertices + 5 (the near plane and the guard band's four sides). A
@@ -177,6 +198,8 @@ public:
         // The mask tables, looked up once here: each lookup goes through a call_once (a lock
         // and a thread-local), too dear per pyramid cell.
         for (int p = 0; p < kJitterPatterns; ++p) m_fine_tables[p] = m_point ? &pixel_block_table() : &jittered_pixel_table(p);
+        m_cell_mask = cell_mask_function();
+        m_cell_samples = cell_samples();
         const bool cosine = !m_point && options.filter == Filter::Cosine;
         // The region tiled: the window, plus the cosine kernel's one-pixel apron (4.4).
         const int apron = cosine ? 1 : 0;
@@ -1233,13 +1256,24 @@ private:
         const FineTable& table = *m_fine_tables[pattern];
         Mask64 sure = kAllOnes, possible = kAllOnes;
         uint32_t settle = 0;  // crossing edges settled exactly at their unsure samples
+        CellEdge vector_edges[kMaxEdges];  // crossing edges whose exact masks are computed whole
+        int n_vector = 0;
         for (uint32_t rest = edges; rest; rest &= rest - 1) {
             const int i = __builtin_ctz(rest);
             const TileEdge& e = tp.e[i];
+            const bool exact = m_exact || (tp.exact_edges >> i & 1);
+            if (exact && m_cell_mask && cell_edge_fits(e.dx, e.dy)) {
+                // Only the corners are needed (inside, outside, or crossing): no table index.
+                const int64_t right = -e.dy * m_S0, down = e.dx * m_S0;
+                const int64_t e0 = E[i], e1 = e0 + right, e2 = e1 + down, e3 = e0 + down;
+                if ((e0 | e1 | e2 | e3) >= 0) continue;     // inside at every corner
+                if ((e0 & e1 & e2 & e3) < 0) return false;  // outside at every corner
+                vector_edges[n_vector++] = {double(e0), double(-e.dy), double(e.dx)};
+                continue;
+            }
             const EdgeCrossing x = classify_edge(E[i], -e.dy * m_S0, e.dx * m_S0, tp.inv_right[i], tp.inv_down[i]);
             if (x.cls == EdgeClass::Outside) return false;
             if (x.cls == EdgeClass::Inside) continue;
-            const bool exact = m_exact || (tp.exact_edges >> i & 1);
             const FineEdgeMask m = exact ? table.lookup_exact(x) : table.lookup(x);
             if (exact) {
                 sure &= m.in;
@@ -1252,9 +1286,14 @@ private:
             }
         }
         const int64_t X0 = m_OX + cx * m_S0, Y0 = m_OY + cy * m_S0;
+        Mask64 in_vector = kAllOnes;
+        if (n_vector) {
+            in_vector = m_cell_mask(vector_edges, n_vector, m_cell_samples[m_point ? kJitterPatterns : pattern]);
+            if (!(in_vector & vacant)) return false;
+        }
         // Settle the unsure samples with the exact edge functions (raster.h's predicate).
-        Mask64 w = vacant & sure;
-        Mask64 unsure = vacant & possible & ~sure;
+        Mask64 w = vacant & in_vector & sure;
+        Mask64 unsure = vacant & in_vector & possible & ~sure;
         while (unsure) {
             const int k = __builtin_ctzll(unsure);
             unsure &= unsure - 1;
@@ -1477,6 +1516,8 @@ private:
     const SamplePattern& m_samples;
     const TriageTable& m_triage_table = triage_table();
     const FineTable* m_fine_tables[kJitterPatterns] = {};
+    CellMaskFunction m_cell_mask = nullptr;     // exact fine masks computed whole (cell_masks.h)
+    const CellSamples* m_cell_samples = nullptr;  // per jitter pattern, then point sampling's
     bool m_point = false, m_exact = true;
     int m_rx0 = 0, m_ry0 = 0, m_rw = 0, m_rh = 0;  // the region tiled (pixels, global)
     int m_cell_px = 1;                           // pixels per level-0 cell side
