@@ -85,19 +85,29 @@ def keep_freed_blocks() -> None:
 
 
 def render_window(core_scene, camera: Camera, window: tuple[int, int, int, int], options: RenderOptions,
-                  previous=None) -> WindowResult:
-    """Render window (x0, y0, w, h) of `camera`'s frame. Releases the GIL while rendering."""
+                  previous=None, into: FrameImages | None = None) -> WindowResult:
+    """Render window (x0, y0, w, h) of `camera`'s frame. Releases the GIL while rendering.
+
+    `into`: a frame the core writes the window's images into (they are the result's arrays, views
+    of the frame's), instead of arrays of their own that would then be pasted."""
     from renderer import _core
 
     if not (options.algorithm == "hzb" and options.temporal):
         previous = None
+    window = tuple(int(v) for v in window)
+    views = into.views(window) if into is not None else None
     raw = _core.render(
-        core_scene, camera.to_core(), tuple(int(v) for v in window), algorithm=options.algorithm,
+        core_scene, camera.to_core(), window, algorithm=options.algorithm,
         samples=int(options.samples), cull_backfaces=options.cull_backfaces,
         use_pyramid=options.use_pyramid, ambient=float(options.ambient),
         background=tuple(float(v) for v in options.background), previous=previous,
-        filter=options.filter, exact_masks=options.exact_masks)
-    return WindowResult(tuple(window), raw["rgba"], raw["z"], raw["prim_id"], raw["instance_id"],
+        filter=options.filter, exact_masks=options.exact_masks,
+        into=None if views is None else (views.rgba, views.z, views.prim_id, views.instance_id,
+                                         *(views.work[name] for name in WORK_IMAGES)))
+    if views is not None:
+        return WindowResult(window, views.rgba, views.z, views.prim_id, views.instance_id, views.work,
+                            dict(raw["stats"]), raw["visible"])
+    return WindowResult(window, raw["rgba"], raw["z"], raw["prim_id"], raw["instance_id"],
                         dict(raw["work"]), dict(raw["stats"]), raw["visible"])
 
 
@@ -141,6 +151,17 @@ class FrameImages:
     @property
     def size(self) -> tuple[int, int]:
         return self.rgba.shape[1], self.rgba.shape[0]
+
+    def views(self, rect: Rect) -> FrameImages:
+        """The arrays' parts under `rect` (views: writing them writes the frame), every work image."""
+        x, y, w, h = rect
+        rows, cols = slice(y, y + h), slice(x, x + w)
+        width, height = self.size
+        for name in WORK_IMAGES:
+            if name not in self.work:
+                self.work[name] = np.zeros((height, width), dtype=np.float32)
+        return FrameImages(self.rgba[rows, cols], self.z[rows, cols], self.prim_id[rows, cols],
+                           self.instance_id[rows, cols], {k: v[rows, cols] for k, v in self.work.items()})
 
     def paste(self, rect: Rect, result) -> None:
         """Copy a window's result into its rectangle of the frame."""
@@ -222,8 +243,7 @@ def render_frame(core_scene, camera: Camera, options: RenderOptions, window: int
     frame = FrameImages.empty(camera.width, camera.height, covered=True)  # the grid covers it
 
     def one(rect):
-        part = render_window(core_scene, camera, rect, options, previous.get(rect))
-        frame.paste(rect, part)
+        part = render_window(core_scene, camera, rect, options, previous.get(rect), into=frame)
         return part.stats, part.visible
 
     if threads > 1:

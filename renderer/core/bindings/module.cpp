@@ -25,6 +25,7 @@
 #include "render.h"
 #include "sampling.h"
 #include "scene.h"
+#include "util/check.h"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -175,10 +176,16 @@ Window window_of(std::tuple<int, int, int, int> window) {
     return w;
 }
 
-// The result's buffers handed to numpy without copies, with work images, stats and visible set.
+// The result's buffers handed to numpy without copies, with work images, stats and visible set
+// (only the stats and visible set when the images went into the caller's arrays).
 nb::dict result_dict(RenderResult& r) {
     const size_t H = size_t(r.height), W = size_t(r.width);
     nb::dict out, work;
+    if (r.delivered) {
+        out["stats"] = stats_dict(r.stats);
+        out["visible"] = r.visible;
+        return out;
+    }
     out["rgba"] = adopt(r.rgba, {H, W, 4});
     out["z"] = adopt(r.z, {H, W});
     out["prim_id"] = adopt(r.prim_id, {H, W});
@@ -192,10 +199,31 @@ nb::dict result_dict(RenderResult& r) {
     return out;
 }
 
+using ColorImage = nb::ndarray<float, nb::ndim<3>, nb::device::cpu>;
+using FloatImage = nb::ndarray<float, nb::ndim<2>, nb::device::cpu>;
+using IdImage = nb::ndarray<uint32_t, nb::ndim<2>, nb::device::cpu>;
+// rgba, z, prim_id, instance_id and the work images pyramid, polygon, cube: the window's part of
+// a frame's arrays (numpy views), rows of one stride.
+using IntoImages = std::tuple<ColorImage, FloatImage, IdImage, IdImage, FloatImage, FloatImage, FloatImage>;
+
+ImageTarget target_of(const IntoImages& into, const Window& w) {
+    const auto& [rgba, z, prim, inst, pyramid, polygon, cube] = into;
+    const auto H = size_t(w.h), W = size_t(w.w);
+    HIVIZ_CHECK(rgba.shape(0) == H && rgba.shape(1) == W && rgba.shape(2) == 4 && rgba.stride(2) == 1 &&
+                    rgba.stride(1) == 4 && rgba.stride(0) % 4 == 0 && size_t(rgba.stride(0) / 4) >= W,
+                "into: rgba must be the window's (h, w, 4) part of a row-major float32 frame");
+    const int64_t S = rgba.stride(0) / 4;
+    auto fits = [&](const auto& a) { return a.shape(0) == H && a.shape(1) == W && a.stride(1) == 1 && a.stride(0) == S; };
+    HIVIZ_CHECK(fits(z) && fits(prim) && fits(inst) && fits(pyramid) && fits(polygon) && fits(cube),
+                "into: z, ids and work images must be the window's (h, w) part of frames of rgba's width");
+    return {rgba.data(), z.data(), prim.data(), inst.data(), pyramid.data(), polygon.data(), cube.data(), size_t(S)};
+}
+
 nb::dict render_window(const PyScene& ps, const Camera& camera, std::tuple<int, int, int, int> window,
                        const std::string& algorithm, int samples, bool cull_backfaces, bool use_pyramid,
                        float ambient, std::tuple<float, float, float, float> background,
-                       std::shared_ptr<VisibleSet> previous, const std::string& filter, bool exact_masks) {
+                       std::shared_ptr<VisibleSet> previous, const std::string& filter, bool exact_masks,
+                       std::optional<IntoImages> into) {
     RenderOptions o;
     o.algorithm = parse_algorithm(algorithm);
     o.samples_per_side = samples_per_side(samples);
@@ -206,10 +234,12 @@ nb::dict render_window(const PyScene& ps, const Camera& camera, std::tuple<int, 
     o.exact_masks = exact_masks;
     std::tie(o.background[0], o.background[1], o.background[2], o.background[3]) = background;
     const Window w = window_of(window);
+    std::optional<ImageTarget> target;
+    if (into) target = target_of(*into, w);
     RenderResult r;
     {
         nb::gil_scoped_release release;
-        r = render(ps.scene, camera, w, o, previous.get());
+        r = render(ps.scene, camera, w, o, previous.get(), target ? &*target : nullptr);
     }
     return result_dict(r);
 }
@@ -312,9 +342,11 @@ NB_MODULE(_core, m) {
     m.def("render", &render_window, "scene"_a, "camera"_a, "window"_a, "algorithm"_a = "hzb", "samples"_a = 1,
           "cull_backfaces"_a = true, "use_pyramid"_a = true, "ambient"_a = 0.2f,
           "background"_a = std::make_tuple(0.f, 0.f, 0.f, 0.f), "previous"_a = nb::none(), "filter"_a = "box",
-          "exact_masks"_a = true,
+          "exact_masks"_a = true, "into"_a.noconvert() = nb::none(),
           "Renders window (x0, y0, w, h) of the frame; releases the GIL. Returns a dict of arrays, "
-          "work images, stats and the visible set.");
+          "work images, stats and the visible set; given `into` (the window's views of a frame's rgba, "
+          "z, prim_id, instance_id and pyramid, polygon, cube work images), writes the images there and "
+          "returns the stats and visible set only.");
     m.def("build_tables", [] {
               nb::gil_scoped_release unlocked;
               build_mask_tables();

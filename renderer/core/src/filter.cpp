@@ -141,14 +141,14 @@ void FilterBuffer::add_cosine(int px, int py, Mask64 mask, const QuantColor& col
     }
 }
 
-void FilterBuffer::resolve(int wx0, int wy0, int ww, int wh, float* rgba) const {
+void FilterBuffer::resolve(int wx0, int wy0, int ww, int wh, float* rgba, size_t stride) const {
     if (m_kind == FilterKind::Box) {
         // 64 samples of weight kColorOne: a power of two, so the reciprocal is exact.
         constexpr double inv = 1.0 / (64.0 * double(kColorOne));
         for (int y = wy0; y < wy0 + wh; ++y)
             for (int x = wx0; x < wx0 + ww; ++x) {
                 const int32_t* a = &m_box[4 * index(x, y)];
-                float* o = rgba + 4 * (size_t(y - wy0) * ww + size_t(x - wx0));
+                float* o = rgba + 4 * (size_t(y - wy0) * stride + size_t(x - wx0));
                 for (int k = 0; k < 4; ++k) o[k] = float(double(a[k]) * inv);
             }
         return;
@@ -163,7 +163,7 @@ void FilterBuffer::resolve(int wx0, int wy0, int ww, int wh, float* rgba) const 
                 for (int dx = -1; dx <= 1; ++dx)
                     total += t.full[jitter_pattern(x - dx, y - dy)][(dy + 1) * 3 + dx + 1];
             const double norm = double(total) * double(kColorOne);
-            float* o = rgba + 4 * (size_t(y - wy0) * ww + size_t(x - wx0));
+            float* o = rgba + 4 * (size_t(y - wy0) * stride + size_t(x - wx0));
             for (int k = 0; k < 4; ++k) o[k] = float(double(a[k]) / norm);
         }
 }

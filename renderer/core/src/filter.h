@@ -62,9 +62,9 @@ public:
         add_cosine(px, py, mask, color);
     }
 
-    // The pixels [ox, ox + w) x [oy, oy + h) of the window `window` (global x0, y0) into
-    // `rgba` (row-major, 4 floats a pixel).
-    void resolve(int wx0, int wy0, int ww, int wh, float* rgba) const;
+    // The pixels [wx0, wx0 + ww) x [wy0, wy0 + wh) (global) into `rgba` (4 floats a pixel, rows
+    // `stride` pixels apart).
+    void resolve(int wx0, int wy0, int ww, int wh, float* rgba, size_t stride) const;
 
 private:
     size_t index(int px, int py) const { return size_t(py - m_y0) * m_w + size_t(px - m_x0); }

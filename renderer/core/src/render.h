@@ -71,25 +71,57 @@ struct Stats {
     double time_clear_ms = 0, time_pass1_ms = 0, time_traverse_ms = 0, time_resolve_ms = 0, time_total_ms = 0;
 };
 
+// Arrays of the caller's (a frame's) that a window's images are written into instead of the
+// result's own: the window's top-left pixel first, rows `stride` pixels apart. render_frame passes
+// its frame's, so no window is copied into the frame afterwards.
+struct ImageTarget {
+    float* rgba = nullptr;  // 4 floats a pixel
+    float* z = nullptr;
+    uint32_t* prim_id = nullptr;
+    uint32_t* instance_id = nullptr;
+    float* work_pyramid = nullptr;
+    float* work_polygon = nullptr;
+    float* work_cube = nullptr;
+    size_t stride = 0;
+};
+
 struct RenderResult {
     int width = 0, height = 0;
     std::unique_ptr<float[]> rgba, z, work_pyramid, work_polygon, work_cube;
     std::unique_ptr<uint32_t[]> prim_id, instance_id;
     Stats stats;
     std::shared_ptr<VisibleSet> visible;
+    bool delivered = false;  // the images went to an ImageTarget; the buffers above are empty
 
     // Sizes every output buffer for a w x h window (contents left for the algorithm to fill).
     void allocate(int w, int h) {
-        width = w;
-        height = h;
+        allocate_ids(w, h);
         const size_t pixels = size_t(w) * h;
         rgba.reset(new float[pixels * 4]);
-        z.reset(new float[pixels]);
-        prim_id.reset(new uint32_t[pixels]);
-        instance_id.reset(new uint32_t[pixels]);
         work_polygon.reset(new float[pixels]);
         work_cube.reset(new float[pixels]);
         work_pyramid.reset(new float[pixels]);
+    }
+    // Depth and ids only (tiling's per-window scratch when it writes into an ImageTarget).
+    void allocate_ids(int w, int h) {
+        width = w;
+        height = h;
+        const size_t pixels = size_t(w) * h;
+        z.reset(new float[pixels]);
+        prim_id.reset(new uint32_t[pixels]);
+        instance_id.reset(new uint32_t[pixels]);
+    }
+    // The result's own buffers as a target.
+    ImageTarget own() {
+        return {rgba.get(), z.get(), prim_id.get(), instance_id.get(), work_pyramid.get(), work_polygon.get(),
+                work_cube.get(), size_t(width)};
+    }
+    // Copies the images into `t` and lets the buffers go.
+    void deliver(const ImageTarget& t);
+    void release() {
+        rgba.reset(); z.reset(); prim_id.reset(); instance_id.reset();
+        work_pyramid.reset(); work_polygon.reset(); work_cube.reset();
+        delivered = true;
     }
 };
 
@@ -98,7 +130,8 @@ struct RenderResult {
 void check_render_args(Camera& camera, const Window& window, const RenderOptions& options);
 
 // Throws std::invalid_argument on bad input. Thread-safe for concurrent calls on one scene.
+// With `into`, the images are written there and the result's buffers are empty (`delivered`).
 RenderResult render(const Scene& scene, Camera camera, const Window& window, const RenderOptions& options,
-                    const VisibleSet* previous);
+                    const VisibleSet* previous, const ImageTarget* into = nullptr);
 
 }  // namespace hiviz

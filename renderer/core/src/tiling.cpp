@@ -190,7 +190,8 @@ class Tiler {
 public:
     // Z and ids are written straight into `out`'s buffers (allocated here); resolve() adds color
     // and the work images.
-    Tiler(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options, RenderResult& out)
+    Tiler(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options, RenderResult& out,
+          bool into_target)
         : m_scene(scene), m_tiling(scene.tiling()), m_camera(camera), m_options(options), m_window(window), m_order(center_order()),
           m_samples(jittered_samples()) {
         m_point = options.samples_per_side == 1;
@@ -239,7 +240,9 @@ public:
         }
         if (!m_point) m_filter.reset(cosine ? FilterKind::Cosine : FilterKind::Box, m_rx0, m_ry0, m_rw, m_rh);
         const size_t pixels = size_t(window.w) * window.h;
-        out.allocate(window.w, window.h);
+        // Into a target, color and work images go straight there at resolve; depth and ids are
+        // kept here while tiling (m_rank shares their indexing) and copied there.
+        if (into_target) out.allocate_ids(window.w, window.h); else out.allocate(window.w, window.h);
         m_inst = out.instance_id.get();
         m_prim = out.prim_id.get();
         m_z = out.z.get();
@@ -269,19 +272,36 @@ public:
         tile_into_pyramid(bg, Mode::Tile, m_visits_poly);
     }
 
-    void resolve(RenderResult& out) {
+    // The images, into `into` (rows of into->stride pixels) or the result's own buffers.
+    void resolve(RenderResult& out, const ImageTarget* into) {
         const int W = m_window.w, H = m_window.h;
-        const size_t pixels = size_t(W) * H;
-        if (m_point) std::copy(m_rgba.begin(), m_rgba.end(), out.rgba.get());
-        else m_filter.resolve(m_window.x0, m_window.y0, W, H, out.rgba.get());
+        const ImageTarget t = into ? *into : out.own();
+        const size_t S = t.stride;
+        if (m_point) {
+            for (int y = 0; y < H; ++y) std::copy_n(m_rgba.data() + 4 * size_t(y) * W, 4 * size_t(W), t.rgba + 4 * size_t(y) * S);
+        } else {
+            m_filter.resolve(m_window.x0, m_window.y0, W, H, t.rgba, S);
+        }
         // Depth from 1 / depth, once per pixel rather than at every nearer sample (set_hit).
-        for (size_t i = 0; i < pixels; ++i) m_z[i] = float(1.0 / double(m_z[i]));
-        amortize(m_visits_cube, out.work_cube.get());
-        amortize(m_visits_poly, out.work_polygon.get());
+        for (int y = 0; y < H; ++y)
+            for (int x = 0; x < W; ++x) t.z[size_t(y) * S + x] = float(1.0 / double(m_z[size_t(y) * W + x]));
+        if (into) {
+            for (int y = 0; y < H; ++y) {
+                std::copy_n(m_prim + size_t(y) * W, W, t.prim_id + size_t(y) * S);
+                std::copy_n(m_inst + size_t(y) * W, W, t.instance_id + size_t(y) * S);
+            }
+        }
+        amortize(m_visits_cube, t.work_cube, S);
+        amortize(m_visits_poly, t.work_polygon, S);
         // No z-pyramid here: the coverage pyramid's cells are the cube and polygon images, whose
         // sum is the total of seed 9, Figure 3 (work images add up, as for the z-buffers).
-        std::fill(out.work_pyramid.get(), out.work_pyramid.get() + pixels, 0.f);
+        for (int y = 0; y < H; ++y) std::fill_n(t.work_pyramid + size_t(y) * S, W, 0.f);
         stats.pyramid_cells_visited = stats.cells_visited_cube + stats.cells_visited_polygon;
+        if (into) {
+            m_z = nullptr;
+            m_prim = m_inst = nullptr;
+            out.release();
+        }
     }
 
     Stats stats;
@@ -289,16 +309,18 @@ public:
 private:
     // --- work images (seed 9, Figure 3) ---------------------------------------------------------
 
-    // A visit to a cell adds 1 / (its pixels in the window) to each of them.
-    void amortize(const std::vector<std::vector<uint32_t>>& visits, float* img) const {
+    // A visit to a cell adds 1 / (its pixels in the window) to each of them; img's rows are S
+    // pixels apart.
+    void amortize(const std::vector<std::vector<uint32_t>>& visits, float* img, size_t S) const {
         const int W = m_window.w, H = m_window.h;
-        if (m_cell_px != 1) std::fill(img, img + size_t(W) * H, 0.f);  // else level 0 sets every pixel
+        if (m_cell_px != 1)  // else level 0 sets every pixel
+            for (int y = 0; y < H; ++y) std::fill_n(img + size_t(y) * S, W, 0.f);
         for (int l = 0; l < m_pyr.levels(); ++l) {
             if (l == 0 && m_cell_px == 1) {  // a level-0 cell is a pixel: its visits are its own
                 const int dx = m_window.x0 - m_fx0, dy = m_window.y0 - m_fy0;  // the apron
                 for (int y = 0; y < H; ++y) {
                     const uint32_t* v = &visits[0][size_t(y + dy) * m_pyr.nx(0) + dx];
-                    float* row = img + size_t(y) * W;
+                    float* row = img + size_t(y) * S;
                     for (int x = 0; x < W; ++x) row[x] = float(v[x]);
                 }
                 continue;
@@ -314,7 +336,7 @@ private:
                     if (x0 >= x1 || y0 >= y1) continue;
                     const float add = float(v) / float(int64_t(x1 - x0) * (y1 - y0));
                     for (int y = y0; y < y1; ++y)
-                        for (int x = x0; x < x1; ++x) img[size_t(y - m_window.y0) * W + (x - m_window.x0)] += add;
+                        for (int x = x0; x < x1; ++x) img[size_t(y - m_window.y0) * S + (x - m_window.x0)] += add;
                 }
         }
     }
@@ -1581,7 +1603,7 @@ private:
 }  // namespace
 
 void render_tiling(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options,
-                   RenderResult& out) {
+                   RenderResult& out, const ImageTarget* into) {
     HIVIZ_CHECK(options.samples_per_side == 1 || options.samples_per_side == kCellSide,
                 "tiling renders 1 (point sampled) or 64 (8 x 8 oversampled) samples per pixel");
     for (size_t p = 0; p < scene.prototypes.size(); ++p)
@@ -1590,13 +1612,13 @@ void render_tiling(const Scene& scene, const Camera& camera, const Window& windo
                         ": its triangles cut each other into too many pieces for an octree of BSP trees "
                         "(seed 5.1); render this scene with hzb or zbuffer");
     auto t0 = std::chrono::steady_clock::now();
-    Tiler tiler(scene, camera, window, options, out);
+    Tiler tiler(scene, camera, window, options, out, into != nullptr);
     tiler.stats.time_clear_ms = ms_since(t0);
     auto t1 = std::chrono::steady_clock::now();
     tiler.render();  // an empty scene too: its frame is the background
     tiler.stats.time_traverse_ms = ms_since(t1);
     auto t2 = std::chrono::steady_clock::now();
-    tiler.resolve(out);
+    tiler.resolve(out, into);
     tiler.stats.time_resolve_ms = ms_since(t2);
     out.stats = tiler.stats;
 }

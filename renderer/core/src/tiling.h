@@ -22,6 +22,6 @@ namespace hiviz {
 
 // Renders `window` of `camera`'s frame (camera prepared, window and options checked).
 void render_tiling(const Scene& scene, const Camera& camera, const Window& window, const RenderOptions& options,
-                   RenderResult& out);
+                   RenderResult& out, const ImageTarget* into = nullptr);
 
 }  // namespace hiviz
