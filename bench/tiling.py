@@ -110,13 +110,6 @@ def painter_frame(core, camera: Camera, threads: int, samples: int = 64) -> Wind
     return stitch(camera.width, camera.height, parts)
 
 
-def core_cell_masks() -> str:
-    """How this process's core computes tiling's finest-level masks (cell_masks.h)."""
-    from renderer import _core
-
-    return _core.cell_masks()
-
-
 def timed(run, repeat: int) -> tuple[float, float, WindowResult]:
     """(best, median) seconds over `repeat` runs, and the last result."""
     times, result = [], None
@@ -426,6 +419,7 @@ def peer_frames(pack: Path, size: int, n: int, reps: int) -> dict:
 
 
 def peer_part(cfg: Settings, say, rounds: int = 3) -> None:
+    from renderer import _core
     from renderer.pack import core_structures, write_pack
     from renderer.scenes.office import office_flat_scene
 
@@ -475,7 +469,7 @@ def peer_part(cfg: Settings, say, rounds: int = 3) -> None:
         "farm's workers open it. This machine's CPU has AVX-512, which Mitsuba's LLVM back end uses "
         "(16 rays a vector); the core is built for x86-64-v2 (SSE4.2), and built for this CPU "
         "(`HIVIZ_ARCH=native`) it was no faster here, but its finest-level masks are computed "
-        f"with vector compares chosen at run time (here: `{core_cell_masks()}`; ARCHITECTURE.md, Tiling).")
+        f"with vector compares chosen at run time (here: `{_core.cell_masks()}`; ARCHITECTURE.md, Tiling).")
     say()
     say("| renderer | 64 samples (ms) | 1 sample (ms) | 64 / 1 |")
     say("|---|---|---|---|")

@@ -13,6 +13,7 @@
 #include "geometry.h"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <memory>
@@ -67,8 +68,8 @@ const SamplePattern& jittered_samples() {
 // The 64 samples of a level-0 cell as cell_masks.h takes them: each jitter pattern's (a pixel's),
 // then point sampling's pixel centers of an 8 x 8 block (4.5), made once.
 const CellSamples* cell_samples() {
-    static const auto table = [] {
-        static CellSamples t[kJitterPatterns + 1];
+    static const std::array<CellSamples, kJitterPatterns + 1> table = [] {
+        std::array<CellSamples, kJitterPatterns + 1> t;
         const SamplePattern& sp = jittered_samples();
         for (int p = 0; p < kJitterPatterns; ++p)
             for (int k = 0; k < 64; ++k) {
@@ -81,7 +82,7 @@ const CellSamples* cell_samples() {
         }
         return t;
     }();
-    return table;
+    return table.data();
 }
 
 // A face clips to at most its vertices + 5 (the near plane and the guard band's four sides). A
