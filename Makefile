@@ -26,7 +26,7 @@ build: $(VENV)/.deps
 dev: build
 
 demo: build
-	$(VENV)/bin/hiviz render office:6 --frames 0-23 --size 512x512 --algorithm hzb --window 64 -o out/demo
+	$(VENV)/bin/hiviz render office:6 --frames 0-23 --size 512x512 --algorithm tiling --samples 64 --filter box --window 64 -o out/demo
 
 test: build
 	$(PY) -m pytest -q

@@ -39,3 +39,24 @@ def test_report_from_output_folder(finished_job, tmp_path, browser):  # noqa: F8
     assert page.locator("#controls").count() == 0  # nothing to control in a report
     page.screenshot(path=str(ARTIFACTS / "report-1280.png"), full_page=True)
     page.close()
+
+
+def test_report_names_only_the_settings_its_algorithm_uses(finished_job, tmp_path):
+    """The facts line: temporal coherence is hzb's alone (seed 2.3; tiling and zbuffer ignore the
+    flag), and a filter applies only when there are several samples to filter."""
+    client, job = finished_job
+    archive = client.get(f"/v1/jobs/{job['id']}/archive.zip").content
+    zipfile.ZipFile(io.BytesIO(archive)).extractall(tmp_path)
+    record = json.loads((tmp_path / "job.json").read_text())
+    windows = json.loads((tmp_path / "windows.json").read_text())
+    stats = [json.loads(p.read_text()) for p in sorted((tmp_path / "stats").glob("*.json"))]
+
+    def facts(**spec) -> str:
+        html = render_report({**record, "spec": {**record["spec"], **spec}}, windows, stats)
+        return html.split("<td>windows</td>", 1)[1].split("</tr>", 1)[0]
+
+    assert "temporal coherence off; point sampled" in facts(algorithm="hzb", samples=1, temporal=False)
+    assert "temporal coherence on; filter box" in facts(algorithm="hzb", samples=16, temporal=True)
+    tiled = facts(algorithm="tiling", samples=64, filter="cosine-hump", temporal=True)
+    assert "temporal" not in tiled and "filter cosine-hump" in tiled
+    assert "temporal" not in facts(algorithm="zbuffer", samples=1) and "point sampled" in facts(algorithm="zbuffer", samples=1)
