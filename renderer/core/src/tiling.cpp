@@ -118,20 +118,22 @@ struct FaceHit {
     }
     // The triangle (0, 1, ...) that owns the sample, by raster.h's predicate; -1 if none does.
     // `in_polygon`: the sample is known to be the polygon's (its exact edges own it), and so
-    // owned by each triangle's outer edges; only the diagonals are tested.
+    // owned by each triangle's outer edges: only the diagonals are tested, and the last triangle
+    // is not, since the triangles split the polygon and the fill rule gives each sample on a
+    // diagonal to one side, so exactly one owns it.
     int triangle_at(int64_t SX, int64_t SY, bool in_polygon) const {
-        for (int i = 0; i < triangles; ++i) {
+        const int tested = in_polygon ? triangles - 1 : triangles;
+        for (int i = 0; i < tested; ++i) {
             bool in = true;
-            const unsigned tested = in_polygon ? inner_edges[i] : 7u;
-            for (int k = 0; k < 3 && in; ++k) {
-                if (!(tested >> k & 1)) continue;
+            for (unsigned rest = in_polygon ? inner_edges[i] : 7u; rest && in; rest &= rest - 1) {
+                const int k = __builtin_ctz(rest);
                 const ScreenVertex& a = v[corner_of(i, k)];
-                const ScreenVertex& b = v[corner_of(i, (k + 1) % 3)];
+                const ScreenVertex& b = v[corner_of(i, k == 2 ? 0 : k + 1)];
                 in = (sigma > 0 ? fill_rule_edge(a, b) : fill_rule_edge(b, a)).at(SX, SY) >= 0;
             }
             if (in) return i;
         }
-        return -1;
+        return in_polygon ? triangles - 1 : -1;
     }
     DepthPlane plane(int i) const { return DepthPlane::of(v[corner_of(i, 0)], v[corner_of(i, 1)], v[corner_of(i, 2)]); }
     // plane(i), made on the first sample that needs it and kept with the face's setup.
@@ -150,6 +152,8 @@ struct TilePoly {
     int n = 0;
     TileEdge e[kMaxEdges];
     double inv_right[kMaxEdges], inv_down[kMaxEdges];  // 1 / (-dy S0), 1 / (dx S0): a fine cell's side steps
+    int64_t right0[kMaxEdges], down0[kMaxEdges];       // -dy S0, dx S0: the same steps
+    uint32_t vector_edges = 0;  // edges whose level-0 masks are computed whole (cell_masks.h)
     int64_t minX = 0, minY = 0, maxX = 0, maxY = 0;  // fixed-point bounds of the region
     // The rectangle the bounding-box test (4.3) looks at: the bounds, or for a BSP piece the part
     // of its face's bounds inside its leaf's silhouette. Tiling keeps to the face's bounds: a
@@ -1077,10 +1081,17 @@ private:
     static uint32_t all_edges(const TilePoly& tp) { return tp.n == 32 ? 0xFFFFFFFFu : ((1u << tp.n) - 1); }
 
     // The edges' steps across a level-0 cell (an infinity where a side runs along the edge: never read).
+    // And which edges' level-0 masks the vector compares make: exact ones that fit them.
     void prepare_edges(TilePoly& tp) const {
+        tp.vector_edges = 0;
         for (int i = 0; i < tp.n; ++i) {
-            tp.inv_right[i] = 1.0 / double(-tp.e[i].dy * m_S0);
-            tp.inv_down[i] = 1.0 / double(tp.e[i].dx * m_S0);
+            const TileEdge& e = tp.e[i];
+            tp.right0[i] = -e.dy * m_S0;
+            tp.down0[i] = e.dx * m_S0;
+            tp.inv_right[i] = 1.0 / double(tp.right0[i]);
+            tp.inv_down[i] = 1.0 / double(tp.down0[i]);
+            const bool exact = m_exact || (tp.exact_edges >> i & 1);
+            if (exact && m_cell_mask && cell_edge_fits(e.dx, e.dy)) tp.vector_edges |= 1u << i;
         }
     }
 
@@ -1220,14 +1231,21 @@ private:
             active = ~(cell.c | pv);  // z mode also descends into vacant cells: it needs depths
         }
         active &= bounds_mask(l, cx, cy) & ~skip;
-        int64_t child[kMaxEdges];
+        int64_t child[kMaxEdges], right[kMaxEdges], down[kMaxEdges];  // the edges' steps across a subcell
+        if (active) {
+            for (uint32_t rest = crossing; rest; rest &= rest - 1) {
+                const int k = __builtin_ctz(rest);
+                right[k] = -tp.e[k].dy * sub;
+                down[k] = tp.e[k].dx * sub;
+            }
+        }
         while (active) {
             const int b = __builtin_ctzll(active);
             active &= active - 1;
             const int i = b & 7, j = b >> 3;
             for (uint32_t rest = crossing; rest; rest &= rest - 1) {
                 const int k = __builtin_ctz(rest);
-                child[k] = E[k] - tp.e[k].dy * sub * i + tp.e[k].dx * sub * j;
+                child[k] = E[k] + right[k] * i + down[k] * j;
             }
             const int sx = cx * 8 + i, sy = cy * 8 + j;
             const bool r = l == 1 ? tile_fine(sx, sy, crossing, child) : tile(l - 1, sx, sy, crossing, child);
@@ -1284,17 +1302,16 @@ private:
         for (uint32_t rest = edges; rest; rest &= rest - 1) {
             const int i = __builtin_ctz(rest);
             const TileEdge& e = tp.e[i];
-            const bool exact = m_exact || (tp.exact_edges >> i & 1);
-            if (exact && m_cell_mask && cell_edge_fits(e.dx, e.dy)) {
+            if (tp.vector_edges >> i & 1) {
                 // Only the corners are needed (inside, outside, or crossing): no table index.
-                const int64_t right = -e.dy * m_S0, down = e.dx * m_S0;
-                const int64_t e0 = E[i], e1 = e0 + right, e2 = e1 + down, e3 = e0 + down;
+                const int64_t e0 = E[i], e1 = e0 + tp.right0[i], e2 = e1 + tp.down0[i], e3 = e0 + tp.down0[i];
                 if ((e0 | e1 | e2 | e3) >= 0) continue;     // inside at every corner
                 if ((e0 & e1 & e2 & e3) < 0) return false;  // outside at every corner
                 vector_edges[n_vector++] = {double(e0), double(-e.dy), double(e.dx)};
                 continue;
             }
-            const EdgeCrossing x = classify_edge(E[i], -e.dy * m_S0, e.dx * m_S0, tp.inv_right[i], tp.inv_down[i]);
+            const bool exact = m_exact || (tp.exact_edges >> i & 1);
+            const EdgeCrossing x = classify_edge(E[i], tp.right0[i], tp.down0[i], tp.inv_right[i], tp.inv_down[i]);
             if (x.cls == EdgeClass::Outside) return false;
             if (x.cls == EdgeClass::Inside) continue;
             const FineEdgeMask m = exact ? table.lookup_exact(x) : table.lookup(x);
