@@ -22,32 +22,38 @@ bool same_point(const Prototype& p, uint32_t a, uint32_t b) {
     return pa[0] == pb[0] && pa[1] == pb[1] && pa[2] == pb[2];
 }
 
-// Attaches triangle t to `loop` across a loop edge that t runs the other way: t's third vertex
-// is inserted into that edge. Returns false if t shares no such edge.
-bool attach(const Prototype& p, FaceLoop& loop, uint32_t t) {
-    if (loop.n >= kMaxFaceVertices || loop.triangles >= kMaxFaceTriangles) return false;
-    const uint32_t* c = p.indices + 3 * size_t(t);
+// Inserts triangle t (vertices c) into loop edge i, which it runs the other way starting at its
+// vertex k: t's third vertex goes in after position i.
+void insert(FaceLoop& loop, const uint32_t* c, int i, int k) {
     static constexpr int kNext[3] = {1, 2, 0}, kThird[3] = {2, 0, 1};  // (k + 1) % 3, (k + 2) % 3
+    for (int j = loop.n; j > i + 1; --j) loop.vertex[j] = loop.vertex[j - 1];
+    loop.vertex[i + 1] = c[kThird[k]];
+    ++loop.n;
+    for (int s = 0; s < loop.triangles; ++s)
+        for (uint8_t& q : loop.corner[s])
+            if (q > i) ++q;
+    uint8_t* corner = loop.corner[loop.triangles++];
+    const int bpos = (i + 2) % loop.n;  // b moved one on (it may have wrapped to 0)
+    corner[k] = uint8_t(bpos);
+    corner[kNext[k]] = uint8_t(i);
+    corner[kThird[k]] = uint8_t(i + 1);
+}
+
+// Attaches triangle t to `loop` across a loop edge that t runs the other way. Returns where (the
+// edge i and t's vertex k on it, as 3 i + k), or -1 if t shares no such edge.
+int attach(const Prototype& p, FaceLoop& loop, uint32_t t) {
+    if (loop.n >= kMaxFaceVertices || loop.triangles >= kMaxFaceTriangles) return -1;
+    const uint32_t* c = p.indices + 3 * size_t(t);
+    static constexpr int kNext[3] = {1, 2, 0};
     for (int i = 0; i < loop.n; ++i) {
         const uint32_t a = loop.vertex[i], b = loop.vertex[i + 1 == loop.n ? 0 : i + 1];
         for (int k = 0; k < 3; ++k) {
             if (!same_point(p, c[k], b) || !same_point(p, c[kNext[k]], a)) continue;
-            // Insert t's third vertex after position i.
-            for (int j = loop.n; j > i + 1; --j) loop.vertex[j] = loop.vertex[j - 1];
-            loop.vertex[i + 1] = c[kThird[k]];
-            ++loop.n;
-            for (int s = 0; s < loop.triangles; ++s)
-                for (uint8_t& q : loop.corner[s])
-                    if (q > i) ++q;
-            uint8_t* corner = loop.corner[loop.triangles++];
-            const int bpos = (i + 2) % loop.n;  // b moved one on (it may have wrapped to 0)
-            corner[k] = uint8_t(bpos);
-            corner[kNext[k]] = uint8_t(i);
-            corner[kThird[k]] = uint8_t(i + 1);
-            return true;
+            insert(loop, c, i, k);
+            return 3 * i + k;
         }
     }
-    return false;
+    return -1;
 }
 
 // Is the loop a strictly convex polygon in the plane with normal n (every turn at least about
@@ -84,6 +90,7 @@ FaceLoop triangle_loop(const Prototype& p, uint32_t t) {
 
 void compute_faces(Prototype& p) {
     p.face_offset.assign(p.n_triangles, 0);
+    p.face_join.assign(p.n_triangles, 0);
     for (uint32_t first = 0; first < p.n_triangles;) {
         FaceLoop loop = triangle_loop(p, first);
         const D3 a = position(p, loop.vertex[0]);
@@ -96,8 +103,10 @@ void compute_faces(Prototype& p) {
                 const uint32_t t = first + count;
                 if (p.materials[t] != p.materials[first]) break;
                 FaceLoop grown = loop;
-                if (!attach(p, grown, t) || !convex_and_planar(p, grown, n, a)) break;
+                const int join = attach(p, grown, t);
+                if (join < 0 || !convex_and_planar(p, grown, n, a)) break;
                 loop = grown;
+                p.face_join[t] = uint8_t(join);
                 p.face_offset[t] = uint8_t(count++);
             }
         }
@@ -117,8 +126,11 @@ int face_triangles(const Prototype& p, uint32_t first) {
 FaceLoop face_loop(const Prototype& p, uint32_t first) {
     FaceLoop loop = triangle_loop(p, first);
     const int count = face_triangles(p, first);
-    for (int i = 1; i < count; ++i)
-        if (!attach(p, loop, first + uint32_t(i))) return FaceLoop{};  // never: compute_faces attached it
+    // The joins compute_faces found, replayed: no search, no positions read.
+    for (int i = 1; i < count; ++i) {
+        const uint32_t t = first + uint32_t(i);
+        insert(loop, p.indices + 3 * size_t(t), p.face_join[t] / 3, p.face_join[t] % 3);
+    }
     return loop;
 }
 

@@ -31,7 +31,8 @@ struct FaceLoop {
     uint8_t corner[kMaxFaceTriangles][3] = {};  // each triangle's vertices, as positions in the loop
 };
 
-// Fills p.face_offset: for each triangle, how far back its face's first triangle is.
+// Fills p.face_offset: for each triangle, how far back its face's first triangle is; and
+// p.face_join: for each later triangle of a face, the loop edge it joined (face_loop replays it).
 void compute_faces(Prototype& p);
 
 // The first triangle of t's face, and the number of triangles of the face starting at `first`.
@@ -41,8 +42,8 @@ int face_triangles(const Prototype& p, uint32_t first);
 // Triangle t as a face of one.
 FaceLoop triangle_loop(const Prototype& p, uint32_t t);
 
-// The polygon of the face starting at `first` (a lone triangle: its three vertices); n == 0 if
-// the face's triangles no longer fit together (not for arrays compute_faces saw).
+// The polygon of the face starting at `first` (a lone triangle: its three vertices), put together
+// as compute_faces found it (p.face_join), without reading positions.
 FaceLoop face_loop(const Prototype& p, uint32_t first);
 
 }  // namespace hiviz

@@ -23,6 +23,7 @@ struct Prototype {
     Box3 bounds;
     Octree octree;
     std::vector<uint8_t> face_offset;  // faces.h: per triangle, how far back its face's first one is
+    std::vector<uint8_t> face_join;    // faces.h: per triangle after a face's first, where it joins the loop
 
     Vec3 vertex(uint32_t i) const { return {positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]}; }
 };
