@@ -153,6 +153,7 @@ struct TilePoly {
     TileEdge e[kMaxEdges];
     double inv_right[kMaxEdges], inv_down[kMaxEdges];  // 1 / (-dy S0), 1 / (dx S0): a fine cell's side steps
     int64_t right0[kMaxEdges], down0[kMaxEdges];       // -dy S0, dx S0: the same steps
+    double x_slope[kMaxEdges], y_slope[kMaxEdges];     // -dy, dx: how E grows with X and Y (cell_masks.h)
     uint32_t vector_edges = 0;  // edges whose level-0 masks are computed whole (cell_masks.h)
     int64_t minX = 0, minY = 0, maxX = 0, maxY = 0;  // fixed-point bounds of the region
     // The rectangle the bounding-box test (4.3) looks at: the bounds, or for a BSP piece the part
@@ -1090,6 +1091,8 @@ private:
             tp.down0[i] = e.dx * m_S0;
             tp.inv_right[i] = 1.0 / double(tp.right0[i]);
             tp.inv_down[i] = 1.0 / double(tp.down0[i]);
+            tp.x_slope[i] = double(-e.dy);
+            tp.y_slope[i] = double(e.dx);
             const bool exact = m_exact || (tp.exact_edges >> i & 1);
             if (exact && m_cell_mask && cell_edge_fits(e.dx, e.dy)) tp.vector_edges |= 1u << i;
         }
@@ -1301,13 +1304,12 @@ private:
         int n_vector = 0;
         for (uint32_t rest = edges; rest; rest &= rest - 1) {
             const int i = __builtin_ctz(rest);
-            const TileEdge& e = tp.e[i];
             if (tp.vector_edges >> i & 1) {
                 // Only the corners are needed (inside, outside, or crossing): no table index.
                 const int64_t e0 = E[i], e1 = e0 + tp.right0[i], e2 = e1 + tp.down0[i], e3 = e0 + tp.down0[i];
                 if ((e0 | e1 | e2 | e3) >= 0) continue;     // inside at every corner
                 if ((e0 & e1 & e2 & e3) < 0) return false;  // outside at every corner
-                vector_edges[n_vector++] = {double(e0), double(-e.dy), double(e.dx)};
+                vector_edges[n_vector++] = {double(e0), tp.x_slope[i], tp.y_slope[i]};
                 continue;
             }
             const bool exact = m_exact || (tp.exact_edges >> i & 1);
