@@ -153,13 +153,14 @@ class FrameImages:
         return self.rgba.shape[1], self.rgba.shape[0]
 
     def views(self, rect: Rect) -> FrameImages:
-        """The arrays' parts under `rect` (views: writing them writes the frame), every work image."""
+        """The arrays' parts under `rect` (views: writing them writes the frame). The frame must
+        have every work image (`empty`'s default): views are taken from several threads at once,
+        so none is added here."""
         x, y, w, h = rect
         rows, cols = slice(y, y + h), slice(x, x + w)
-        width, height = self.size
-        for name in WORK_IMAGES:
-            if name not in self.work:
-                self.work[name] = np.zeros((height, width), dtype=np.float32)
+        missing = [name for name in WORK_IMAGES if name not in self.work]
+        if missing:
+            raise ValueError(f"the frame has no work images {missing} to render into")
         return FrameImages(self.rgba[rows, cols], self.z[rows, cols], self.prim_id[rows, cols],
                            self.instance_id[rows, cols], {k: v[rows, cols] for k, v in self.work.items()})
 

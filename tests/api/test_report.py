@@ -14,13 +14,19 @@ from tests.api.test_browser import browser  # noqa: F401 - the module's browser 
 from worker.report.figures import render_report
 
 
-def test_report_from_output_folder(finished_job, tmp_path, browser):  # noqa: F811
+def report_inputs(finished_job, folder):
+    """The finished job's archive unpacked into `folder`: its record, windows.json and stats."""
     client, job = finished_job
     archive = client.get(f"/v1/jobs/{job['id']}/archive.zip").content
-    zipfile.ZipFile(io.BytesIO(archive)).extractall(tmp_path)
-    record = json.loads((tmp_path / "job.json").read_text())
-    windows = json.loads((tmp_path / "windows.json").read_text())
-    stats = [json.loads(p.read_text()) for p in sorted((tmp_path / "stats").glob("*.json"))]
+    zipfile.ZipFile(io.BytesIO(archive)).extractall(folder)
+    record = json.loads((folder / "job.json").read_text())
+    windows = json.loads((folder / "windows.json").read_text())
+    stats = [json.loads(p.read_text()) for p in sorted((folder / "stats").glob("*.json"))]
+    return record, windows, stats
+
+
+def test_report_from_output_folder(finished_job, tmp_path, browser):  # noqa: F811
+    record, windows, stats = report_inputs(finished_job, tmp_path)
     html = render_report(record, windows, stats)
     assert "/static/" not in html and "http" not in html.split("<body", 1)[1].split("<script", 1)[0]
     report = tmp_path / "report.html"
@@ -44,12 +50,7 @@ def test_report_from_output_folder(finished_job, tmp_path, browser):  # noqa: F8
 def test_report_names_only_the_settings_its_algorithm_uses(finished_job, tmp_path):
     """The facts line: temporal coherence is hzb's alone (seed 2.3; tiling and zbuffer ignore the
     flag), and a filter applies only when there are several samples to filter."""
-    client, job = finished_job
-    archive = client.get(f"/v1/jobs/{job['id']}/archive.zip").content
-    zipfile.ZipFile(io.BytesIO(archive)).extractall(tmp_path)
-    record = json.loads((tmp_path / "job.json").read_text())
-    windows = json.loads((tmp_path / "windows.json").read_text())
-    stats = [json.loads(p.read_text()) for p in sorted((tmp_path / "stats").glob("*.json"))]
+    record, windows, stats = report_inputs(finished_job, tmp_path)
 
     def facts(**spec) -> str:
         html = render_report({**record, "spec": {**record["spec"], **spec}}, windows, stats)

@@ -22,10 +22,11 @@ bool same_point(const Prototype& p, uint32_t a, uint32_t b) {
     return pa[0] == pb[0] && pa[1] == pb[1] && pa[2] == pb[2];
 }
 
+constexpr int kNext[3] = {1, 2, 0}, kThird[3] = {2, 0, 1};  // (k + 1) % 3, (k + 2) % 3
+
 // Inserts triangle t (vertices c) into loop edge i, which it runs the other way starting at its
 // vertex k: t's third vertex goes in after position i.
 void insert(FaceLoop& loop, const uint32_t* c, int i, int k) {
-    static constexpr int kNext[3] = {1, 2, 0}, kThird[3] = {2, 0, 1};  // (k + 1) % 3, (k + 2) % 3
     for (int j = loop.n; j > i + 1; --j) loop.vertex[j] = loop.vertex[j - 1];
     loop.vertex[i + 1] = c[kThird[k]];
     ++loop.n;
@@ -44,7 +45,6 @@ void insert(FaceLoop& loop, const uint32_t* c, int i, int k) {
 int attach(const Prototype& p, FaceLoop& loop, uint32_t t) {
     if (loop.n >= kMaxFaceVertices || loop.triangles >= kMaxFaceTriangles) return -1;
     const uint32_t* c = p.indices + 3 * size_t(t);
-    static constexpr int kNext[3] = {1, 2, 0};
     for (int i = 0; i < loop.n; ++i) {
         const uint32_t a = loop.vertex[i], b = loop.vertex[i + 1 == loop.n ? 0 : i + 1];
         for (int k = 0; k < 3; ++k) {
